@@ -1,0 +1,131 @@
+"""`mq-sim`: the simulated vehicle's command line.
+
+    mq-sim model --fold-deg A [--json] [--params FILE]   the model at one fold angle
+    mq-sim demo [--seconds S]                            the model stretched and folded, then a hover
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from companion import vehicle as vm
+from companion.config_file import ConfigError
+from companion.messages import ActuatorCommand
+from sim_bridge.config import PlantConfig
+from sim_bridge.lockstep import LockstepSim, hold_command
+from sim_bridge.plant import Plant
+
+from pathlib import Path
+
+#: The shipped parameter file, next to the packages in a source checkout.
+SHIPPED_PARAMS = Path(__file__).resolve().parents[1] / "deploy" / "vehicle.toml"
+
+
+def model_summary(params: vm.VehicleParams, fold_rad: float) -> dict:
+    """The model at one fold angle, as plain numbers (the `--json` object)."""
+    props = vm.mass_properties(params, fold_rad)
+    rotors_b = vm.rotor_positions_b_m(params, fold_rad)
+    return {
+        "fold_deg": math.degrees(fold_rad),
+        "servo_deg": math.degrees(vm.servo_from_fold(params, fold_rad)),
+        "tip_to_tip_m": vm.tip_to_tip_m(params, fold_rad),
+        "frame_side_m": vm.frame_side_m(params, fold_rad),
+        "overall_width_m": vm.overall_width_m(params, fold_rad),
+        "mass_kg": props.mass_kg,
+        "cog_offset_m": props.cog_c_m.tolist(),
+        "inertia_kgm2": props.inertia_kgm2.tolist(),
+        "rotor_positions_m": rotors_b.tolist(),
+        "rotor_positions_c_m": vm.rotor_positions_c_m(params, fold_rad).tolist(),
+        "roll_pitch_arm_m": float(abs(rotors_b[0, 1])),
+        "allocation_matrix": vm.allocation_matrix(params, fold_rad).tolist(),
+        "hover_rotor_speed_rad_s": vm.hover_rotor_speed_rad_s(params),
+    }
+
+
+def _print_model(summary: dict) -> None:
+    s = summary
+    j = np.array(s["inertia_kgm2"])
+    print(f"fold {s['fold_deg']:.1f}° (servo {s['servo_deg']:.1f}°)")
+    print(f"  tip-to-tip L      {s['tip_to_tip_m'] * 100:6.2f} cm   (eq. 1)")
+    print(f"  frame side        {s['frame_side_m'] * 100:6.2f} cm")
+    print(f"  overall width     {s['overall_width_m'] * 100:6.2f} cm   (with propellers)")
+    print(f"  mass              {s['mass_kg']:.3f} kg")
+    print(f"  CoG in F_c        ({', '.join(f'{x * 1000:+.1f}' for x in s['cog_offset_m'])}) mm   (eq. 2)")
+    print(f"  J diag            ({', '.join(f'{x:.3e}' for x in np.diag(j))}) kg m²   (eqs. 3–5)")
+    print(f"  roll/pitch arm    {s['roll_pitch_arm_m'] * 100:6.2f} cm")
+    print(f"  hover rotor speed {s['hover_rotor_speed_rad_s']:.0f} rad/s")
+
+
+def _load_params(path: str | None) -> vm.VehicleParams:
+    """The file given, else the shipped deploy/vehicle.toml, else the built-in defaults (the same values)."""
+    if path is None:
+        if not SHIPPED_PARAMS.exists():
+            print("mq-sim: using built-in vehicle parameters (no --params given)", file=sys.stderr)
+            return vm.VehicleParams()
+        path = str(SHIPPED_PARAMS)
+    try:
+        return vm.load_vehicle_params(path)
+    except ConfigError as exc:
+        print(f"mq-sim: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    params = _load_params(args.params)
+    fold = math.radians(args.fold_deg)
+    lo, hi = params.frame.fold_min_rad, params.frame.fold_max_rad
+    if not lo - 1e-9 <= fold <= hi + 1e-9:
+        print(f"mq-sim: --fold-deg {args.fold_deg} is outside the fold range "
+              f"{math.degrees(lo):.0f}–{math.degrees(hi):.0f}°", file=sys.stderr)
+        return 2
+    summary = model_summary(params, fold)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_model(summary)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    params = _load_params(args.params)
+    print("morphquad simulated vehicle — the model (paper §II-B)\n")
+    for fold in (params.frame.fold_min_rad, params.frame.fold_max_rad):
+        _print_model(model_summary(params, fold))
+        print()
+    omega = vm.hover_rotor_speed_rad_s(params)
+    print(f"Holding the analytical hover rotor speed {omega:.1f} rad/s open loop for {args.seconds:g} s at 1 m:")
+    for label, config in (("ideal rigid body", PlantConfig.ideal()),
+                          ("every effect on ", PlantConfig(ground=False))):
+        plant = Plant(params, config, position_w_m=(0.0, 0.0, 1.0), on_ground=False, rotor_speed_rad_s=omega)
+        sim = LockstepSim(plant, hold_command(ActuatorCommand((omega,) * 4, 0.0, True)))
+        start = time.perf_counter()
+        run = sim.run(args.seconds)
+        wall = time.perf_counter() - start
+        drift = np.linalg.norm(run.position_w_m - run.position_w_m[0], axis=1).max()
+        print(f"  {label}: max drift {drift * 1000:8.3f} mm   ({args.seconds / wall:5.1f}× real time)")
+    print("\nOpen loop, the disturbances (rotor interaction, drag, mismatch) push it away;"
+          "\nthe controller (issue 3) is what will hold it.")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="mq-sim", description="The simulated morphing quadrotor.")
+    parser.add_argument("--params", default=None, help="vehicle parameter file (default: the shipped deploy/vehicle.toml)")
+    sub = parser.add_subparsers(dest="command", required=True)
+    model = sub.add_parser("model", help="print geometry and mass properties at one fold angle")
+    model.add_argument("--fold-deg", type=float, required=True)
+    model.add_argument("--json", action="store_true", help="one JSON object")
+    demo = sub.add_parser("demo", help="the model stretched and folded, then an open-loop hover")
+    demo.add_argument("--seconds", type=float, default=2.0)
+    args = parser.parse_args(argv)
+    return {"model": cmd_model, "demo": cmd_demo}[args.command](args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,87 @@
+"""Settings of the simulated vehicle: what the plant knows that the controller does not.
+
+Every default is stated with its reason or source. Every random effect draws from its own
+seeded stream (sim_bridge/noise.py), so switching one effect off does not change another's
+noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Mismatch:
+    """How the simulated airframe differs from the nominal model the controller uses."""
+
+    mass_scale: float = 1.0  # every part's mass times this
+    thrust_scale: float = 1.0  # true k_f = nominal k_f times this
+    inertia_scale: float = 1.0  # true J = nominal J times this
+    cog_offset_c_m: Vec3 = (0.0, 0.0, 0.0)  # extra CoG offset in {F_c}, e.g. a battery mounted off centre
+
+
+@dataclass(frozen=True, slots=True)
+class AeroConfig:
+    """Aerodynamic effects (formulas and sources in sim_bridge/aero.py)."""
+
+    ground_effect: bool = True
+    ground_body_coefficient: float = 2.0  # K_b of Sanchez-Cuevas et al. 2017; assumption for this body
+    interaction: bool = True
+    interaction_decay_diameters: float = 0.3  # λ: severity e^{-(gap/D)/λ}; assumption
+    interaction_loss_at_contact: float = 0.08  # mean thrust loss at touching tips; assumption (few % at small gaps)
+    interaction_turbulence_at_contact: float = 0.06  # RMS thrust fluctuation at touching tips; assumption
+    interaction_corner_hz: float = 15.0  # band limit of the wake turbulence; assumption
+    interaction_spread: float = 0.25  # per-rotor severity drawn in 1 ± spread (no two rotors alike)
+    rotor_drag: bool = True
+    rotor_drag_coeff_n_per_rad_m: float = 6.0e-5  # k_d: F = −k_d ω v_⊥ per rotor (Kai et al. 2017); ~0.3 kg/s total at hover
+    wind_mean_w_m_s: Vec3 = (0.0, 0.0, 0.0)
+    wind_gust_std_m_s: float = 0.0
+    wind_gust_corner_hz: float = 0.5
+    body_drag_area_m2: float = 0.01  # C_d·A of the body for wind and motion (quadratic); assumption
+    air_density_kg_m3: float = 1.204  # sea level, 20 °C
+
+
+@dataclass(frozen=True, slots=True)
+class MocapConfig:
+    """Motion capture (a Vicon-class system in the lab, paper §IV-A)."""
+
+    rate_hz: float = 100.0
+    latency_s: float = 0.010  # capture to the Pi, through the network
+    position_noise_m: float = 0.0005
+    attitude_noise_rad: float = 0.002
+    dropout_probability: float = 0.0  # per frame, start of a dropout
+    dropout_duration_s: float = 0.05  # frames lost once a dropout starts
+
+
+@dataclass(frozen=True, slots=True)
+class ImuConfig:
+    """An MPU-6050-class IMU on the Arduino (datasheet noise densities)."""
+
+    rate_hz: float = 500.0
+    gyro_noise_density: float = 8.7e-5  # rad/s/√Hz (0.005 °/s/√Hz)
+    accel_noise_density: float = 3.9e-3  # m/s²/√Hz (400 µg/√Hz)
+    gyro_bias_walk: float = 2.0e-5  # rad/s²/√Hz; assumption
+    accel_bias_walk: float = 2.0e-4  # m/s³/√Hz; assumption
+    gyro_bias_initial_std: float = 0.005  # rad/s, after the start-up calibration
+    accel_bias_initial_std: float = 0.05  # m/s²
+
+
+@dataclass(frozen=True, slots=True)
+class PlantConfig:
+    """The simulated vehicle: step, seed, and everything the controller is not told."""
+
+    dt_s: float = 0.001  # fixed-step RK4 at 1 kHz
+    seed: int = 0
+    mismatch: Mismatch = field(default_factory=Mismatch)
+    aero: AeroConfig = field(default_factory=AeroConfig)
+    mocap: MocapConfig = field(default_factory=MocapConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    ground: bool = True  # a floor at z = 0
+
+    @staticmethod
+    def ideal(dt_s: float = 0.001, seed: int = 0) -> "PlantConfig":
+        """No disturbances and no ground: the textbook rigid body, for physics checks."""
+        return PlantConfig(dt_s=dt_s, seed=seed, ground=False,
+                           aero=AeroConfig(ground_effect=False, interaction=False, rotor_drag=False, body_drag_area_m2=0.0))

@@ -1,0 +1,157 @@
+"""In-process lockstep: plant, sensors, a controller callable and a schedule, in simulated time.
+
+A plain loop: step k is at time k·dt; sensors sample when due; the controller runs at its
+own rate on the samples that arrived since its last tick and its command is held until the
+next tick; scheduled actions fire at their times. No sleeps, no threads, no clock: the same
+seed flies the same trajectory bit for bit, however fast the machine is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from companion.messages import ActuatorCommand, ImuSample, MocapPose
+from sim_bridge.plant import Plant, PlantTruth
+from sim_bridge.sensors import Imu, Mocap
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """What reached the flight computer since the controller's last tick."""
+
+    time_s: float
+    mocap: tuple[MocapPose, ...]
+    imu: tuple[ImuSample, ...]
+
+
+Controller = Callable[[float, Observation], ActuatorCommand]
+
+
+class Action(Protocol):
+    """Something a schedule does to the simulation at a given time."""
+
+    def apply(self, sim: "LockstepSim") -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class At:
+    """One entry of a schedule: `action` at `time_s`."""
+
+    time_s: float
+    action: Action
+
+
+@dataclass(frozen=True, slots=True)
+class SetWind:
+    """Change the mean wind and gust strength from now on."""
+
+    mean_w_m_s: tuple[float, float, float]
+    gust_std_m_s: float = 0.0
+
+    def apply(self, sim: "LockstepSim") -> None:
+        from dataclasses import replace
+        aero = replace(sim.plant.config.aero, wind_mean_w_m_s=self.mean_w_m_s, wind_gust_std_m_s=self.gust_std_m_s)
+        sim.plant.config = replace(sim.plant.config, aero=aero)
+
+
+@dataclass(frozen=True, slots=True)
+class Trajectory:
+    """A logged run: arrays sampled at the log rate, plus what happened."""
+
+    time_s: np.ndarray  # (N,)
+    position_w_m: np.ndarray  # (N, 3) centre frame
+    velocity_w_m_s: np.ndarray  # (N, 3)
+    attitude_wxyz: np.ndarray  # (N, 4)
+    rate_b_rad_s: np.ndarray  # (N, 3)
+    rotor_speed_rad_s: np.ndarray  # (N, 4)
+    fold_rad: np.ndarray  # (N,)
+    mass_kg: np.ndarray  # (N,)
+    events: tuple[tuple[float, str], ...]
+    contacts: tuple[tuple[float, str, str], ...]
+    min_clearance_m: float
+    touchdowns: tuple[tuple[float, float], ...]
+    final: PlantTruth
+
+
+@dataclass(slots=True)
+class LockstepSim:
+    """The loop's state; `run` drives it. Actions in the schedule receive it."""
+
+    plant: Plant
+    controller: Controller
+    controller_rate_hz: float = 400.0
+    schedule: tuple[At, ...] = ()
+    log_rate_hz: float = 100.0
+    mocap: Mocap | None = None
+    imu: Imu | None = None
+    _rows: list = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.mocap is None:
+            self.mocap = Mocap(self.plant.config.mocap, self.plant.noise("mocap"))
+        if self.imu is None:
+            self.imu = Imu(self.plant.config.imu, self.plant.noise("imu"))
+
+    def run(self, duration_s: float) -> Trajectory:
+        plant = self.plant
+        dt = plant.dt_s
+        steps = int(round(duration_s / dt))
+        schedule = sorted(self.schedule, key=lambda entry: entry.time_s)
+        next_action = 0
+        tick_period = 1.0 / self.controller_rate_hz
+        next_tick = plant.time_s
+        log_period = 1.0 / self.log_rate_hz
+        next_log = plant.time_s
+        mocap_buf: list[MocapPose] = []
+        imu_buf: list[ImuSample] = []
+        command = ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False)
+        rows = self._rows
+        for _ in range(steps):
+            now = plant.time_s
+            while next_action < len(schedule) and schedule[next_action].time_s <= now + 1e-12:
+                schedule[next_action].action.apply(self)
+                next_action += 1
+            mocap_buf.extend(self.mocap.poll(plant))
+            imu_buf.extend(self.imu.poll(plant))
+            if now + 1e-12 >= next_tick:
+                command = self.controller(now, Observation(now, tuple(mocap_buf), tuple(imu_buf)))
+                mocap_buf.clear()
+                imu_buf.clear()
+                next_tick += tick_period
+            if now + 1e-12 >= next_log:
+                rows.append(plant.truth())
+                next_log += log_period
+            plant.step(command)
+        rows.append(plant.truth())
+        return self._trajectory()
+
+    def _trajectory(self) -> Trajectory:
+        rows = self._rows
+        plant = self.plant
+        return Trajectory(
+            time_s=np.array([r.time_s for r in rows]),
+            position_w_m=np.array([r.position_w_m for r in rows]),
+            velocity_w_m_s=np.array([r.velocity_w_m_s for r in rows]),
+            attitude_wxyz=np.array([r.attitude_wxyz for r in rows]),
+            rate_b_rad_s=np.array([r.rate_b_rad_s for r in rows]),
+            rotor_speed_rad_s=np.array([r.rotor_speed_rad_s for r in rows]),
+            fold_rad=np.array([r.fold_rad for r in rows]),
+            mass_kg=np.array([r.mass_kg for r in rows]),
+            events=tuple(plant.events),
+            contacts=tuple(plant.contacts.contacts),
+            min_clearance_m=plant.contacts.min_clearance_m,
+            touchdowns=tuple(plant.touchdowns),
+            final=rows[-1],
+        )
+
+
+def hold_command(command: ActuatorCommand) -> Controller:
+    """A controller that ignores its inputs and holds one command (open loop)."""
+
+    def controller(now: float, observation: Observation) -> ActuatorCommand:
+        return command
+
+    return controller

@@ -1,0 +1,611 @@
+"""The simulated airframe: a 6-DoF rigid body whose shape, mass properties and rotors change as it folds.
+
+State: CoG position and velocity in the world, attitude quaternion (body → world), body
+rates, four rotor speeds, the servo angle γ (and with it the fold angle α), and any payload
+held. One `step` advances `dt_s` with fixed-step RK4 on the rigid body; rotors, servo, noise
+and contacts advance once per step (zero-order hold of the wrench over the step).
+
+Morphing is modelled, not approximated away:
+- the body frame sits at the CoG (paper §II-B); as α changes the CoG moves in {F_c} (eq. 2),
+  so the centre frame (where mocap markers and the IMU are) moves relative to the CoG;
+- J(α) (eqs. 3–5) changes continuously, and Euler's equation carries the reaction of the
+  moving arms, d(Jω)/dt = J ω̇ + J̇ ω = τ − ω × Jω. The arms' own relative angular momentum
+  cancels between opposite arms (they fold in mirror image), so J̇ω is the whole reaction;
+- the rotors move in and down, so roll/pitch authority, rotor–rotor interaction and ground
+  effect all follow α.
+
+Pure and seeded: no I/O, no clock, no threads; the same seed gives the same trajectory bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion import vehicle as vm
+from companion.messages import ActuatorCommand
+from companion.vehicle import VehicleParams
+from sim_bridge import aero
+from sim_bridge.config import PlantConfig
+from sim_bridge.noise import streams
+from sim_bridge.world import ContactLog, PayloadSpec, World
+
+_FOLD_GRID = 701  # mass-property table: 0.1° steps over 0–70°
+_CONTACT_GRID = 71  # contact-geometry table: 1° steps
+
+
+@dataclass(frozen=True, slots=True)
+class PlantTruth:
+    """The true state at `time_s`, as the simulator knows it (for sensors, metrics and plots)."""
+
+    time_s: float
+    position_w_m: tuple[float, float, float]  # centre frame {F_c} origin: what mocap sees
+    velocity_w_m_s: tuple[float, float, float]  # of the centre frame
+    attitude_wxyz: tuple[float, float, float, float]
+    rate_b_rad_s: tuple[float, float, float]
+    cog_w_m: tuple[float, float, float]
+    rotor_speed_rad_s: tuple[float, float, float, float]
+    rotor_thrust_n: tuple[float, float, float, float]
+    fold_rad: float
+    servo_rad: float
+    mass_kg: float
+    payload: str | None
+    on_ground: bool
+
+
+@dataclass(frozen=True, slots=True)
+class _MassTable:
+    cog: list[list[float]]  # per grid point, 3
+    inertia: list[list[float]]  # per grid point, 9 (row major)
+    rotors: list[list[float]]  # per grid point, 12: rotor hubs in {F_c}
+
+
+def _quat_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
+    return np.array([
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+        [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+        [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
+    ])
+
+
+def _inv3(m: list[float]) -> list[float]:
+    a, b, c, d, e, f, g, h, i = m
+    co00, co01, co02 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co00 + b * co01 + c * co02
+    inv = 1.0 / det
+    return [co00 * inv, (c * h - b * i) * inv, (b * f - c * e) * inv,
+            co01 * inv, (a * i - c * g) * inv, (c * d - a * f) * inv,
+            co02 * inv, (b * g - a * h) * inv, (a * e - b * d) * inv]
+
+
+class Plant:
+    """The simulated vehicle. Drive it with `step(command)`; read it with `truth()`."""
+
+    def __init__(self, params: VehicleParams, config: PlantConfig = PlantConfig(), world: World = World(),
+                 position_w_m: tuple[float, float, float] = (0.0, 0.0, 0.0), yaw_rad: float = 0.0,
+                 fold_rad: float = 0.0, on_ground: bool | None = None, rotor_speed_rad_s: float = 0.0) -> None:
+        self.params = params
+        self.config = config
+        self.world = world
+        self.dt_s = config.dt_s
+        mm = config.mismatch
+        frame = params.frame
+        self._fold_max = frame.fold_max_rad
+        self._kf = params.rotor.thrust_coeff_n_s2 * mm.thrust_scale
+        self._km = self._kf * params.rotor.torque_to_thrust_m
+        self._vehicle_mass = params.mass_kg * mm.mass_scale
+        self._table = self._build_mass_table(params, config)
+        self._contact_points = [
+            (np.asarray(vm.frame_points_c_m(params, a)), np.asarray(vm.prop_disc_points_c_m(params, a)))
+            for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
+        # No frame point is farther than this from the CoG: above it the floor cannot be touched.
+        self._ground_reach = max(float(np.max(np.linalg.norm(fp, axis=1))) for fp, _ in self._contact_points) + 0.05
+        self._pads = [np.asarray(vm.gripper_pads_c_m(params, a)) for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
+        self._rotor_radius = frame.prop_diameter_m / 2.0
+        self._noise = streams(config.seed, ("turbulence", "wind", "mocap", "imu", "misc"))
+        spread = config.aero.interaction_spread
+        misc = self._noise["misc"]
+        self._rotor_severity = [1.0 + spread * (2.0 * misc.uniform() - 1.0) for _ in range(4)]
+        self._turb = [0.0, 0.0, 0.0, 0.0]
+        self._turb_a, self._turb_b = aero.gauss_markov_coefficients(self.dt_s, config.aero.interaction_corner_hz)
+        self._gust = [0.0, 0.0, 0.0]
+        self._gust_a, self._gust_b = aero.gauss_markov_coefficients(self.dt_s, config.aero.wind_gust_corner_hz)
+        self._lag_up = 1.0 - math.exp(-self.dt_s / params.rotor.tau_up_s)
+        self._lag_down = 1.0 - math.exp(-self.dt_s / params.rotor.tau_down_s)
+        self._slew_step = params.servo.slew_rad_s * self.dt_s
+
+        self.steps = 0
+        self.time_s = 0.0
+        self._servo = vm.servo_from_fold(params, fold_rad)
+        self._fold = fold_rad
+        self._omega = [rotor_speed_rad_s] * 4  # nonzero: start from a hover snapshot
+        self._thrust = [0.0, 0.0, 0.0, 0.0]
+        self._payload: PayloadSpec | None = None
+        self._payload_c: tuple[float, float, float] = (0.0, 0.0, 0.0)  # payload centre in {F_c}
+        self._released: dict[str, list[float]] = {}  # name → [x, y, z, vz] of dropped payloads
+        self.contacts = ContactLog()
+        self.touchdowns: list[tuple[float, float]] = []  # (time_s, downward speed m/s) at each touchdown
+        self.events: list[tuple[float, str]] = []
+        half_yaw = 0.5 * yaw_rad
+        self._q = [math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)]
+        self._w = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, 0.0]
+        self._jdot = None
+        self._update_mass_properties()
+        cog = self._cog
+        # Place the vehicle so that its centre frame is at `position_w_m` (then settle on the floor).
+        self._p = [position_w_m[0] + cog[0], position_w_m[1] + cog[1], position_w_m[2] + cog[2]]
+        self.on_ground = False
+        if config.ground and (on_ground if on_ground is not None else position_w_m[2] <= 0.3):
+            self._resolve_ground(force_rest=True)
+        self._prev_p_c = self.centre_position()
+        self._v_c = self.centre_velocity()
+        self._accel_c = [0.0, 0.0, 0.0]
+
+    # --- mass properties ----------------------------------------------------------------
+
+    @staticmethod
+    def _build_mass_table(params: VehicleParams, config: PlantConfig) -> _MassTable:
+        mm = config.mismatch
+        cog, inertia, rotors = [], [], []
+        for a in np.linspace(params.frame.fold_min_rad, params.frame.fold_max_rad, _FOLD_GRID):
+            props = vm.mass_properties(params, float(a))
+            cog.append([float(x) for x in props.cog_c_m + np.asarray(mm.cog_offset_c_m)])
+            inertia.append([float(x) for x in (props.inertia_kgm2 * mm.mass_scale * mm.inertia_scale).ravel()])
+            rotors.append([float(x) for x in vm.rotor_positions_c_m(params, float(a)).ravel()])
+        return _MassTable(cog, inertia, rotors)
+
+    def _table_lookup(self, rows: list[list[float]], fold: float) -> list[float]:
+        frame = self.params.frame
+        x = (fold - frame.fold_min_rad) / (frame.fold_max_rad - frame.fold_min_rad) * (_FOLD_GRID - 1)
+        x = min(max(x, 0.0), _FOLD_GRID - 1.0)
+        i = min(int(x), _FOLD_GRID - 2)
+        f = x - i
+        lo, hi = rows[i], rows[i + 1]
+        return [a + (b - a) * f for a, b in zip(lo, hi)]
+
+    def _update_mass_properties(self) -> None:
+        """Mass, CoG, inertia and rotor lever arms at the current fold, with any payload held."""
+        fold = self._fold
+        cog = self._table_lookup(self._table.cog, fold)
+        inertia = self._table_lookup(self._table.inertia, fold)
+        mass = self._vehicle_mass
+        if self._payload is not None:
+            total = vm.combine([
+                (mass, np.asarray(cog), np.asarray(inertia).reshape(3, 3)),
+                (self._payload.mass_kg, np.asarray(self._payload_c), self._payload.inertia_kgm2()),
+            ])
+            mass, cog, inertia = total.mass_kg, [float(x) for x in total.cog_c_m], [float(x) for x in total.inertia_kgm2.ravel()]
+        self._mass = mass
+        self._cog = cog
+        self._inertia = inertia
+        self._inertia_inv = _inv3(inertia)
+        hubs = self._table_lookup(self._table.rotors, fold)
+        self._rotor_c = hubs
+        self._rotor_b = [hubs[k] - cog[k % 3] for k in range(12)]
+        # Rotor-disc tip gap to the neighbours: adjacent hubs are one frame side apart.
+        side = math.hypot(hubs[0] - hubs[3], hubs[1] - hubs[4])
+        self._side_m = side
+        self._tip_gap = side - 2.0 * self._rotor_radius
+
+    # --- reading the state ----------------------------------------------------------------
+
+    def noise(self, name: str):
+        """One of the plant's seeded streams ("mocap", "imu", …) for the sensors that go with it."""
+        return self._noise[name]
+
+    @property
+    def fold_rad(self) -> float:
+        return self._fold
+
+    @property
+    def mass_kg(self) -> float:
+        return self._mass
+
+    @property
+    def cog_c_m(self) -> tuple[float, float, float]:
+        return (self._cog[0], self._cog[1], self._cog[2])
+
+    @property
+    def inertia_kgm2(self) -> np.ndarray:
+        return np.asarray(self._inertia).reshape(3, 3)
+
+    @property
+    def payload(self) -> PayloadSpec | None:
+        return self._payload
+
+    def rotation(self) -> np.ndarray:
+        return _quat_to_matrix(*self._q)
+
+    def _rotate(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """R v for a body-frame vector, in plain floats (the hot path avoids numpy)."""
+        qw, qx, qy, qz = self._q
+        # v + 2 qw (u × v) + 2 u × (u × v), u = (qx, qy, qz)
+        cx, cy, cz = qy * z - qz * y, qz * x - qx * z, qx * y - qy * x
+        return (x + 2.0 * (qw * cx + qy * cz - qz * cy),
+                y + 2.0 * (qw * cy + qz * cx - qx * cz),
+                z + 2.0 * (qw * cz + qx * cy - qy * cx))
+
+    def centre_position(self) -> tuple[float, float, float]:
+        """The centre frame origin in the world: p_c = p_CoG − R r_CoG."""
+        r = self._rotate(*self._cog)
+        return (self._p[0] - r[0], self._p[1] - r[1], self._p[2] - r[2])
+
+    def centre_velocity(self) -> tuple[float, float, float]:
+        """Velocity of the centre frame origin from the rigid motion: v_CoG − R (ω × r_CoG).
+
+        The CoG's own drift in {F_c} while folding is in the IMU's finite difference (`step`).
+        """
+        wx, wy, wz = self._w
+        cx, cy, cz = self._cog
+        r = self._rotate(wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx)
+        return (self._v[0] - r[0], self._v[1] - r[1], self._v[2] - r[2])
+
+    @property
+    def attitude_wxyz(self) -> tuple[float, float, float, float]:
+        return (self._q[0], self._q[1], self._q[2], self._q[3])
+
+    @property
+    def rate_b_rad_s(self) -> tuple[float, float, float]:
+        return (self._w[0], self._w[1], self._w[2])
+
+    def specific_force_b(self) -> tuple[float, float, float]:
+        """What an accelerometer at the centre frame origin reads: Rᵀ (a_c + g e_z)."""
+        a = self._accel_c
+        x, y, z = a[0], a[1], a[2] + vm.GRAVITY_M_S2
+        qw, qx, qy, qz = self._q
+        # Rᵀ v: rotate by the conjugate quaternion.
+        cx, cy, cz = -(qy * z - qz * y), -(qz * x - qx * z), -(qx * y - qy * x)
+        return (x + 2.0 * (qw * cx - qy * cz + qz * cy),
+                y + 2.0 * (qw * cy - qz * cx + qx * cz),
+                z + 2.0 * (qw * cz - qx * cy + qy * cx))
+
+    def truth(self) -> PlantTruth:
+        p = self.centre_position()
+        v = self._v_c
+        return PlantTruth(
+            time_s=self.time_s, position_w_m=p, velocity_w_m_s=v,
+            attitude_wxyz=(self._q[0], self._q[1], self._q[2], self._q[3]),
+            rate_b_rad_s=(self._w[0], self._w[1], self._w[2]),
+            cog_w_m=(self._p[0], self._p[1], self._p[2]),
+            rotor_speed_rad_s=(self._omega[0], self._omega[1], self._omega[2], self._omega[3]),
+            rotor_thrust_n=(self._thrust[0], self._thrust[1], self._thrust[2], self._thrust[3]),
+            fold_rad=self._fold, servo_rad=self._servo, mass_kg=self._mass,
+            payload=self._payload.name if self._payload else None, on_ground=self.on_ground)
+
+    def payload_positions(self) -> dict[str, tuple[float, float, float]]:
+        """Where every payload's base centre is now (held, dropped, or where it was placed)."""
+        result = {spec.name: spec.position_w_m for spec in self.world.payloads}
+        for name, (x, y, z, _) in self._released.items():
+            result[name] = (x, y, z)
+        if self._payload is not None:
+            centre = np.asarray(self.centre_position()) + self.rotation() @ np.asarray(self._payload_c)
+            result[self._payload.name] = (float(centre[0]), float(centre[1]), float(centre[2] - self._payload.size_m[2] / 2.0))
+        return result
+
+    # --- what the simulator may be told from outside -----------------------------------
+
+    def set_state(self, position_w_m=None, velocity_w_m_s=None, attitude_wxyz=None, rate_b_rad_s=None) -> None:
+        """Overwrite parts of the rigid-body state (CoG position), e.g. for physics tests."""
+        if position_w_m is not None:
+            self._p = [float(x) for x in position_w_m]
+        if velocity_w_m_s is not None:
+            self._v = [float(x) for x in velocity_w_m_s]
+        if attitude_wxyz is not None:
+            n = math.sqrt(sum(x * x for x in attitude_wxyz))
+            self._q = [float(x) / n for x in attitude_wxyz]
+        if rate_b_rad_s is not None:
+            self._w = [float(x) for x in rate_b_rad_s]
+        self.on_ground = False
+        self._prev_p_c = self.centre_position()
+        self._v_c = self.centre_velocity()
+
+    # --- stepping ----------------------------------------------------------------------
+
+    def step(self, command: ActuatorCommand) -> None:
+        """Advance one fixed step `dt_s` under `command` (held for the step)."""
+        dt = self.dt_s
+        cfg = self.config
+        ae = cfg.aero
+        rotor = self.params.rotor
+
+        # Fold servo: slew-limited toward the command; α follows γ (§II-B.1).
+        target = min(max(command.fold_servo_rad, 0.0), self.params.servo.servo_max_rad)
+        servo = self._servo
+        if servo != target:
+            delta = target - servo
+            step = self._slew_step
+            servo = target if -step <= delta <= step else servo + (step if delta > 0.0 else -step)
+            self._servo = servo
+            old_inertia = self._inertia
+            self._fold = servo * self._fold_max / self.params.servo.servo_max_rad
+            self._update_mass_properties()
+            self._jdot = [(b - a) / dt for a, b in zip(old_inertia, self._inertia)]
+        else:
+            self._jdot = None
+
+        # Rotors: first-order lag with different time constants up and down, saturated.
+        omega = self._omega
+        if command.armed:
+            idle, top = rotor.omega_idle_rad_s, rotor.omega_max_rad_s
+            cmds = [min(max(c, idle), top) for c in command.rotor_speed_rad_s]
+        else:
+            cmds = [0.0, 0.0, 0.0, 0.0]
+        lag_up, lag_down = self._lag_up, self._lag_down
+        for i in range(4):
+            d = cmds[i] - omega[i]
+            omega[i] += d * (lag_up if d > 0.0 else lag_down)
+
+        qw, qx, qy, qz = self._q
+        # Third row of R (body → world): the world height of body-frame offsets.
+        r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+
+        # Thrust of each rotor with the effects the controller does not model.
+        kf = self._kf
+        thrust = self._thrust
+        rb = self._rotor_b
+        gap = self._tip_gap
+        if ae.interaction:
+            severity = aero.interaction_severity(gap, 2.0 * self._rotor_radius, ae.interaction_decay_diameters)
+            loss = ae.interaction_loss_at_contact * severity
+            turb_rms = ae.interaction_turbulence_at_contact * severity
+            ta, tb = self._turb_a, self._turb_b
+            nrm = self._noise["turbulence"].next
+            turb = self._turb
+        ground_z = None
+        if ae.ground_effect and cfg.ground:
+            ground_z = self._p[2]
+            body_distance = math.hypot(rb[0], rb[1])
+        for i in range(4):
+            t = kf * omega[i] * omega[i]
+            if ae.interaction:
+                s = self._rotor_severity[i]
+                turb[i] = ta * turb[i] + tb * nrm()
+                t *= (1.0 - loss * s) * (1.0 + turb_rms * s * turb[i])
+            if ground_z is not None:
+                height = ground_z + r20 * rb[3 * i] + r21 * rb[3 * i + 1] + r22 * rb[3 * i + 2]
+                t *= aero.ground_effect_multirotor(height, self._rotor_radius, self._side_m, body_distance, ae.ground_body_coefficient)
+            thrust[i] = t
+
+        # Body-frame wrench about the CoG.
+        fx = fy = 0.0
+        fz = thrust[0] + thrust[1] + thrust[2] + thrust[3]
+        tx = rb[1] * thrust[0] + rb[4] * thrust[1] + rb[7] * thrust[2] + rb[10] * thrust[3]
+        ty = -(rb[0] * thrust[0] + rb[3] * thrust[1] + rb[6] * thrust[2] + rb[9] * thrust[3])
+        km = self._km
+        tz = km * (omega[0] * omega[0] - omega[1] * omega[1] + omega[2] * omega[2] - omega[3] * omega[3])
+
+        # Air-relative velocity (world), with wind.
+        vx, vy, vz = self._v
+        wind_x, wind_y, wind_z = ae.wind_mean_w_m_s
+        if ae.wind_gust_std_m_s > 0.0:
+            g = self._gust
+            nw = self._noise["wind"].next
+            for k in range(3):
+                g[k] = self._gust_a * g[k] + self._gust_b * nw()
+            sg = ae.wind_gust_std_m_s
+            wind_x += sg * g[0]
+            wind_y += sg * g[1]
+            wind_z += sg * g[2]
+        ax, ay, az = vx - wind_x, vy - wind_y, vz - wind_z
+        fwx = fwy = fwz = 0.0
+        if ae.body_drag_area_m2 > 0.0:
+            speed = math.sqrt(ax * ax + ay * ay + az * az)
+            k = -0.5 * ae.air_density_kg_m3 * ae.body_drag_area_m2 * speed
+            fwx, fwy, fwz = k * ax, k * ay, k * az
+        if ae.rotor_drag:
+            # Rotor (blade-flapping / induced) drag: F_i = −k_d ω_i v_⊥ in the rotor plane
+            # (Kai, Allibert, Hua & Hamel 2017; Faessler, Franchi & Scaramuzza 2018, RA-L).
+            # Body-frame air velocity: Rᵀ v_air.
+            r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
+            r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
+            bx = r00 * ax + r10 * ay + r20 * az
+            by = r01 * ax + r11 * ay + r21 * az
+            kd = ae.rotor_drag_coeff_n_per_rad_m
+            for i in range(4):
+                dx, dy = -kd * omega[i] * bx, -kd * omega[i] * by
+                fx += dx
+                fy += dy
+                # τ += r_i × (dx, dy, 0)
+                zi = rb[3 * i + 2]
+                tx += -zi * dy
+                ty += zi * dx
+                tz += rb[3 * i] * dy - rb[3 * i + 1] * dx
+
+        self._integrate(fx, fy, fz, fwx, fwy, fwz - self._mass * vm.GRAVITY_M_S2, tx, ty, tz)
+        self.steps += 1
+        self.time_s = self.steps * dt  # k·dt, never a running sum: no drift over long runs
+
+        if cfg.ground and self._p[2] < self._ground_reach:
+            self._resolve_ground()
+        else:
+            self.on_ground = False
+        if self.world.payloads:
+            self._update_payloads()
+        if self.world.obstacles:
+            self._check_obstacles()
+
+        # Centre-frame velocity and acceleration by finite differences of its position: they
+        # include the CoG's drift in {F_c} while folding, which the rigid formula does not.
+        pc = self.centre_position()
+        prev = self._prev_p_c
+        v_c = ((pc[0] - prev[0]) / dt, (pc[1] - prev[1]) / dt, (pc[2] - prev[2]) / dt)
+        pv = self._v_c
+        self._accel_c = [(v_c[0] - pv[0]) / dt, (v_c[1] - pv[1]) / dt, (v_c[2] - pv[2]) / dt]
+        self._prev_p_c = pc
+        self._v_c = v_c
+
+    def _integrate(self, fx: float, fy: float, fz: float, gx: float, gy: float, gz: float,
+                   tx: float, ty: float, tz: float) -> None:
+        """One RK4 step of the rigid body under a wrench held over the step.
+
+        ṗ = v, v̇ = (R f_b + f_w) / m, q̇ = ½ q ⊗ (0, ω), J ω̇ = τ − ω × Jω − J̇ ω.
+        The translational stages only need each stage's acceleration, so p and v take the
+        exact RK4 combination p⁺ = p + h v + h²/6 (a₁ + a₂ + a₃), v⁺ = v + h/6 (a₁ + 2a₂ + 2a₃ + a₄).
+        """
+        h = self.dt_s
+        inv_m = 1.0 / self._mass
+        j0, j1, j2, j3, j4, j5, j6, j7, j8 = self._inertia
+        i0, i1, i2, i3, i4, i5, i6, i7, i8 = self._inertia_inv
+        jd = self._jdot
+        gxm, gym, gzm = gx * inv_m, gy * inv_m, gz * inv_m
+        fxm, fym, fzm = fx * inv_m, fy * inv_m, fz * inv_m
+
+        def deriv(qw, qx, qy, qz, wx, wy, wz):
+            # Acceleration: R f_b / m + f_w / m.
+            ax = (1.0 - 2.0 * (qy * qy + qz * qz)) * fxm + 2.0 * (qx * qy - qw * qz) * fym + 2.0 * (qx * qz + qw * qy) * fzm + gxm
+            ay = 2.0 * (qx * qy + qw * qz) * fxm + (1.0 - 2.0 * (qx * qx + qz * qz)) * fym + 2.0 * (qy * qz - qw * qx) * fzm + gym
+            az = 2.0 * (qx * qz - qw * qy) * fxm + 2.0 * (qy * qz + qw * qx) * fym + (1.0 - 2.0 * (qx * qx + qy * qy)) * fzm + gzm
+            dqw = -0.5 * (qx * wx + qy * wy + qz * wz)
+            dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
+            dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
+            dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
+            hx = j0 * wx + j1 * wy + j2 * wz
+            hy = j3 * wx + j4 * wy + j5 * wz
+            hz = j6 * wx + j7 * wy + j8 * wz
+            cx = tx - (wy * hz - wz * hy)
+            cy = ty - (wz * hx - wx * hz)
+            cz = tz - (wx * hy - wy * hx)
+            if jd is not None:
+                cx -= jd[0] * wx + jd[1] * wy + jd[2] * wz
+                cy -= jd[3] * wx + jd[4] * wy + jd[5] * wz
+                cz -= jd[6] * wx + jd[7] * wy + jd[8] * wz
+            return (ax, ay, az, dqw, dqx, dqy, dqz,
+                    i0 * cx + i1 * cy + i2 * cz, i3 * cx + i4 * cy + i5 * cz, i6 * cx + i7 * cy + i8 * cz)
+
+        qw, qx, qy, qz = self._q
+        wx, wy, wz = self._w
+        h2 = 0.5 * h
+        k1 = deriv(qw, qx, qy, qz, wx, wy, wz)
+        k2 = deriv(qw + h2 * k1[3], qx + h2 * k1[4], qy + h2 * k1[5], qz + h2 * k1[6],
+                   wx + h2 * k1[7], wy + h2 * k1[8], wz + h2 * k1[9])
+        k3 = deriv(qw + h2 * k2[3], qx + h2 * k2[4], qy + h2 * k2[5], qz + h2 * k2[6],
+                   wx + h2 * k2[7], wy + h2 * k2[8], wz + h2 * k2[9])
+        k4 = deriv(qw + h * k3[3], qx + h * k3[4], qy + h * k3[5], qz + h * k3[6],
+                   wx + h * k3[7], wy + h * k3[8], wz + h * k3[9])
+        h6 = h / 6.0
+        hh6 = h * h / 6.0
+        p, v = self._p, self._v
+        for k in range(3):
+            p[k] += h * v[k] + hh6 * (k1[k] + k2[k] + k3[k])
+            v[k] += h6 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+        qw += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        qx += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        qy += h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+        qz += h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+        n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        self._q = [qw * n, qx * n, qy * n, qz * n]
+        self._w = [wx + h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
+                   wy + h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
+                   wz + h6 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])]
+
+    # --- contacts ----------------------------------------------------------------------
+
+    def _contact_index(self) -> int:
+        frame = self.params.frame
+        x = (self._fold - frame.fold_min_rad) / (frame.fold_max_rad - frame.fold_min_rad) * (_CONTACT_GRID - 1)
+        return int(round(min(max(x, 0.0), _CONTACT_GRID - 1.0)))
+
+    def _points_w(self, points_c: np.ndarray) -> np.ndarray:
+        return np.asarray(self.centre_position()) + points_c @ self.rotation().T
+
+    def _resolve_ground(self, force_rest: bool = False) -> None:
+        """The floor at z = 0: an inelastic, level landing (the vehicle sits on its lowest points).
+
+        When any frame point is below the floor the vehicle is lifted onto it, its
+        downward velocity is recorded as a touchdown and removed, and it rests level
+        (yaw kept, rates zeroed) — a landing-gear model, not a tumbling one.
+        """
+        frame_points, _ = self._contact_points[self._contact_index()]
+        lowest = float(np.min(self._points_w(frame_points)[:, 2]))
+        if lowest > 0.0 and not force_rest:
+            self.on_ground = False
+            return
+        if not self.on_ground and self._v[2] < 0.0 and not force_rest:
+            self.touchdowns.append((self.time_s, -self._v[2]))
+        qw, qx, qy, qz = self._q
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        self._q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+        self._w = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, max(self._v[2], 0.0) if not force_rest else 0.0]
+        lowest = float(np.min(self._points_w(frame_points)[:, 2]))
+        self._p[2] -= lowest
+        self.on_ground = True
+
+    def _check_obstacles(self) -> None:
+        centre = np.asarray(self.centre_position())
+        reach = float(np.max(np.abs(self._contact_points[0][1]))) + 0.05
+        frame_points, prop_points = None, None
+        for obstacle in self.world.obstacles:
+            far = np.linalg.norm(centre - np.asarray(obstacle.centre_w_m)) - obstacle.bounding_radius_m() - reach
+            if far > 0.0:
+                # Farther than the bounding spheres: the clearance is at least `far`.
+                self.contacts.min_clearance_m = min(self.contacts.min_clearance_m, far + 0.05)
+                continue
+            if frame_points is None:
+                fp, pp = self._contact_points[self._contact_index()]
+                frame_points, prop_points = self._points_w(fp), self._points_w(pp)
+            prop = float(np.min(obstacle.signed_distance(prop_points)))
+            body = float(np.min(obstacle.signed_distance(frame_points)))
+            self.contacts.record(self.time_s, obstacle.name, "prop", prop)
+            self.contacts.record(self.time_s, obstacle.name, "frame", body)
+
+    def _update_payloads(self) -> None:
+        """Attach a payload when all four gripper pads close on it; drop it when they open."""
+        pads_c = self._pads[self._contact_index()]
+        if self._payload is None:
+            for spec in self.world.payloads:
+                if spec.name in self._released and self._released[spec.name][2] > 0.0:
+                    self._fall(spec)
+                    continue
+                base = self._released.get(spec.name, list(spec.position_w_m))
+                centre = np.array([base[0], base[1], base[2] + spec.size_m[2] / 2.0])
+                if np.linalg.norm(centre[:2] - np.asarray(self.centre_position()[:2])) > 0.3:
+                    continue
+                pads_w = self._points_w(pads_c)
+                half = np.asarray(spec.size_m) / 2.0
+                if np.all(np.abs(pads_w - centre) <= half):
+                    self._attach(spec, centre)
+                    return
+        else:
+            spec = self._payload
+            half = np.asarray(spec.size_m) / 2.0
+            # The payload is fixed in the body; the pads are in {F_c}, the payload centre too.
+            if not np.all(np.abs(pads_c - np.asarray(self._payload_c)) <= half + 1e-9):
+                self._detach()
+
+    def _attach(self, spec: PayloadSpec, centre_w: np.ndarray) -> None:
+        rot = self.rotation()
+        centre_c = rot.T @ (centre_w - np.asarray(self.centre_position()))
+        m_v = self._mass
+        p_before = np.asarray(self._p)
+        self._payload = spec
+        self._payload_c = (float(centre_c[0]), float(centre_c[1]), float(centre_c[2]))
+        self._update_mass_properties()
+        # The object was at rest: momentum is shared (an inelastic grasp); the CoG moves toward it.
+        self._p = [float(x) for x in (m_v * p_before + spec.mass_kg * centre_w) / self._mass]
+        self._v = [x * m_v / self._mass for x in self._v]
+        self._released.pop(spec.name, None)
+        self.events.append((self.time_s, f"grasped {spec.name}"))
+
+    def _detach(self) -> None:
+        spec = self._payload
+        assert spec is not None
+        centre_w = np.asarray(self.centre_position()) + self.rotation() @ np.asarray(self._payload_c)
+        m_total = self._mass
+        p_before = np.asarray(self._p)
+        self._payload = None
+        self._update_mass_properties()
+        self._p = [float(x) for x in (m_total * p_before - spec.mass_kg * centre_w) / self._mass]
+        self._released[spec.name] = [float(centre_w[0]), float(centre_w[1]), float(centre_w[2] - spec.size_m[2] / 2.0), self._v[2]]
+        self.events.append((self.time_s, f"released {spec.name}"))
+
+    def _fall(self, spec: PayloadSpec) -> None:
+        """A dropped payload falls freely to the floor."""
+        state = self._released[spec.name]
+        state[3] -= vm.GRAVITY_M_S2 * self.dt_s
+        state[2] = max(0.0, state[2] + state[3] * self.dt_s)
+        if state[2] == 0.0:
+            state[3] = 0.0

@@ -1,0 +1,107 @@
+"""Simulated sensors: motion capture and IMU, each seeded, each with its own rate.
+
+They read the plant's truth and hand out the companion's own sample types
+(companion/messages.py), the same ones the daemon decodes from the wire in the lab.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from companion.messages import ImuSample, MocapPose
+from sim_bridge.config import ImuConfig, MocapConfig
+from sim_bridge.noise import NormalStream
+from sim_bridge.plant import Plant
+
+
+def _small_rotation(q: tuple[float, float, float, float], rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """q ⊗ exp(½ r): perturb an attitude by a small body-frame rotation vector r."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-12:
+        return q
+    s = math.sin(0.5 * angle) / angle
+    dw, dx, dy, dz = math.cos(0.5 * angle), rx * s, ry * s, rz * s
+    w, x, y, z = q
+    return (w * dw - x * dx - y * dy - z * dz,
+            w * dx + x * dw + y * dz - z * dy,
+            w * dy - x * dz + y * dw + z * dx,
+            w * dz + x * dy - y * dx + z * dw)
+
+
+class Mocap:
+    """A Vicon-class motion-capture system: pose of the centre frame at a fixed rate.
+
+    Each frame is sampled at its capture time, corrupted by white noise, and delivered
+    `latency_s` later; dropouts lose every frame for `dropout_duration_s`.
+    """
+
+    def __init__(self, config: MocapConfig, noise: NormalStream) -> None:
+        self.config = config
+        self._noise = noise
+        self._period = 1.0 / config.rate_hz
+        self._next_capture_s = 0.0
+        self._pending: deque[tuple[float, MocapPose]] = deque()
+        self._dropout_until_s = -1.0
+        self.frames_captured = 0
+        self.frames_dropped = 0
+
+    def poll(self, plant: Plant) -> list[MocapPose]:
+        """Capture if a frame is due at the plant's time; return frames whose latency has passed."""
+        now = plant.time_s
+        cfg = self.config
+        if now + 1e-12 >= self._next_capture_s:
+            self._next_capture_s += self._period
+            if cfg.dropout_probability > 0.0 and now >= self._dropout_until_s and self._noise.uniform() < cfg.dropout_probability:
+                self._dropout_until_s = now + cfg.dropout_duration_s
+            if now < self._dropout_until_s:
+                self.frames_dropped += 1
+            else:
+                n = self._noise.next
+                px, py, pz = plant.centre_position()
+                sp, sa = cfg.position_noise_m, cfg.attitude_noise_rad
+                q = _small_rotation(plant.attitude_wxyz, sa * n(), sa * n(), sa * n())
+                pose = MocapPose(now, (px + sp * n(), py + sp * n(), pz + sp * n()), q)
+                self._pending.append((now + cfg.latency_s, pose))
+                self.frames_captured += 1
+        out = []
+        while self._pending and self._pending[0][0] <= now + 1e-12:
+            out.append(self._pending.popleft()[1])
+        return out
+
+
+class Imu:
+    """An MPU-6050-class IMU at the centre frame origin: white noise plus random-walk bias.
+
+    White noise per sample has σ = density · √rate; the bias walks by density · √dt each sample.
+    """
+
+    def __init__(self, config: ImuConfig, noise: NormalStream) -> None:
+        self.config = config
+        self._noise = noise
+        self._period = 1.0 / config.rate_hz
+        self._next_s = 0.0
+        n = noise.next
+        self.gyro_bias = [config.gyro_bias_initial_std * n() for _ in range(3)]
+        self.accel_bias = [config.accel_bias_initial_std * n() for _ in range(3)]
+        self._gyro_sigma = config.gyro_noise_density * math.sqrt(config.rate_hz)
+        self._accel_sigma = config.accel_noise_density * math.sqrt(config.rate_hz)
+        self._gyro_walk = config.gyro_bias_walk * math.sqrt(self._period)
+        self._accel_walk = config.accel_bias_walk * math.sqrt(self._period)
+
+    def poll(self, plant: Plant) -> list[ImuSample]:
+        now = plant.time_s
+        if now + 1e-12 < self._next_s:
+            return []
+        self._next_s += self._period
+        n = self._noise.next
+        gb, ab = self.gyro_bias, self.accel_bias
+        for k in range(3):
+            gb[k] += self._gyro_walk * n()
+            ab[k] += self._accel_walk * n()
+        w = plant.rate_b_rad_s
+        f = plant.specific_force_b()
+        gs, as_ = self._gyro_sigma, self._accel_sigma
+        return [ImuSample(now,
+                          (f[0] + ab[0] + as_ * n(), f[1] + ab[1] + as_ * n(), f[2] + ab[2] + as_ * n()),
+                          (w[0] + gb[0] + gs * n(), w[1] + gb[1] + gs * n(), w[2] + gb[2] + gs * n()))]
