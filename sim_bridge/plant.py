@@ -133,6 +133,7 @@ class Plant:
         self._w = [0.0, 0.0, 0.0]
         self._v = [0.0, 0.0, 0.0]
         self._jdot = None
+        self._cog_rate = (0.0, 0.0, 0.0)
         self._update_mass_properties()
         cog = self._cog
         # Place the vehicle so that its centre frame is at `position_w_m` (then settle on the floor).
@@ -140,7 +141,6 @@ class Plant:
         self.on_ground = False
         if config.ground and (on_ground if on_ground is not None else position_w_m[2] <= 0.3):
             self._resolve_ground(force_rest=True)
-        self._prev_p_c = self.centre_position()
         self._v_c = self.centre_velocity()
         self._accel_c = [0.0, 0.0, 0.0]
 
@@ -234,13 +234,14 @@ class Plant:
         return (self._p[0] - r[0], self._p[1] - r[1], self._p[2] - r[2])
 
     def centre_velocity(self) -> tuple[float, float, float]:
-        """Velocity of the centre frame origin from the rigid motion: v_CoG − R (ω × r_CoG).
+        """Velocity of the centre frame origin: v_CoG − R (ω × r_CoG + ṙ_CoG).
 
-        The CoG's own drift in {F_c} while folding is in the IMU's finite difference (`step`).
+        ṙ_CoG is the CoG's drift in {F_c} while the arms fold (over the last step).
         """
         wx, wy, wz = self._w
         cx, cy, cz = self._cog
-        r = self._rotate(wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx)
+        dx, dy, dz = self._cog_rate
+        r = self._rotate(wy * cz - wz * cy + dx, wz * cx - wx * cz + dy, wx * cy - wy * cx + dz)
         return (self._v[0] - r[0], self._v[1] - r[1], self._v[2] - r[2])
 
     @property
@@ -299,7 +300,6 @@ class Plant:
         if rate_b_rad_s is not None:
             self._w = [float(x) for x in rate_b_rad_s]
         self.on_ground = False
-        self._prev_p_c = self.centre_position()
         self._v_c = self.centre_velocity()
 
     # --- stepping ----------------------------------------------------------------------
@@ -319,12 +319,14 @@ class Plant:
             step = self._slew_step
             servo = target if -step <= delta <= step else servo + (step if delta > 0.0 else -step)
             self._servo = servo
-            old_inertia = self._inertia
+            old_inertia, old_cog = self._inertia, self._cog
             self._fold = servo * self._fold_max / self.params.servo.servo_max_rad
             self._update_mass_properties()
             self._jdot = [(b - a) / dt for a, b in zip(old_inertia, self._inertia)]
-        else:
+            self._cog_rate = ((self._cog[0] - old_cog[0]) / dt, (self._cog[1] - old_cog[1]) / dt, (self._cog[2] - old_cog[2]) / dt)
+        elif self._jdot is not None:
             self._jdot = None
+            self._cog_rate = (0.0, 0.0, 0.0)
 
         # Rotors: first-order lag with different time constants up and down, saturated.
         omega = self._omega
@@ -427,14 +429,11 @@ class Plant:
         if self.world.obstacles:
             self._check_obstacles()
 
-        # Centre-frame velocity and acceleration by finite differences of its position: they
-        # include the CoG's drift in {F_c} while folding, which the rigid formula does not.
-        pc = self.centre_position()
-        prev = self._prev_p_c
-        v_c = ((pc[0] - prev[0]) / dt, (pc[1] - prev[1]) / dt, (pc[2] - prev[2]) / dt)
+        # The centre frame's acceleration for the IMU, by a finite difference over the step
+        # (it includes the floor's push and the grasp's jolt, which no force term shows).
+        v_c = self.centre_velocity()
         pv = self._v_c
         self._accel_c = [(v_c[0] - pv[0]) / dt, (v_c[1] - pv[1]) / dt, (v_c[2] - pv[2]) / dt]
-        self._prev_p_c = pc
         self._v_c = v_c
 
     def _integrate(self, fx: float, fy: float, fz: float, gx: float, gy: float, gz: float,
@@ -588,6 +587,7 @@ class Plant:
         self._p = [float(x) for x in (m_v * p_before + spec.mass_kg * centre_w) / self._mass]
         self._v = [x * m_v / self._mass for x in self._v]
         self._released.pop(spec.name, None)
+        self._v_c = self.centre_velocity()
         self.events.append((self.time_s, f"grasped {spec.name}"))
 
     def _detach(self) -> None:
@@ -599,7 +599,9 @@ class Plant:
         self._payload = None
         self._update_mass_properties()
         self._p = [float(x) for x in (m_total * p_before - spec.mass_kg * centre_w) / self._mass]
-        self._released[spec.name] = [float(centre_w[0]), float(centre_w[1]), float(centre_w[2] - spec.size_m[2] / 2.0), self._v[2]]
+        base_z = max(0.0, float(centre_w[2] - spec.size_m[2] / 2.0))
+        self._released[spec.name] = [float(centre_w[0]), float(centre_w[1]), base_z, self._v[2]]
+        self._v_c = self.centre_velocity()
         self.events.append((self.time_s, f"released {spec.name}"))
 
     def _fall(self, spec: PayloadSpec) -> None:
