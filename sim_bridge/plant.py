@@ -100,6 +100,8 @@ class Plant:
         self._contact_points = [
             (np.asarray(vm.frame_points_c_m(params, a)), np.asarray(vm.prop_disc_points_c_m(params, a)))
             for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
+        # No point of the vehicle is farther than this from the centre frame origin.
+        self._reach = max(float(np.max(np.linalg.norm(np.vstack(pts), axis=1))) for pts in self._contact_points) + 0.01
         # No frame point is farther than this from the CoG: above it the floor cannot be touched.
         self._ground_reach = max(float(np.max(np.linalg.norm(fp, axis=1))) for fp, _ in self._contact_points) + 0.05
         self._pads = [np.asarray(vm.gripper_pads_c_m(params, a)) for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
@@ -534,14 +536,14 @@ class Plant:
         self.on_ground = True
 
     def _check_obstacles(self) -> None:
-        centre = np.asarray(self.centre_position())
-        reach = float(np.max(np.abs(self._contact_points[0][1]))) + 0.05
+        cx, cy, cz = self.centre_position()
+        reach = self._reach
         frame_points, prop_points = None, None
         for obstacle in self.world.obstacles:
-            far = np.linalg.norm(centre - np.asarray(obstacle.centre_w_m)) - obstacle.bounding_radius_m() - reach
+            far = obstacle.point_distance(cx, cy, cz) - reach
             if far > 0.0:
-                # Farther than the bounding spheres: the clearance is at least `far`.
-                self.contacts.min_clearance_m = min(self.contacts.min_clearance_m, far + 0.05)
+                # Beyond the vehicle's bounding sphere: no contact possible, and the clearance
+                # is only known to exceed `far`; it is measured exactly once within reach.
                 continue
             if frame_points is None:
                 fp, pp = self._contact_points[self._contact_index()]
@@ -559,10 +561,11 @@ class Plant:
                 if spec.name in self._released and self._released[spec.name][2] > 0.0:
                     self._fall(spec)
                     continue
-                base = self._released.get(spec.name, list(spec.position_w_m))
-                centre = np.array([base[0], base[1], base[2] + spec.size_m[2] / 2.0])
-                if np.linalg.norm(centre[:2] - np.asarray(self.centre_position()[:2])) > 0.3:
+                base = self._released.get(spec.name, spec.position_w_m)
+                cx, cy, _ = self.centre_position()
+                if math.hypot(base[0] - cx, base[1] - cy) > 0.3:
                     continue
+                centre = np.array([base[0], base[1], base[2] + spec.size_m[2] / 2.0])
                 pads_w = self._points_w(pads_c)
                 half = np.asarray(spec.size_m) / 2.0
                 if np.all(np.abs(pads_w - centre) <= half):

@@ -28,6 +28,16 @@ class Obstacle:
     def bounding_radius_m(self) -> float:
         return math.sqrt(sum(h * h for h in self.half_extents_m))
 
+    def point_distance(self, x: float, y: float, z: float) -> float:
+        """Distance from one point to the box (0 inside), in plain floats for the broad phase."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        rx, ry, rz = x - self.centre_w_m[0], y - self.centre_w_m[1], z - self.centre_w_m[2]
+        hx, hy, hz = self.half_extents_m
+        dx = max(abs(c * rx + s * ry) - hx, 0.0)
+        dy = max(abs(-s * rx + c * ry) - hy, 0.0)
+        dz = max(abs(rz) - hz, 0.0)
+        return math.sqrt(dx * dx + dy * dy + dz * dz)
+
     def signed_distance(self, points_w: np.ndarray) -> np.ndarray:
         """Signed distance of each point (N, 3) to the box surface: negative inside."""
         c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)

@@ -1,0 +1,108 @@
+"""Plant benchmark: cost of one 1 kHz RK4 step with every effect on, and the real-time factor.
+
+The baseline, measured in the same run, is the textbook implementation of the same rigid
+body (state as a numpy vector, RK4 with numpy operations), so the ratio says what the
+plain-float hot path buys on this machine, whatever its speed.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+
+import numpy as np
+
+from companion import vehicle as vm
+from companion.messages import ActuatorCommand
+from sim_bridge.config import AeroConfig, PlantConfig
+from sim_bridge.lockstep import LockstepSim, hold_command
+from sim_bridge.plant import Plant
+from sim_bridge.world import PayloadSpec, World, wall_with_gap
+
+PARAMS = vm.VehicleParams()
+HOVER = vm.hover_rotor_speed_rad_s(PARAMS)
+
+
+def _every_effect() -> PlantConfig:
+    return PlantConfig(seed=1, aero=AeroConfig(wind_mean_w_m_s=(0.5, 0.2, 0.0), wind_gust_std_m_s=0.3))
+
+
+def _world() -> World:
+    return World(obstacles=wall_with_gap("wall", (0.6, 0.0, 1.0), 0.43),
+                 payloads=(PayloadSpec("box", (0.0, 0.8, 0.0), (0.12, 0.15, 0.19), 0.077),))
+
+
+def _time_steps(plant: Plant, steps: int, command_at) -> list[float]:
+    """Per-block timings (µs a step) over blocks of 100 steps."""
+    per_step = []
+    for block in range(steps // 100):
+        start = time.perf_counter()
+        for k in range(100):
+            plant.step(command_at(block * 100 + k))
+        per_step.append((time.perf_counter() - start) / 100 * 1e6)
+    return per_step
+
+
+def numpy_baseline_step_us(steps: int = 3000) -> float:
+    """The same rigid body, integrated the obvious way with numpy arrays."""
+    props = vm.mass_properties(PARAMS, 0.0)
+    j, j_inv, m = props.inertia_kgm2, np.linalg.inv(props.inertia_kgm2), props.mass_kg
+    alloc = vm.allocation_matrix(PARAMS, 0.0)
+    thrusts = np.full(4, PARAMS.rotor.thrust_coeff_n_s2 * HOVER**2)
+    wrench = alloc @ thrusts
+    f_b, tau = np.array([0.0, 0.0, wrench[0]]), wrench[1:]
+
+    def rot(q):
+        w, x, y, z = q
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+    def deriv(s):
+        q, w = s[6:10], s[10:13]
+        qdot = 0.5 * np.array([-q[1:] @ w, *(q[0] * w + np.cross(q[1:], w))])
+        wdot = j_inv @ (tau - np.cross(w, j @ w))
+        a = rot(q) @ f_b / m - np.array([0.0, 0.0, vm.GRAVITY_M_S2])
+        return np.concatenate([s[3:6], a, qdot, wdot])
+
+    s = np.zeros(13)
+    s[2], s[6] = 1.0, 1.0
+    h = 0.001
+    start = time.perf_counter()
+    for _ in range(steps):
+        k1 = deriv(s)
+        k2 = deriv(s + h / 2 * k1)
+        k3 = deriv(s + h / 2 * k2)
+        k4 = deriv(s + h * k3)
+        s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        s[6:10] /= np.linalg.norm(s[6:10])
+    return (time.perf_counter() - start) / steps * 1e6
+
+
+def run() -> list[tuple[str, str]]:
+    rows = []
+    cases = {
+        "hover at 1 m, every effect on": dict(position_w_m=(0.0, 0.0, 1.0)),
+        "hover at 0.15 m (ground effect + floor checks)": dict(position_w_m=(0.0, 0.0, 0.15)),
+        "beside the wall (contact narrow phase)": dict(position_w_m=(0.5, 0.0, 1.0)),
+    }
+    fold_cmd = lambda k: ActuatorCommand((HOVER,) * 4, vm.servo_from_fold(PARAMS, math.radians(70.0)) if (k // 500) % 2 else 0.0, True)
+    main_us = None
+    for label, kwargs in cases.items():
+        plant = Plant(PARAMS, _every_effect(), _world(), on_ground=False, rotor_speed_rad_s=HOVER, **kwargs)
+        timings = _time_steps(plant, 5000, fold_cmd)
+        us = statistics.median(timings)
+        main_us = main_us or us
+        rows.append((f"plant step, {label}", f"{us:6.1f} µs median  ({1000.0 / us:5.1f}× real time at 1 kHz)"))
+    plant = Plant(PARAMS, _every_effect(), _world(), position_w_m=(0.0, 0.0, 1.0), on_ground=False, rotor_speed_rad_s=HOVER)
+    sim = LockstepSim(plant, hold_command(ActuatorCommand((HOVER,) * 4, 0.0, True)))
+    start = time.perf_counter()
+    sim.run(5.0)
+    wall = time.perf_counter() - start
+    rows.append(("lockstep runner (plant + mocap + IMU + log, open loop)", f"{5.0 / wall:5.1f}× real time"))
+    baseline = numpy_baseline_step_us()
+    rows.append(("baseline: textbook numpy RK4, rigid body only", f"{baseline:6.1f} µs a step"))
+    rows.append(("ratio: baseline / our plant with every effect on", f"{baseline / main_us:5.2f}×"))
+    rows.append(("goal (issue 2): plant ≥ 50× real time", "met" if 1000.0 / main_us >= 50.0 else "NOT met"))
+    return rows
