@@ -73,7 +73,10 @@ class Mocap:
 class Imu:
     """An MPU-6050-class IMU at the centre frame origin: white noise plus random-walk bias.
 
-    White noise per sample has σ = density · √rate; the bias walks by density · √dt each sample.
+    Each sample is the mean of the true specific force and rate over the sample period (the
+    sensor's anti-aliasing filter, or a delta-velocity output), so short events such as the
+    start of a fold are integrated, not missed between samples. White noise per sample has
+    σ = density · √rate; the bias walks by density · √dt each sample.
     """
 
     def __init__(self, config: ImuConfig, noise: NormalStream) -> None:
@@ -88,19 +91,35 @@ class Imu:
         self._accel_sigma = config.accel_noise_density * math.sqrt(config.rate_hz)
         self._gyro_walk = config.gyro_bias_walk * math.sqrt(self._period)
         self._accel_walk = config.accel_bias_walk * math.sqrt(self._period)
+        self._sum = [0.0] * 6
+        self._count = 0
 
     def poll(self, plant: Plant) -> list[ImuSample]:
+        """Call once per plant step: accumulates the truth, and samples when one is due."""
         now = plant.time_s
+        acc = self._sum
+        fx, fy, fz = plant.specific_force_b()
+        wx, wy, wz = plant.rate_b_rad_s
+        acc[0] += fx
+        acc[1] += fy
+        acc[2] += fz
+        acc[3] += wx
+        acc[4] += wy
+        acc[5] += wz
+        self._count += 1
         if now + 1e-12 < self._next_s:
             return []
         self._next_s += self._period
+        inv = 1.0 / self._count
+        f = (acc[0] * inv, acc[1] * inv, acc[2] * inv)
+        w = (acc[3] * inv, acc[4] * inv, acc[5] * inv)
+        self._sum = [0.0] * 6
+        self._count = 0
         n = self._noise.next
         gb, ab = self.gyro_bias, self.accel_bias
         for k in range(3):
             gb[k] += self._gyro_walk * n()
             ab[k] += self._accel_walk * n()
-        w = plant.rate_b_rad_s
-        f = plant.specific_force_b()
         gs, as_ = self._gyro_sigma, self._accel_sigma
         return [ImuSample(now,
                           (f[0] + ab[0] + as_ * n(), f[1] + ab[1] + as_ * n(), f[2] + ab[2] + as_ * n()),

@@ -1,0 +1,241 @@
+"""State estimation: motion capture fused with the IMU, with the mocap latency compensated.
+
+The controller never sees truth. It sees this filter's output:
+
+- **prediction** at every IMU sample: the attitude integrates the bias-corrected gyro; the
+  velocity and position integrate the specific force rotated to the world, minus gravity;
+- **correction** at every mocap pose, against the state the filter had *when the pose was
+  captured* (a short history of predictions is kept for that), applied to the present state.
+  This is the delayed-measurement scheme of PX4's EKF2 output predictor, with fixed gains
+  (a steady-state complementary filter) instead of a covariance.
+
+Translational gains come from a third-order observer with all poles at −ω_n (position,
+velocity and an acceleration bias): per second, L1 = 3 ω_n, L2 = 3 ω_n², L3 = ω_n³. Attitude
+is corrected by a fraction of the rotation error each pose, and the gyro bias integrates it.
+
+Pure: `predict(sample)` and `correct(pose)` take data with its time; no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from companion.messages import ImuSample, MocapPose, Quat, Vec3
+from companion.vehicle import GRAVITY_M_S2
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorConfig:
+    """Filter gains and limits."""
+
+    position_bandwidth_rad_s: float = 12.0  # ω_n of the translational observer
+    attitude_gain: float = 0.15  # fraction of the attitude error removed per pose
+    gyro_bias_gain: float = 0.02  # per pose, rad/s per rad of error
+    history_s: float = 0.1  # longest mocap latency that can be compensated
+    converge_poses: int = 20  # poses before the estimate is called converged
+    converge_position_error_m: float = 0.01  # innovation below which a pose counts as consistent
+    rate_filter_hz: float = 100.0  # first-order low-pass of the body rates handed to the controller
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """What the controller sees at `time_s`."""
+
+    time_s: float
+    position_w_m: Vec3
+    velocity_w_m_s: Vec3
+    attitude_wxyz: Quat
+    rate_b_rad_s: Vec3
+    gyro_bias_b_rad_s: Vec3
+    converged: bool
+    last_innovation_m: float
+
+
+def quat_multiply(a: Quat, b: Quat) -> Quat:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def quat_from_rotation_vector(rx: float, ry: float, rz: float) -> Quat:
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-12:
+        return (1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz)
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), rx * s, ry * s, rz * s)
+
+
+def quat_normalize(q: Quat) -> Quat:
+    n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] * n, q[1] * n, q[2] * n, q[3] * n)
+
+
+def quat_rotate(q: Quat, v: Vec3) -> Vec3:
+    """R(q) v."""
+    qw, qx, qy, qz = q
+    x, y, z = v
+    cx, cy, cz = qy * z - qz * y, qz * x - qx * z, qx * y - qy * x
+    return (x + 2.0 * (qw * cx + qy * cz - qz * cy),
+            y + 2.0 * (qw * cy + qz * cx - qx * cz),
+            z + 2.0 * (qw * cz + qx * cy - qy * cx))
+
+
+def rotation_error_b(estimate: Quat, measured: Quat) -> Vec3:
+    """Small rotation vector (body frame) taking `estimate` to `measured`: 2·vec(q̂⁻¹ ⊗ q)."""
+    w, x, y, z = quat_multiply((estimate[0], -estimate[1], -estimate[2], -estimate[3]), measured)
+    if w < 0.0:  # the shorter way round
+        w, x, y, z = -w, -x, -y, -z
+    return (2.0 * x, 2.0 * y, 2.0 * z)
+
+
+class Estimator:
+    """Mocap + IMU fusion. Feed it samples in time order; read `estimate()`."""
+
+    def __init__(self, config: EstimatorConfig = EstimatorConfig()) -> None:
+        self.config = config
+        wn = config.position_bandwidth_rad_s
+        self._l1, self._l2, self._l3 = 3.0 * wn, 3.0 * wn * wn, wn * wn * wn
+        self.reset()
+
+    def reset(self) -> None:
+        self._initialised = False
+        self._t = 0.0
+        self._p = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, 0.0]
+        self._q: Quat = (1.0, 0.0, 0.0, 0.0)
+        self._accel_bias_w = [0.0, 0.0, 0.0]
+        self._gyro_bias = [0.0, 0.0, 0.0]
+        self._rate = [0.0, 0.0, 0.0]
+        # (time, predicted position, predicted attitude, position correction so far, attitude correction so far)
+        self._history: deque[tuple[float, Vec3, Quat, Vec3, Vec3]] = deque()
+        self._pos_correction = (0.0, 0.0, 0.0)
+        self._att_correction = (0.0, 0.0, 0.0)
+        self._good_poses = 0
+        self._innovation = math.inf
+        self._last_pose_time = -math.inf
+        self.poses_rejected = 0
+
+    @property
+    def initialised(self) -> bool:
+        return self._initialised
+
+    def predict(self, sample: ImuSample) -> None:
+        """Propagate to the sample's time with its gyro and accelerometer."""
+        if not self._initialised:
+            return
+        dt = sample.time_s - self._t
+        if dt <= 0.0 or dt > 0.1:
+            # Out of order, duplicate, or after a long gap: take the time, do not integrate.
+            self._t = max(self._t, sample.time_s)
+            return
+        gb = self._gyro_bias
+        wx, wy, wz = (sample.gyro_b_rad_s[0] - gb[0], sample.gyro_b_rad_s[1] - gb[1], sample.gyro_b_rad_s[2] - gb[2])
+        a = math.exp(-2.0 * math.pi * self.config.rate_filter_hz * dt)
+        r = self._rate
+        r[0] += (1.0 - a) * (wx - r[0])
+        r[1] += (1.0 - a) * (wy - r[1])
+        r[2] += (1.0 - a) * (wz - r[2])
+        q_mid = quat_multiply(self._q, quat_from_rotation_vector(0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt))
+        fx, fy, fz = quat_rotate(q_mid, sample.accel_b_m_s2)
+        ab = self._accel_bias_w
+        ax, ay, az = fx - ab[0], fy - ab[1], fz - ab[2] - GRAVITY_M_S2
+        p, v = self._p, self._v
+        p[0] += v[0] * dt + 0.5 * ax * dt * dt
+        p[1] += v[1] * dt + 0.5 * ay * dt * dt
+        p[2] += v[2] * dt + 0.5 * az * dt * dt
+        v[0] += ax * dt
+        v[1] += ay * dt
+        v[2] += az * dt
+        self._q = quat_normalize(quat_multiply(self._q, quat_from_rotation_vector(wx * dt, wy * dt, wz * dt)))
+        self._t = sample.time_s
+        self._remember()
+
+    def _remember(self) -> None:
+        h = self._history
+        h.append((self._t, (self._p[0], self._p[1], self._p[2]), self._q, self._pos_correction, self._att_correction))
+        horizon = self._t - self.config.history_s
+        while h and h[0][0] < horizon:
+            h.popleft()
+
+    def _state_at(self, time_s: float):
+        """The history entry nearest `time_s` (the state the filter had when the pose was captured)."""
+        h = self._history
+        if not h or time_s < h[0][0] - 0.005:
+            return None
+        later = h[-1]
+        for entry in reversed(h):
+            if entry[0] <= time_s:
+                return entry if time_s - entry[0] <= later[0] - time_s else later
+            later = entry
+        return later
+
+    def correct(self, pose: MocapPose) -> bool:
+        """Fuse a mocap pose valid at `pose.time_s`. Returns False when it cannot be used."""
+        values = pose.position_w_m + pose.attitude_wxyz
+        if not all(math.isfinite(x) for x in values) or abs(sum(x * x for x in pose.attitude_wxyz) - 1.0) > 0.05:
+            self.poses_rejected += 1
+            return False
+        q_meas = quat_normalize(pose.attitude_wxyz)
+        if not self._initialised:
+            self._p = list(pose.position_w_m)
+            self._v = [0.0, 0.0, 0.0]
+            self._q = q_meas
+            self._t = max(self._t, pose.time_s)
+            self._initialised = True
+            self._last_pose_time = pose.time_s
+            self._remember()
+            return True
+        past = self._state_at(pose.time_s)
+        if past is None or pose.time_s <= self._last_pose_time:
+            self.poses_rejected += 1
+            return False
+        dt = pose.time_s - self._last_pose_time
+        self._last_pose_time = pose.time_s
+        dt = min(dt, 0.05)
+        # The past state, plus every correction applied since it was stored (so a latency longer
+        # than the pose period does not count one error twice).
+        _, p_then, q_then, pc_then, ac_then = past
+        pc, ac = self._pos_correction, self._att_correction
+        ex = pose.position_w_m[0] - (p_then[0] + pc[0] - pc_then[0])
+        ey = pose.position_w_m[1] - (p_then[1] + pc[1] - pc_then[1])
+        ez = pose.position_w_m[2] - (p_then[2] + pc[2] - pc_then[2])
+        self._innovation = math.sqrt(ex * ex + ey * ey + ez * ez)
+        k1, k2, k3 = self._l1 * dt, self._l2 * dt, self._l3 * dt
+        p, v, ab = self._p, self._v, self._accel_bias_w
+        for k, e in enumerate((ex, ey, ez)):
+            p[k] += k1 * e
+            v[k] += k2 * e
+            ab[k] -= k3 * e
+        self._pos_correction = (pc[0] + k1 * ex, pc[1] + k1 * ey, pc[2] + k1 * ez)
+        rx, ry, rz = rotation_error_b(q_then, q_meas)
+        # Small-angle bookkeeping of the attitude corrections made since the stored state.
+        rx, ry, rz = rx - (ac[0] - ac_then[0]), ry - (ac[1] - ac_then[1]), rz - (ac[2] - ac_then[2])
+        ka, kb = self.config.attitude_gain, self.config.gyro_bias_gain
+        self._att_correction = (ac[0] + ka * rx, ac[1] + ka * ry, ac[2] + ka * rz)
+        self._q = quat_normalize(quat_multiply(self._q, quat_from_rotation_vector(ka * rx, ka * ry, ka * rz)))
+        gb = self._gyro_bias
+        gb[0] -= kb * rx
+        gb[1] -= kb * ry
+        gb[2] -= kb * rz
+        if self._innovation < self.config.converge_position_error_m:
+            self._good_poses = min(self._good_poses + 1, self.config.converge_poses)
+        else:
+            self._good_poses = 0
+        return True
+
+    def estimate(self) -> Estimate:
+        return Estimate(
+            time_s=self._t,
+            position_w_m=(self._p[0], self._p[1], self._p[2]),
+            velocity_w_m_s=(self._v[0], self._v[1], self._v[2]),
+            attitude_wxyz=self._q,
+            rate_b_rad_s=(self._rate[0], self._rate[1], self._rate[2]),
+            gyro_bias_b_rad_s=(self._gyro_bias[0], self._gyro_bias[1], self._gyro_bias[2]),
+            converged=self._initialised and self._good_poses >= self.config.converge_poses,
+            last_innovation_m=self._innovation,
+        )
