@@ -32,7 +32,7 @@ class EstimatorConfig:
 
     position_bandwidth_rad_s: float = 12.0  # ω_n of the translational observer
     attitude_gain: float = 0.15  # fraction of the attitude error removed per pose
-    gyro_bias_gain: float = 0.02  # per pose, rad/s per rad of error
+    gyro_bias_gain: float = 0.1  # per pose, rad/s per rad of error: bias settles in ~1.5 s
     history_s: float = 0.1  # longest mocap latency that can be compensated
     converge_poses: int = 20  # poses before the estimate is called converged
     converge_position_error_m: float = 0.01  # innovation below which a pose counts as consistent
