@@ -551,7 +551,7 @@ class _Reader:
     def step_grasp(self, f: _Fields) -> Step | None:
         """grasp { object, approach_height_m?, descend_speed_m_s?, hold_s? }"""
         name = f.get("object", lambda n, p: self.reference(n, p, self.objects, "object", "objects"), required=True)
-        approach = f.get("approach_height_m", self.positive, builtin=DEFAULT_APPROACH_HEIGHT_M)
+        approach = f.get("approach_height_m", self.nonnegative, builtin=DEFAULT_APPROACH_HEIGHT_M)
         descend = f.get("descend_speed_m_s", self.positive, builtin=DEFAULT_DESCEND_SPEED_M_S)
         hold = f.get("hold_s", self.duration, builtin=DEFAULT_GRASP_HOLD_S)
         return None if name is None else Grasp(name, approach, descend, hold)

@@ -1,0 +1,1 @@
+"""Sans-IO wire codecs: Arduino serial frames (and, later, MAVLink and Zenoh payloads)."""
