@@ -114,6 +114,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenario(args: argparse.Namespace) -> int:
+    from sim_bridge.scenarios import run_scenario
+
+    params = _load_params(args.params)
+    result = run_scenario(args.name, args.controller, args.seed, params=params)
+    if args.plot:
+        from sim_bridge.plots import plot_result
+        plot_result(result, args.plot)
+    if args.json:
+        print(json.dumps(result.summary()))
+    else:
+        print(f"{result.scenario} with {result.controller}, seed {result.seed}: "
+              f"{result.sim_s:.1f} s simulated in {result.wall_s:.1f} s ({result.sim_s / result.wall_s:.0f}× real time)")
+        for key, value in result.metrics.items():
+            print(f"  {key:24s} {value:.4g}" if isinstance(value, float) else f"  {key:24s} {value}")
+        if args.plot:
+            print(f"  figure: {args.plot}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mq-sim", description="The simulated morphing quadrotor.")
     parser.add_argument("--params", default=None, help="vehicle parameter file (default: the shipped deploy/vehicle.toml)")
@@ -123,8 +143,15 @@ def main(argv: list[str] | None = None) -> int:
     model.add_argument("--json", action="store_true", help="one JSON object")
     demo = sub.add_parser("demo", help="the model stretched and folded, then an open-loop hover")
     demo.add_argument("--seconds", type=float, default=2.0)
+    from sim_bridge.scenarios import CONTROLLERS, SCENARIOS
+    scenario = sub.add_parser("scenario", help="fly one of the paper's experiments in lockstep")
+    scenario.add_argument("name", choices=SCENARIOS)
+    scenario.add_argument("--controller", choices=CONTROLLERS, default="asmc")
+    scenario.add_argument("--seed", type=int, default=0)
+    scenario.add_argument("--json", action="store_true", help="one JSON object")
+    scenario.add_argument("--plot", metavar="FILE.png", help="draw the paper-style figure")
     args = parser.parse_args(argv)
-    return {"model": cmd_model, "demo": cmd_demo}[args.command](args)
+    return {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario}[args.command](args)
 
 
 if __name__ == "__main__":

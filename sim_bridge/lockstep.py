@@ -95,7 +95,8 @@ class LockstepSim:
         if self.imu is None:
             self.imu = Imu(self.plant.config.imu, self.plant.noise("imu"))
 
-    def run(self, duration_s: float) -> Trajectory:
+    def run(self, duration_s: float, until: Callable[[], bool] | None = None) -> Trajectory:
+        """Fly for `duration_s` of simulated time, or until `until()` is true (checked each tick)."""
         plant = self.plant
         dt = plant.dt_s
         steps = int(round(duration_s / dt))
@@ -121,6 +122,8 @@ class LockstepSim:
                 mocap_buf.clear()
                 imu_buf.clear()
                 next_tick += tick_period
+                if until is not None and until():
+                    break
             if now + 1e-12 >= next_log:
                 rows.append(plant.truth())
                 next_log += log_period

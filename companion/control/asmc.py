@@ -1,0 +1,301 @@
+"""Cascade adaptive sliding-mode controller with disturbance compensation (paper §III-B).
+
+Position loop (world frame) → force f (eq. 20) → desired attitude ζ_d from f and ψ_d (Lee
+2010, `attitude.attitude_from_force`) → attitude loop in ZYX Euler coordinates → generalised
+torque τ (eq. 21) → body torque τ^b = W⁻ᵀ τ. The observer's f̂_d and τ̂_d (eqs. 9–12) are
+subtracted as feed-forward; m̂ and b̂ = diag(Ĵ) adapt by eqs. 23–24.
+
+    e1 = p − p_d,  e2 = ζ − ζ_d  (ψ error wrapped to [−π, π))                      (13)
+    s1 = ė1 + Λ1 e1 = ṗ − ṗ_r                                                       (14)
+    s2 = ė2 + Λ2 e2 = ζ̇ − ζ̇_r                                                       (15)
+    ṗ_r = ṗ_d − Λ1 e1,  ζ̇_r = ζ̇_d − Λ2 e2  (so p̈_r = p̈_d − Λ1 ė1, ζ̈_r = ζ̈_d − Λ2 ė2) (16)
+    B ζ̈_r + C ζ̇_r = Y(ζ̈_r, ζ̇_r, ζ̇, ζ) b                                             (17)
+    Δ1 = s1 − σ1 sat(s1/σ1),  Δ2 = s2 − σ2 sat(s2/σ2)                              (18, 19)
+    f = m̂ (g + p̈_r) − K_p1 Δ1 − K_p2 sat(s1/σ1) − f̂_d                              (20)
+    τ = Y b̂ − K_ζ1 Δ2 − (K_ζ2 − σ2 C) sat(s2/σ2) − Wᵀ τ̂_d^b                          (21)
+    m̂̇ = −Γ1⁻¹ (g + p̈_r)ᵀ Δ1,   b̂̇ = −Γ2⁻¹ Yᵀ Δ2                                    (23, 24)
+
+with g = (0, 0, g) (eq. 6: m p̈ + m g = f + f_d, world z up), B = WᵀJW and
+C = WᵀJẆ − WᵀS(JWζ̇)W (`attitude`; Ḃ − 2C is skew-symmetric, DESIGN.md §6).
+
+The regressor. With ω = Wζ̇ (measured body rate), a = Wζ̈_r, u = Ẇζ̇_r and c = Wζ̇_r,
+
+    Y b = Wᵀ [ (a + u) ∘ b + c × (ω ∘ b) ]
+
+(B ζ̈_r = WᵀJa; WᵀJẆζ̇_r = WᵀJu; −WᵀS(Jω)c = Wᵀ(c × Jω)), so Y = Wᵀ [diag(a + u) + S(c) diag(ω)]
+and Yᵀ Δ2 = (a + u) ∘ d + ω ∘ (d × c) with d = WΔ2. Because τ^b = W⁻ᵀτ, the Wᵀ in front of
+Y b̂, of σ2 C sat and of the observer term cancels: only the K_ζ terms are mapped by W⁻ᵀ.
+
+Inertia estimate. b̂ = J(α) ∘ (1 + ρ): it starts at the model's J(α), follows J(α) as the
+arms fold, and eq. 24 integrates the learned relative correction ρ̇ = b̂̇ / J(α), projected onto
+b̂ ∈ [inertia_min_ratio, inertia_max_ratio] · J(α). m̂ starts at the nominal mass and is
+projected onto [mass_min_ratio, mass_max_ratio] · m_nominal. With `freeze_adaptation_when_saturated`
+neither adapts on a tick after the mixer had to give something up (the law was not applied).
+
+Desired attitude rates. ζ̇_d, ζ̈_d come from finite differences of ζ_d: the difference of
+(φ_d, θ_d) over the tick through a first-order low-pass (cut-off `ref_rate_cutoff_hz`, factor
+1 − e^{−2π f_c Δt}) gives ζ̇_d; the difference of that through a second low-pass
+(`ref_accel_cutoff_hz`) gives ζ̈_d; both are clamped (`ref_*_limit`). The heading rate is the
+setpoint's ψ̇_d, and ψ̈_d its filtered difference. The first tick (and any tick with Δt ≤ 0)
+only primes the differences: no integration, zero desired rates.
+
+Thrust: T = f · z_b of the current attitude (see `attitude.attitude_from_force`).
+Hot path: plain floats and tuples, no numpy.
+"""
+
+from __future__ import annotations
+
+import math
+
+from companion.control.attitude import COS_THETA_MIN, attitude_from_force
+from companion.control.gains import AsmcGains, ObserverGains
+from companion.control.observer import DisturbanceObserver
+from companion.control.types import Setpoint, VehicleState
+from companion.messages import Vec3
+from companion.vehicle import GRAVITY_M_S2
+
+_TWO_PI = 2.0 * math.pi
+_PI = math.pi
+
+
+class AdaptiveSlidingModeController:
+    """The law of eqs. 13–24; `use_observer=False` is the paper's "observer off" (asmc-nodob)."""
+
+    __slots__ = ("gains", "_mass_nominal", "_observer", "_lambda1", "_lambda2", "_kp1", "_kp2", "_kz1", "_kz2",
+                 "_gamma2_on", "_mass", "_rho", "_b", "_prev_saturated", "_w_rate", "_w_accel",
+                 "_ref_prev", "_ref_rate", "_ref_accel", "_primed", "_zb", "_zero")
+
+    def __init__(self, gains: AsmcGains, observer_gains: ObserverGains, mass_nominal_kg: float,
+                 use_observer: bool = True) -> None:
+        self.gains = gains
+        self._mass_nominal = mass_nominal_kg
+        self._observer = DisturbanceObserver(observer_gains) if use_observer else None
+        self._lambda1, self._lambda2 = gains.lambda1, gains.lambda2
+        self._kp1, self._kp2, self._kz1, self._kz2 = gains.k_p1, gains.k_p2, gains.k_zeta1, gains.k_zeta2
+        self._gamma2_on = any(g > 0.0 for g in gains.gamma2_inv)
+        self._w_rate = _TWO_PI * gains.ref_rate_cutoff_hz
+        self._w_accel = _TWO_PI * gains.ref_accel_cutoff_hz
+        self._zero = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.reset()
+
+    # --- state and diagnostics -------------------------------------------------------
+
+    def reset(self) -> None:
+        """m̂ back to nominal, b̂ back to J(α), observer and reference differences cleared."""
+        self._mass = self._mass_nominal
+        self._rho = (0.0, 0.0, 0.0)
+        self._b = (0.0, 0.0, 0.0)
+        self._prev_saturated = False
+        self._ref_prev = (0.0, 0.0, 0.0)  # φ_d, θ_d, ψ̇_d of the last tick
+        self._ref_rate = (0.0, 0.0, 0.0)  # ζ̇_d
+        self._ref_accel = (0.0, 0.0, 0.0)  # ζ̈_d
+        self._primed = False
+        self._zb = (0.0, 0.0, 1.0)
+        if self._observer is not None:
+            self._observer.reset()
+
+    @property
+    def mass_estimate_kg(self) -> float:
+        """m̂ (eq. 23)."""
+        return self._mass
+
+    @property
+    def inertia_estimate_kgm2(self) -> Vec3:
+        """b̂ = diag(Ĵ) used on the last tick (eq. 24)."""
+        return self._b
+
+    @property
+    def inertia_correction(self) -> Vec3:
+        """ρ: the learned relative correction, b̂ = J(α) ∘ (1 + ρ)."""
+        return self._rho
+
+    @property
+    def disturbance_estimate(self) -> tuple[Vec3, Vec3]:
+        """(f̂_d world N, τ̂_d^b body N m); zeros with the observer off."""
+        obs = self._observer
+        return (obs.force_w_n, obs.torque_b_nm) if obs is not None else self._zero
+
+    # --- one tick ----------------------------------------------------------------------
+
+    def applied(self, thrust_n: float, torque_b_nm: Vec3, saturated: bool) -> None:
+        """What the mixer realised this tick: f_c = T z_b and τ_c for the observer (eqs. 9–10)."""
+        self._prev_saturated = saturated
+        obs = self._observer
+        if obs is not None:
+            zx, zy, zz = self._zb
+            obs.set_applied((thrust_n * zx, thrust_n * zy, thrust_n * zz), torque_b_nm)
+
+    def update(self, dt: float, state: VehicleState, setpoint: Setpoint,
+               inertia_model_kgm2: Vec3) -> tuple[Vec3, Vec3, Vec3, float]:
+        """One tick: returns (f world N (eq. 20), τ^b body N m (eq. 21), ζ_d rad, thrust T N).
+
+        `inertia_model_kgm2` is diag J(α) at the current fold; dt ≤ 0 means no integration.
+        """
+        g = self.gains
+        integrate = dt > 0.0 and self._primed
+        px, py, pz = state.position_w_m
+        vx, vy, vz = state.velocity_w_m_s
+        qw, qx, qy, qz = state.attitude_wxyz
+        wx, wy, wz = state.rate_b_rad_s
+        pdx, pdy, pdz = setpoint.position_w_m
+        vdx, vdy, vdz = setpoint.velocity_w_m_s
+        adx, ady, adz = setpoint.accel_w_m_s2
+
+        # b̂ = J(α) ∘ (1 + ρ)
+        jx, jy, jz = inertia_model_kgm2
+        rho_x, rho_y, rho_z = self._rho
+        bx, by, bz = jx * (1.0 + rho_x), jy * (1.0 + rho_y), jz * (1.0 + rho_z)
+        self._b = (bx, by, bz)
+        m = self._mass
+
+        # f̂_d, τ̂_d^b (eqs. 9–12), with the command applied since the last tick
+        if self._observer is not None:
+            (fdx, fdy, fdz), (tdx, tdy, tdz) = self._observer.update(
+                dt if integrate else 0.0, m, state.velocity_w_m_s, self._b, state.rate_b_rad_s)
+        else:
+            fdx = fdy = fdz = tdx = tdy = tdz = 0.0
+
+        # attitude: body z axis in the world and ZYX Euler angles
+        r13 = 2.0 * (qx * qz + qw * qy)
+        r23 = 2.0 * (qy * qz - qw * qx)
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        r31 = 2.0 * (qx * qz - qw * qy)
+        phi = math.atan2(2.0 * (qy * qz + qw * qx), r33)
+        theta = math.asin(1.0 if r31 < -1.0 else (-1.0 if r31 > 1.0 else -r31))
+        psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
+        self._zb = (r13, r23, r33)
+
+        # --- position loop: eqs. 13, 14, 16, 18, 20 ----------------------------------------
+        l1x, l1y, l1z = self._lambda1
+        sigma1 = g.sigma1
+        inv_s1 = 1.0 / sigma1
+        de1x, de1y, de1z = vx - vdx, vy - vdy, vz - vdz  # ė1
+        s1x = de1x + l1x * (px - pdx)  # eq. 14 with e1 = p − p_d (eq. 13)
+        s1y = de1y + l1y * (py - pdy)
+        s1z = de1z + l1z * (pz - pdz)
+        grx = adx - l1x * de1x  # g + p̈_r, p̈_r = p̈_d − Λ1 ė1 (eq. 16)
+        gry = ady - l1y * de1y
+        grz = GRAVITY_M_S2 + adz - l1z * de1z
+        sat1x = s1x * inv_s1
+        sat1x = 1.0 if sat1x > 1.0 else (-1.0 if sat1x < -1.0 else sat1x)
+        sat1y = s1y * inv_s1
+        sat1y = 1.0 if sat1y > 1.0 else (-1.0 if sat1y < -1.0 else sat1y)
+        sat1z = s1z * inv_s1
+        sat1z = 1.0 if sat1z > 1.0 else (-1.0 if sat1z < -1.0 else sat1z)
+        d1x, d1y, d1z = s1x - sigma1 * sat1x, s1y - sigma1 * sat1y, s1z - sigma1 * sat1z  # eq. 18
+        kp1, kp2 = self._kp1, self._kp2
+        fx = m * grx - kp1[0] * d1x - kp2[0] * sat1x - fdx  # eq. 20
+        fy = m * gry - kp1[1] * d1y - kp2[1] * sat1y - fdy
+        fz = m * grz - kp1[2] * d1z - kp2[2] * sat1z - fdz
+
+        adapt = integrate and not (self._prev_saturated and g.freeze_adaptation_when_saturated)
+        if adapt and g.gamma1_inv > 0.0:  # eq. 23, projected
+            m -= g.gamma1_inv * (grx * d1x + gry * d1y + grz * d1z) * dt
+            lo, hi = g.mass_min_ratio * self._mass_nominal, g.mass_max_ratio * self._mass_nominal
+            self._mass = lo if m < lo else (hi if m > hi else m)
+
+        # --- desired attitude (Lee 2010) and thrust --------------------------------------
+        (phd, thd, psd), _ = attitude_from_force((fx, fy, fz), setpoint.yaw_rad, g.tilt_max_rad)
+        thrust = fx * r13 + fy * r23 + fz * r33
+        if thrust < 0.0:
+            thrust = 0.0
+
+        # ζ̇_d, ζ̈_d: filtered finite differences of ζ_d (module docstring)
+        yaw_rate_d = setpoint.yaw_rate_rad_s
+        if integrate:
+            a_r, a_a = -math.expm1(-self._w_rate * dt), -math.expm1(-self._w_accel * dt)
+            rlim, alim = g.ref_rate_limit_rad_s, g.ref_accel_limit_rad_s2
+            pphd, pthd, pyaw_rate = self._ref_prev
+            ophd, othd, _ = self._ref_rate
+            aphd, athd, apsd = self._ref_accel
+            dphd = ophd + a_r * ((phd - pphd) / dt - ophd)
+            dphd = rlim if dphd > rlim else (-rlim if dphd < -rlim else dphd)
+            dthd = othd + a_r * ((thd - pthd) / dt - othd)
+            dthd = rlim if dthd > rlim else (-rlim if dthd < -rlim else dthd)
+            aphd += a_a * ((dphd - ophd) / dt - aphd)
+            aphd = alim if aphd > alim else (-alim if aphd < -alim else aphd)
+            athd += a_a * ((dthd - othd) / dt - athd)
+            athd = alim if athd > alim else (-alim if athd < -alim else athd)
+            apsd += a_a * ((yaw_rate_d - pyaw_rate) / dt - apsd)
+            apsd = alim if apsd > alim else (-alim if apsd < -alim else apsd)
+            self._ref_rate = (dphd, dthd, yaw_rate_d)
+            self._ref_accel = (aphd, athd, apsd)
+        else:
+            dphd = dthd = aphd = athd = apsd = 0.0
+            self._ref_rate = (0.0, 0.0, yaw_rate_d)
+            self._ref_accel = (0.0, 0.0, 0.0)
+        self._ref_prev = (phd, thd, yaw_rate_d)
+        dpsd = yaw_rate_d
+
+        # --- attitude loop: eqs. 13, 15, 16, 17, 19, 21 -----------------------------------
+        sf, cf = math.sin(phi), math.cos(phi)
+        st, ct = math.sin(theta), math.cos(theta)
+        if ct < COS_THETA_MIN:
+            ct = COS_THETA_MIN
+        tt = st / ct
+        # ζ̇ = W⁻¹ ω
+        dphi = wx + (sf * wy + cf * wz) * tt
+        dth = cf * wy - sf * wz
+        dpsi = (sf * wy + cf * wz) / ct
+        l2x, l2y, l2z = self._lambda2
+        sigma2 = g.sigma2
+        inv_s2 = 1.0 / sigma2
+        e2x, e2y = phi - phd, theta - thd  # eq. 13
+        e2z = (psi - psd + _PI) % _TWO_PI - _PI
+        de2x, de2y, de2z = dphi - dphd, dth - dthd, dpsi - dpsd
+        zrx, zry, zrz = dphd - l2x * e2x, dthd - l2y * e2y, dpsd - l2z * e2z  # ζ̇_r (eq. 16)
+        s2x, s2y, s2z = dphi - zrx, dth - zry, dpsi - zrz  # eq. 15
+        arx, ary, arz = aphd - l2x * de2x, athd - l2y * de2y, apsd - l2z * de2z  # ζ̈_r
+        sat2x = s2x * inv_s2
+        sat2x = 1.0 if sat2x > 1.0 else (-1.0 if sat2x < -1.0 else sat2x)
+        sat2y = s2y * inv_s2
+        sat2y = 1.0 if sat2y > 1.0 else (-1.0 if sat2y < -1.0 else sat2y)
+        sat2z = s2z * inv_s2
+        sat2z = 1.0 if sat2z > 1.0 else (-1.0 if sat2z < -1.0 else sat2z)
+        d2x, d2y, d2z = s2x - sigma2 * sat2x, s2y - sigma2 * sat2y, s2z - sigma2 * sat2z  # eq. 19
+
+        sfct, cfct = sf * ct, cf * ct
+        # Ẇ v = (−cθ θ̇ v3, −sφ φ̇ v2 + (cφ cθ φ̇ − sφ sθ θ̇) v3, −cφ φ̇ v2 − (sφ cθ φ̇ + cφ sθ θ̇) v3)
+        wd13 = -ct * dth
+        wd22, wd23 = -sf * dphi, cfct * dphi - sf * st * dth
+        wd32, wd33 = -cf * dphi, -sfct * dphi - cf * st * dth
+        # a + u = W ζ̈_r + Ẇ ζ̇_r, c = W ζ̇_r
+        aux = arx - st * arz + wd13 * zrz
+        auy = cf * ary + sfct * arz + wd22 * zry + wd23 * zrz
+        auz = -sf * ary + cfct * arz + wd32 * zry + wd33 * zrz
+        cx, cy, cz = zrx - st * zrz, cf * zry + sfct * zrz, -sf * zry + cfct * zrz
+        hx, hy, hz = bx * wx, by * wy, bz * wz  # Ĵω
+        # W⁻ᵀ Y b̂ = (a + u) ∘ b̂ + c × Ĵω  (eq. 17)
+        yx = aux * bx + cy * hz - cz * hy
+        yy = auy * by + cz * hx - cx * hz
+        yz = auz * bz + cx * hy - cy * hx
+        # W⁻ᵀ σ2 C sat = σ2 [Ĵ Ẇ sat − Ĵω × (W sat)]
+        wsx, wsy, wsz = sat2x - st * sat2z, cf * sat2y + sfct * sat2z, -sf * sat2y + cfct * sat2z
+        csx = bx * (wd13 * sat2z) - (hy * wsz - hz * wsy)
+        csy = by * (wd22 * sat2y + wd23 * sat2z) - (hz * wsx - hx * wsz)
+        csz = bz * (wd32 * sat2y + wd33 * sat2z) - (hx * wsy - hy * wsx)
+        # W⁻ᵀ (K_ζ1 Δ2 + K_ζ2 sat)
+        kz1, kz2 = self._kz1, self._kz2
+        kx = kz1[0] * d2x + kz2[0] * sat2x
+        ky = kz1[1] * d2y + kz2[1] * sat2y
+        kz = kz1[2] * d2z + kz2[2] * sat2z
+        tx = yx + sigma2 * csx - kx - tdx  # eq. 21, τ^b = W⁻ᵀ τ
+        ty = yy + sigma2 * csy - (sf * tt * kx + cf * ky + sf / ct * kz) - tdy
+        tz = yz + sigma2 * csz - (cf * tt * kx - sf * ky + cf / ct * kz) - tdz
+
+        if adapt and self._gamma2_on:  # eq. 24 on ρ = b̂/J(α) − 1, projected
+            ddx, ddy, ddz = d2x - st * d2z, cf * d2y + sfct * d2z, -sf * d2y + cfct * d2z  # d = WΔ2
+            ytx = aux * ddx + wx * (ddy * cz - ddz * cy)  # Yᵀ Δ2 = (a + u) ∘ d + ω ∘ (d × c)
+            yty = auy * ddy + wy * (ddz * cx - ddx * cz)
+            ytz = auz * ddz + wz * (ddx * cy - ddy * cx)
+            g2x, g2y, g2z = g.gamma2_inv
+            lo, hi = g.inertia_min_ratio - 1.0, g.inertia_max_ratio - 1.0
+            rho_x -= g2x * ytx * dt / jx
+            rho_y -= g2y * yty * dt / jy
+            rho_z -= g2z * ytz * dt / jz
+            self._rho = (lo if rho_x < lo else (hi if rho_x > hi else rho_x),
+                         lo if rho_y < lo else (hi if rho_y > hi else rho_y),
+                         lo if rho_z < lo else (hi if rho_z > hi else rho_z))
+
+        self._primed = True
+        return (fx, fy, fz), (tx, ty, tz), (phd, thd, psd), thrust

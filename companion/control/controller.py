@@ -1,0 +1,128 @@
+"""One entry point for the flight core: `make_controller(name, params, gains)`.
+
+A controller is a law (the ASMC of eqs. 13–24, the same with the observer off, or the PX4-like
+cascaded PID) followed by the fold-aware mixer. Each tick it
+
+1. takes Δt from successive `now_s` (it never reads a clock); the first tick, a repeated or
+   earlier time, or a gap over `MAX_TICK_GAP_S` integrate nothing and re-prime differences;
+2. looks up J(α) of the model at the current fold (eqs. 3–5, tabulated on a 1° grid at
+   construction and interpolated; cached for the last fold angle);
+3. runs the law, mixes its thrust and body torque, and hands the wrench the rotors actually
+   deliver back to the law (the observer's f_c, τ_c of the next tick, eqs. 9–10).
+
+Pure: no I/O, no clock; the object holds only the controller's own state.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from companion.control.asmc import AdaptiveSlidingModeController
+from companion.control.baselines import CascadePid
+from companion.control.gains import ControlGains
+from companion.control.mixer import Mixer
+from companion.control.types import ControlOutput, Setpoint, VehicleState
+from companion.messages import Vec3
+from companion.vehicle import VehicleParams, mass_properties
+
+#: The names `make_controller` accepts.
+CONTROLLER_NAMES = ("asmc", "asmc-nodob", "pid")
+#: A longer pause between ticks than this is treated like the first tick (no integration).
+MAX_TICK_GAP_S = 0.1
+
+
+class ControlLaw(Protocol):
+    """What `Controller` needs from a law (ASMC or PID)."""
+
+    mass_estimate_kg: float
+    inertia_estimate_kgm2: Vec3
+    disturbance_estimate: tuple[Vec3, Vec3]
+
+    def reset(self) -> None: ...
+
+    def update(self, dt: float, state: VehicleState, setpoint: Setpoint,
+               inertia_model_kgm2: Vec3) -> tuple[Vec3, Vec3, Vec3, float]: ...
+
+    def applied(self, thrust_n: float, torque_b_nm: Vec3, saturated: bool) -> None: ...
+
+
+class InertiaTable:
+    """diag J(α) of the model (eqs. 3–5) on a 1° fold grid, linearly interpolated (error < 4e-5 relative), last angle cached."""
+
+    __slots__ = ("_fold_min", "_inv_step", "_last", "_rows", "_fold", "_value")
+
+    def __init__(self, params: VehicleParams, grid_deg: float = 1.0) -> None:
+        frame = params.frame
+        span = frame.fold_max_rad - frame.fold_min_rad
+        nodes = max(2, int(math.ceil(math.degrees(span) / grid_deg - 1e-9)) + 1)
+        self._fold_min = frame.fold_min_rad
+        self._inv_step = (nodes - 1) / span
+        self._last = nodes - 1
+        self._rows = [tuple(float(x) for x in np.diag(mass_properties(params, float(a)).inertia_kgm2))
+                      for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, nodes)]
+        self._fold = math.nan
+        self._value: Vec3 = self._rows[0]
+
+    def __call__(self, fold_rad: float) -> Vec3:
+        if fold_rad != self._fold:
+            x = (fold_rad - self._fold_min) * self._inv_step
+            x = 0.0 if x < 0.0 else (float(self._last) if x > self._last else x)
+            i = min(int(x), self._last - 1)
+            w = x - i
+            a, b = self._rows[i], self._rows[i + 1]
+            self._value = (a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]))
+            self._fold = fold_rad
+        return self._value
+
+
+class Controller:
+    """A control law and the mixer, ticked with `update(now_s, state, setpoint, fold_rad)`."""
+
+    __slots__ = ("name", "law", "mixer", "_inertia", "_last_now")
+
+    def __init__(self, name: str, law: ControlLaw, mixer: Mixer, inertia: InertiaTable) -> None:
+        self.name = name
+        self.law = law
+        self.mixer = mixer
+        self._inertia = inertia
+        self._last_now: float | None = None
+
+    def reset(self) -> None:
+        """Back to the state after construction: estimates nominal, integrators empty."""
+        self.law.reset()
+        self._last_now = None
+
+    def update(self, now_s: float, state: VehicleState, setpoint: Setpoint, fold_rad: float) -> ControlOutput:
+        """One control tick at time `now_s` (seconds, any epoch) with the fold angle α in radians."""
+        last = self._last_now
+        dt = 0.0 if last is None else now_s - last
+        if not 0.0 < dt <= MAX_TICK_GAP_S:
+            dt = 0.0
+        self._last_now = now_s
+        law = self.law
+        force, torque, attitude_sp, thrust = law.update(dt, state, setpoint, self._inertia(fold_rad))
+        thrusts, speeds, saturated, applied = self.mixer.mix(thrust, torque, fold_rad)
+        law.applied(applied[0], (applied[1], applied[2], applied[3]), saturated)
+        force_d, torque_d = law.disturbance_estimate
+        return ControlOutput(thrusts, speeds, force, torque, attitude_sp, saturated,
+                             law.mass_estimate_kg, law.inertia_estimate_kgm2, force_d, torque_d)
+
+
+def make_controller(name: str, params: VehicleParams, gains: ControlGains | None = None) -> Controller:
+    """Build the controller called `name` ("asmc", "asmc-nodob" or "pid") for the vehicle `params`.
+
+    `gains` defaults to the dataclass defaults (the same values as `deploy/gains.toml`).
+    An unknown name raises ValueError listing the choices.
+    """
+    if name not in CONTROLLER_NAMES:
+        raise ValueError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLER_NAMES)}")
+    gains = ControlGains() if gains is None else gains
+    mass = params.mass_kg
+    if name == "pid":
+        law: ControlLaw = CascadePid(gains.pid, mass)
+    else:
+        law = AdaptiveSlidingModeController(gains.asmc, gains.observer, mass, use_observer=(name == "asmc"))
+    return Controller(name, law, Mixer(params, gains.mixer.yaw_collective_margin), InertiaTable(params))

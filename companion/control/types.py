@@ -1,0 +1,62 @@
+"""What crosses the controller's boundary: the estimated state, the setpoint, the command.
+
+Conventions (DESIGN.md §4): SI units; world frame z up; body frame x forward, y left, z up,
+origin at the CoG (paper §II-B); attitude as a unit quaternion (w, x, y, z) rotating body
+vectors into the world; Euler angles ζ = (φ, θ, ψ) are ZYX (R = R_z(ψ) R_y(θ) R_x(φ)).
+Rotor order front-left, rear-left, rear-right, front-right (companion.vehicle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from companion.messages import Quat, Vec3
+
+Vec4 = tuple[float, float, float, float]
+
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """The estimated state of the CoG: p, ṗ (world), attitude body → world, ω (body)."""
+
+    position_w_m: Vec3
+    velocity_w_m_s: Vec3
+    attitude_wxyz: Quat
+    rate_b_rad_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """The reference: p_d, ṗ_d, p̈_d (world) and the heading ψ_d, ψ̇_d (paper Fig. 2 inputs)."""
+
+    position_w_m: Vec3
+    velocity_w_m_s: Vec3 = ZERO3
+    accel_w_m_s2: Vec3 = ZERO3
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """One tick's command and what the controller believes.
+
+    `force_w_n` is the position loop's force f (eq. 20, or the PID's m(a + g)), `torque_b_nm`
+    the body torque the attitude loop asked for (eq. 21 brought to the body frame) — both
+    before the mixer; `rotor_thrust_n` is what the mixer could realise, and `saturated` says
+    whether it had to give anything up. `attitude_setpoint` is ζ_d = (φ_d, θ_d, ψ_d) in
+    radians. The diagnostics are m̂, b̂ = diag(Ĵ) and the observer's f̂_d (world) and τ̂_d
+    (body); a controller without adaptation or observer reports its nominal values and zeros.
+    """
+
+    rotor_thrust_n: Vec4
+    rotor_speed_rad_s: Vec4
+    force_w_n: Vec3
+    torque_b_nm: Vec3
+    attitude_setpoint: Vec3
+    saturated: bool
+    mass_estimate_kg: float
+    inertia_estimate_kgm2: Vec3
+    force_disturbance_w_n: Vec3
+    torque_disturbance_b_nm: Vec3

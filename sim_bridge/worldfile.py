@@ -1,0 +1,70 @@
+"""World files (`deploy/worlds/*.toml`): the truth the simulator knows and the mission does not.
+
+    duration_s = 18.0
+    start_position_m = [0.0, 0.0, 0.23]
+    [[payload]]               # an object on the floor; its mass is never in a mission
+    name = "box"; position_m = [0, 0, 0]; size_m = [0.12, 0.15, 0.19]; mass_kg = 0.077
+    [[wall]]                  # a wall across the passage direction with a vertical gap
+    name = "wall"; gap_centre_m = [1, 0, 1]; gap_width_m = 0.43; normal_deg = 0; thickness_m = 0.05
+
+Unknown or mistyped keys are rejected with file, line and key (companion/config_file.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from companion.config_file import ConfigError, bind, load_toml_file
+from sim_bridge.world import PayloadSpec, World, wall_with_gap
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class PayloadEntry:
+    name: str
+    position_m: Vec3
+    size_m: Vec3
+    mass_kg: float
+
+
+@dataclass(frozen=True, slots=True)
+class WallEntry:
+    name: str
+    gap_centre_m: Vec3
+    gap_width_m: float
+    normal_rad: float = 0.0
+    thickness_m: float = 0.05
+    gap_height_m: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class WorldFile:
+    duration_s: float
+    start_position_m: Vec3
+    start_yaw_rad: float = 0.0
+    payload: tuple[PayloadEntry, ...] = ()
+    wall: tuple[WallEntry, ...] = ()
+
+    def world(self) -> World:
+        obstacles = []
+        for w in self.wall:
+            obstacles.extend(wall_with_gap(w.name, w.gap_centre_m, w.gap_width_m, w.normal_rad, w.thickness_m,
+                                           gap_height_m=w.gap_height_m))
+        return World(obstacles=tuple(obstacles),
+                     payloads=tuple(PayloadSpec(p.name, p.position_m, p.size_m, p.mass_kg) for p in self.payload))
+
+
+def load_world(path: str) -> WorldFile:
+    """Load a world file; errors carry file, line and key."""
+    doc = load_toml_file(path)
+    world = bind(WorldFile, doc.data, doc)
+    for k, p in enumerate(world.payload):
+        if p.mass_kg <= 0.0 or min(p.size_m) <= 0.0:
+            raise doc.error(f"payload", f"payload[{k}] '{p.name}' needs a positive mass and size")
+    if world.duration_s <= 0.0:
+        raise doc.error("duration_s", f"must be positive, got {world.duration_s}")
+    return world
+
+
+__all__ = ["ConfigError", "WorldFile", "load_world"]

@@ -1,0 +1,502 @@
+"""Tests of the control laws (paper §III): observer, ASMC, attitude, mixer, baselines, gains.
+
+Real code throughout; the closed loops fly a small ideal rigid body written here (thrusts
+along body z through the model's allocation matrix, Euler's equation with J(α), quaternion
+attitude), not the simulator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config_file import ConfigError
+from companion.control import CONTROLLER_NAMES, ControlGains, Setpoint, VehicleState, load_gains, make_controller
+from companion.control.asmc import AdaptiveSlidingModeController
+from companion.control.attitude import (attitude_from_force, euler_coriolis, euler_inertia, euler_rate_matrix,
+                                        euler_rate_matrix_dot, euler_rate_matrix_inv, euler_to_matrix, euler_to_quat,
+                                        quat_to_euler, quat_to_matrix, wrap_pi)
+from companion.control.gains import ObserverGains
+from companion.control.mixer import Mixer
+from companion.control.observer import DisturbanceObserver
+from companion.vehicle import GRAVITY_M_S2, VehicleParams, allocation_matrix, mass_properties
+
+REPO = Path(__file__).resolve().parents[1]
+PARAMS = VehicleParams()
+G = GRAVITY_M_S2
+
+
+def inertia_diag(fold_rad: float) -> tuple[float, float, float]:
+    return tuple(float(x) for x in np.diag(mass_properties(PARAMS, fold_rad).inertia_kgm2))
+
+
+# --- a tiny rigid body for closed loops -------------------------------------------------
+
+
+class RigidBody:
+    """Ideal quadrotor: rotor thrusts act instantly along body z; constant disturbances."""
+
+    def __init__(self, position=(0.0, 0.0, 1.0), yaw=0.0, fold=0.0, mass_scale=1.0,
+                 force_w=(0.0, 0.0, 0.0), torque_b=(0.0, 0.0, 0.0)):
+        self.mass = PARAMS.mass_kg * mass_scale
+        self.force_w, self.torque_b = force_w, torque_b
+        self.p, self.v = list(position), [0.0, 0.0, 0.0]
+        self.q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        self.w = [0.0, 0.0, 0.0]
+        self._model: dict[float, tuple[list[list[float]], tuple[float, float, float]]] = {}
+        self.set_fold(fold)
+
+    def set_fold(self, fold: float) -> None:
+        key = round(fold, 6)
+        if key not in self._model:
+            self._model[key] = (allocation_matrix(PARAMS, key).tolist(), inertia_diag(key))
+        self.allocation, self.inertia = self._model[key]
+        self.fold = key
+
+    def state(self) -> VehicleState:
+        return VehicleState(tuple(self.p), tuple(self.v), tuple(self.q), tuple(self.w))
+
+    def step(self, thrusts, dt: float, substeps: int = 4) -> None:
+        a = self.allocation
+        thrust, tx, ty, tz = (sum(a[r][i] * thrusts[i] for i in range(4)) for r in range(4))
+        h = dt / substeps
+        jx, jy, jz = self.inertia
+        for _ in range(substeps):
+            qw, qx, qy, qz = self.q
+            zb = (2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy))
+            for i in range(3):
+                self.v[i] += ((thrust * zb[i] + self.force_w[i]) / self.mass - (G if i == 2 else 0.0)) * h
+                self.p[i] += self.v[i] * h
+            wx, wy, wz = self.w
+            hx, hy, hz = jx * wx, jy * wy, jz * wz
+            self.w = [wx + (tx + self.torque_b[0] - (wy * hz - wz * hy)) / jx * h,
+                      wy + (ty + self.torque_b[1] - (wz * hx - wx * hz)) / jy * h,
+                      wz + (tz + self.torque_b[2] - (wx * hy - wy * hx)) / jz * h]
+            wx, wy, wz = self.w
+            n = math.sqrt(wx * wx + wy * wy + wz * wz)
+            s, c = (math.sin(n * h / 2) / n, math.cos(n * h / 2)) if n > 1e-12 else (0.5 * h, 1.0)
+            b = (c, wx * s, wy * s, wz * s)
+            q = (qw * b[0] - qx * b[1] - qy * b[2] - qz * b[3], qw * b[1] + qx * b[0] + qy * b[3] - qz * b[2],
+                 qw * b[2] - qx * b[3] + qy * b[0] + qz * b[1], qw * b[3] + qx * b[2] - qy * b[1] + qz * b[0])
+            norm = math.sqrt(sum(x * x for x in q))
+            self.q = [x / norm for x in q]
+
+
+def fly(controller, body: RigidBody, setpoint: Setpoint, duration_s: float, dt: float = 0.0025, fold_at=None):
+    """Run the loop in lockstep; returns the last output and the yaw history."""
+    out, yaws = None, []
+    for k in range(int(round(duration_s / dt))):
+        if fold_at is not None:
+            body.set_fold(fold_at(k * dt))
+        out = controller.update(k * dt, body.state(), setpoint, body.fold)
+        body.step(out.rotor_thrust_n, dt)
+        yaws.append(quat_to_euler(tuple(body.q))[2])
+    return out, yaws
+
+
+# --- observer (eqs. 9–12) ----------------------------------------------------------------
+
+
+def test_observer_force_estimate_is_a_first_order_response():
+    gains = ObserverGains(k_f=(0.5, 0.5, 2.0), force_limit_n=10.0)
+    obs = DisturbanceObserver(gains)
+    mass, dt = 0.9, 0.0025
+    disturbance = (0.4, -0.25, 0.6)
+    v = [0.0, 0.0, 0.0]
+    worst = 0.0
+    for k in range(int(6.0 / dt)):
+        t = k * dt
+        estimate, _ = obs.update(dt, mass, tuple(v), (5e-3, 5e-3, 1e-2), (0.0, 0.0, 0.0))
+        for i in range(3):
+            expected = disturbance[i] * (1.0 - math.exp(-gains.k_f[i] * t))
+            worst = max(worst, abs(estimate[i] - expected) / abs(disturbance[i]))
+        # an arbitrary command, held over the tick, then the true dynamics m v̇ = f_c − m g + f_d
+        command = (0.3 * math.sin(3 * t), 0.2 * math.cos(2 * t), mass * G + 0.5 * math.sin(t))
+        obs.set_applied(command, (0.0, 0.0, 0.0))
+        for i in range(3):
+            v[i] += (command[i] + disturbance[i] - (mass * G if i == 2 else 0.0)) / mass * dt
+    assert worst < 0.02
+    assert abs(estimate[0] - disturbance[0]) < 0.05 * abs(disturbance[0])  # 6 s = 3 time constants: 95 %
+
+
+def test_observer_torque_estimate_is_a_first_order_response_while_folding_and_spinning():
+    gains = ObserverGains(k_t=(0.5, 0.5, 5.0), torque_limit_nm=1.0)
+    obs = DisturbanceObserver(gains)
+    dt, substeps = 0.0025, 10
+    disturbance = (0.02, -0.015, 0.01)
+    folds = np.radians(np.linspace(0.0, 70.0, 141))
+    table = np.array([inertia_diag(float(a)) for a in folds])
+
+    def inertia(t: float) -> tuple[float, float, float]:  # J(α(t)), α folding and unfolding
+        alpha = math.radians(35.0 + 30.0 * math.sin(0.8 * t))
+        return tuple(float(np.interp(alpha, folds, table[:, i])) for i in range(3))
+
+    w = np.array([0.6, -0.4, 3.0])  # spinning: ω × Jω matters
+    worst = 0.0
+    for k in range(int(8.0 / dt)):
+        t = k * dt
+        _, estimate = obs.update(dt, 0.8, (0.0, 0.0, 0.0), inertia(t), tuple(w))
+        for i in range(3):
+            expected = disturbance[i] * (1.0 - math.exp(-gains.k_t[i] * t))
+            worst = max(worst, abs(estimate[i] - expected) / abs(disturbance[i]))
+        command = tuple(-0.01 * w + np.array([0.003 * math.sin(5 * t), 0.0, 0.0]))
+        obs.set_applied((0.0, 0.0, 0.0), command)
+        # true dynamics d(Jω)/dt = τ_c + τ_d − ω × Jω, J = J(α(t)), fine steps
+        h = dt / substeps
+        for j in range(substeps):
+            j0, j1 = np.array(inertia(t + j * h)), np.array(inertia(t + (j + 1) * h))
+            momentum = j0 * w + (np.array(command) + np.array(disturbance) - np.cross(w, j0 * w)) * h
+            w = momentum / j1
+    assert worst < 0.02
+
+
+def test_observer_with_zero_gain_estimates_nothing():
+    obs = DisturbanceObserver(ObserverGains(k_f=(0.5, 0.5, 0.0)))
+    v = 0.0
+    for _ in range(400):
+        estimate, _ = obs.update(0.0025, 0.8, (0.0, 0.0, v), (5e-3, 5e-3, 1e-2), (0.0, 0.0, 0.0))
+        obs.set_applied((0.0, 0.0, 0.8 * G), (0.0, 0.0, 0.0))
+        v += 1.0 / 0.8 * 0.0025  # 1 N up along z, unmodelled
+    assert estimate == (0.0, 0.0, 0.0)
+
+
+# --- attitude (Lee 2010) and the Euler model -------------------------------------------------
+
+
+def test_attitude_from_force_recovers_tilt_and_yaw():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        phi, theta = rng.uniform(-0.5, 0.5, 2)
+        psi = rng.uniform(-math.pi, math.pi)
+        r = euler_to_matrix(phi, theta, psi)
+        z_axis = (r[2], r[5], r[8])
+        magnitude = rng.uniform(1.0, 20.0)
+        force = tuple(magnitude * c for c in z_axis)
+        (phi_d, theta_d, psi_d), z_b = attitude_from_force(force, psi, math.radians(60.0))
+        assert (phi_d, theta_d) == pytest.approx((phi, theta), abs=1e-9)
+        assert wrap_pi(psi_d - psi) == pytest.approx(0.0, abs=1e-9)
+        assert z_b == pytest.approx(z_axis, abs=1e-12)
+
+
+def test_attitude_from_force_limits_tilt_and_keeps_direction():
+    (phi, theta, psi), z_b = attitude_from_force((5.0, 5.0, 2.0), 0.3, math.radians(35.0))
+    assert math.degrees(math.acos(z_b[2])) == pytest.approx(35.0, abs=1e-9)
+    assert math.atan2(z_b[1], z_b[0]) == pytest.approx(math.radians(45.0), abs=1e-12)
+    r = euler_to_matrix(phi, theta, psi)
+    assert (r[2], r[5], r[8]) == pytest.approx(z_b, abs=1e-12)
+    assert attitude_from_force((0.0, 0.0, -3.0), 0.0, 0.6)[1] == (0.0, 0.0, 1.0)  # straight down: level
+
+
+def test_quaternion_euler_matrix_conversions_agree():
+    rng = np.random.default_rng(2)
+    for _ in range(100):
+        zeta = (rng.uniform(-1.5, 1.5), rng.uniform(-1.4, 1.4), rng.uniform(-3.1, 3.1))
+        q = euler_to_quat(*zeta)
+        assert quat_to_euler(q) == pytest.approx(zeta, abs=1e-9)
+        assert quat_to_matrix(q) == pytest.approx(euler_to_matrix(*zeta), abs=1e-12)
+
+
+def test_euler_rate_matrix_maps_euler_rates_to_body_rates():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        zeta = rng.uniform(-1.0, 1.0, 3)
+        zeta_dot = rng.uniform(-2.0, 2.0, 3)
+        h = 1e-6
+        r0 = np.array(euler_to_matrix(*(zeta - h * zeta_dot))).reshape(3, 3)
+        r1 = np.array(euler_to_matrix(*(zeta + h * zeta_dot))).reshape(3, 3)
+        r = np.array(euler_to_matrix(*zeta)).reshape(3, 3)
+        omega_hat = r.T @ (r1 - r0) / (2 * h)  # Rᵀ Ṙ = S(ω)
+        omega = np.array([omega_hat[2, 1], omega_hat[0, 2], omega_hat[1, 0]])
+        w = np.array(euler_rate_matrix(zeta[0], zeta[1])).reshape(3, 3)
+        assert w @ zeta_dot == pytest.approx(omega, abs=1e-7)
+        w_inv = np.array(euler_rate_matrix_inv(zeta[0], zeta[1])).reshape(3, 3)
+        assert w_inv @ w == pytest.approx(np.eye(3), abs=1e-12)
+
+
+def test_b_dot_minus_two_c_is_skew_symmetric_along_trajectories():
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        inertia = tuple(rng.uniform(2e-3, 2e-2, 3))
+        zeta0, rate, accel = rng.uniform(-1.0, 1.0, 3), rng.uniform(-2.0, 2.0, 3), rng.uniform(-3.0, 3.0, 3)
+        for t in (0.0, 0.3, 0.7):
+            def zeta(s: float) -> np.ndarray:
+                return zeta0 + rate * s + 0.5 * accel * s * s
+            zeta_dot = rate + accel * t
+            h = 1e-6
+            b_dot = (np.array(euler_inertia(tuple(zeta(t + h)), inertia))
+                     - np.array(euler_inertia(tuple(zeta(t - h)), inertia))).reshape(3, 3) / (2 * h)
+            c = np.array(euler_coriolis(tuple(zeta(t)), tuple(zeta_dot), inertia)).reshape(3, 3)
+            m = b_dot - 2.0 * c
+            scale = np.abs(b_dot).max() + np.abs(c).max()
+            assert np.abs(m + m.T).max() < 1e-6 * scale
+            assert np.abs(m).max() > 1e-3 * scale  # not trivially zero
+
+
+def test_euler_model_reproduces_body_dynamics():
+    """B ζ̈ + C ζ̇ = Wᵀ (J ω̇ + ω × Jω) with ω = Wζ̇ (eqs. 7 and 8 agree)."""
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        j = rng.uniform(2e-3, 2e-2, 3)
+        zeta, zeta_dot, zeta_ddot = rng.uniform(-1, 1, 3), rng.uniform(-2, 2, 3), rng.uniform(-3, 3, 3)
+        w = np.array(euler_rate_matrix(zeta[0], zeta[1])).reshape(3, 3)
+        w_dot = np.array(euler_rate_matrix_dot(zeta[0], zeta[1], zeta_dot[0], zeta_dot[1])).reshape(3, 3)
+        omega, omega_dot = w @ zeta_dot, w @ zeta_ddot + w_dot @ zeta_dot
+        body = j * omega_dot + np.cross(omega, j * omega)
+        b = np.array(euler_inertia(tuple(zeta), tuple(j))).reshape(3, 3)
+        c = np.array(euler_coriolis(tuple(zeta), tuple(zeta_dot), tuple(j))).reshape(3, 3)
+        assert b @ zeta_ddot + c @ zeta_dot == pytest.approx(w.T @ body, abs=1e-12)
+
+
+# --- mixer ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fold_deg", [0.0, 35.0, 70.0])
+def test_mixer_is_the_inverse_of_the_allocation_when_unsaturated(fold_deg):
+    fold = math.radians(fold_deg)
+    mixer = Mixer(PARAMS)
+    a = allocation_matrix(PARAMS, fold)
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        wrench = np.array([rng.uniform(6.0, 10.0), *rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.03, 0.03)])
+        thrusts, speeds, saturated, applied = mixer.mix(float(wrench[0]), tuple(wrench[1:]), fold)
+        assert not saturated
+        assert a @ np.array(thrusts) == pytest.approx(wrench, abs=1e-12)
+        assert np.array(thrusts) == pytest.approx(np.linalg.solve(a, wrench), abs=1e-12)
+        assert np.array(speeds) ** 2 * PARAMS.rotor.thrust_coeff_n_s2 == pytest.approx(np.array(thrusts), rel=1e-12)
+        assert applied == pytest.approx(tuple(wrench), abs=1e-12)
+
+
+def test_mixer_between_grid_angles_is_close_to_the_exact_inverse():
+    mixer = Mixer(PARAMS)
+    for fold_deg in (12.37, 48.6, 69.5):
+        fold = math.radians(fold_deg)
+        exact = np.linalg.inv(allocation_matrix(PARAMS, fold))
+        assert np.abs(mixer.allocation_inverse(fold) - exact).max() < 1e-4 * np.abs(exact).max()
+
+
+def test_mixer_gives_up_yaw_before_roll_and_pitch():
+    mixer = Mixer(PARAMS)
+    lo, hi = mixer.thrust_min_n, mixer.thrust_max_n
+    hover = PARAMS.mass_kg * G
+    thrusts, _, saturated, applied = mixer.mix(hover, (0.4, -0.3, 0.15), 0.0)
+    assert saturated
+    assert applied[1:3] == pytest.approx((0.4, -0.3), abs=1e-9)  # roll and pitch kept
+    assert 0.0 < applied[3] < 0.15  # yaw reduced, same sign
+    assert applied[0] == pytest.approx(hover, abs=1e-9)  # yaw never raises or lowers the collective here
+    assert all(lo - 1e-12 <= t <= hi + 1e-12 for t in thrusts)
+
+
+def test_mixer_shifts_the_collective_for_roll_and_scales_roll_pitch_only_when_nothing_fits():
+    mixer = Mixer(PARAMS)
+    lo, hi = mixer.thrust_min_n, mixer.thrust_max_n
+    # low collective, roll needs more: the collective rises, roll is kept
+    thrusts, _, saturated, applied = mixer.mix(0.5, (0.2, 0.0, 0.0), 0.0)
+    assert saturated and applied[1] == pytest.approx(0.2, abs=1e-9) and applied[0] > 0.5
+    # at full fold the lever is ~30 % shorter: a torque that fits stretched does not fit folded
+    roll = 1.2
+    _, _, saturated_open, applied_open = mixer.mix(15.0, (roll, 0.5 * roll, 0.0), 0.0)
+    _, _, saturated_folded, applied_folded = mixer.mix(15.0, (roll, 0.5 * roll, 0.0), math.radians(70.0))
+    assert not saturated_open and applied_open[1] == pytest.approx(roll)
+    assert saturated_folded and applied_folded[1] < roll
+    assert applied_folded[2] / applied_folded[1] == pytest.approx(0.5, rel=1e-9)  # torque direction kept
+    # near full thrust yaw may lower the collective, by at most its margin
+    thrusts, _, saturated, applied = mixer.mix(4 * hi - 0.2, (0.0, 0.0, 0.05), 0.0)
+    margin = 0.15 * (hi - lo) * 4
+    assert saturated and applied[3] == pytest.approx(0.05, abs=1e-9)
+    assert 4 * hi - 0.2 - margin - 1e-9 <= applied[0] < 4 * hi - 0.2
+    assert all(lo - 1e-12 <= t <= hi + 1e-12 for t in thrusts)
+
+
+# --- the ASMC law against the paper's equations written out with numpy -------------------------
+
+
+def test_asmc_first_tick_matches_equations_20_and_21():
+    gains = ControlGains()
+    a, obs = gains.asmc, gains.observer
+    law = AdaptiveSlidingModeController(a, obs, PARAMS.mass_kg)
+    rng = np.random.default_rng(7)
+    j = np.array(inertia_diag(math.radians(20.0)))
+    for _ in range(20):
+        law.reset()
+        zeta = np.array([*rng.uniform(-0.3, 0.3, 2), rng.uniform(-3.0, 3.0)])
+        omega = rng.uniform(-1.0, 1.0, 3)
+        p, v = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3)
+        sp = Setpoint(tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-1, 1, 3)),
+                      float(rng.uniform(-3, 3)), float(rng.uniform(-1, 1)))
+        state = VehicleState(tuple(p), tuple(v), euler_to_quat(*zeta), tuple(omega))
+        force, torque, zeta_d, thrust = law.update(0.0, state, sp, tuple(j))
+
+        def sat(x):
+            return np.clip(x, -1.0, 1.0)
+        # eqs. 13–20
+        e1, de1 = p - np.array(sp.position_w_m), v - np.array(sp.velocity_w_m_s)
+        s1 = de1 + np.array(a.lambda1) * e1
+        pr_ddot = np.array(sp.accel_w_m_s2) - np.array(a.lambda1) * de1
+        d1 = s1 - a.sigma1 * sat(s1 / a.sigma1)
+        f = (PARAMS.mass_kg * (np.array([0, 0, G]) + pr_ddot) - np.array(a.k_p1) * d1
+             - np.array(a.k_p2) * sat(s1 / a.sigma1))
+        assert np.array(force) == pytest.approx(f, abs=1e-12)
+        # eqs. 13, 15–17, 19, 21 on the first tick: ζ̇_d = (0, 0, ψ̇_d), ζ̈_d = 0
+        w = np.array(euler_rate_matrix(zeta[0], zeta[1])).reshape(3, 3)
+        zeta_dot = np.linalg.solve(w, omega)
+        zd = np.array(zeta_d)
+        zd_dot = np.array([0.0, 0.0, sp.yaw_rate_rad_s])
+        e2 = zeta - zd
+        e2[2] = wrap_pi(e2[2])
+        de2 = zeta_dot - zd_dot
+        s2 = de2 + np.array(a.lambda2) * e2
+        zr_dot = zd_dot - np.array(a.lambda2) * e2
+        zr_ddot = -np.array(a.lambda2) * de2
+        d2 = s2 - a.sigma2 * sat(s2 / a.sigma2)
+        b = np.array(euler_inertia(tuple(zeta), tuple(j))).reshape(3, 3)
+        c = np.array(euler_coriolis(tuple(zeta), tuple(zeta_dot), tuple(j))).reshape(3, 3)
+        tau = (b @ zr_ddot + c @ zr_dot - np.array(a.k_zeta1) * d2
+               - (np.diag(a.k_zeta2) - a.sigma2 * c) @ sat(s2 / a.sigma2))
+        assert np.array(torque) == pytest.approx(np.linalg.solve(w.T, tau), abs=1e-12)  # τ^b = W⁻ᵀ τ
+
+
+def test_adaptation_stays_inside_its_projection_bounds():
+    base = ControlGains()
+    gains = dataclasses.replace(base.asmc, gamma1_inv=5.0, gamma2_inv=(50.0, 50.0, 50.0),
+                                freeze_adaptation_when_saturated=False)
+    for direction in (+1.0, -1.0):
+        law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg, use_observer=False)
+        fold = math.radians(10.0)
+        # a persistent large error: far below/above the setpoint, tilted, spinning
+        state = VehicleState((0.0, 0.0, -direction * 3.0), (0.0, 0.0, 0.0), euler_to_quat(0.3, -0.2, 0.5),
+                             (direction * 1.5, -direction * 1.0, 2.0))
+        masses, inertias = [], []
+        for k in range(4000):
+            law.update(0.0025 if k else 0.0, state, Setpoint((0.0, 0.0, 0.0)), inertia_diag(fold))
+            law.applied(8.0, (0.0, 0.0, 0.0), False)
+            masses.append(law.mass_estimate_kg)
+            inertias.append(np.array(law.inertia_estimate_kgm2) / np.array(inertia_diag(fold)))
+        m0 = PARAMS.mass_kg
+        assert all(0.5 * m0 - 1e-12 <= m <= 2.0 * m0 + 1e-12 for m in masses)
+        assert masses[-1] == pytest.approx(2.0 * m0 if direction > 0 else 0.5 * m0)
+        ratios = np.array(inertias[1:])
+        assert ratios.min() >= 0.5 - 1e-12 and ratios.max() <= 2.0 + 1e-12
+        assert np.any(np.isclose(ratios[-1], 0.5) | np.isclose(ratios[-1], 2.0))  # a bound was reached
+        # the estimate follows J(α) as the arms fold, keeping the learned relative correction
+        rho = np.array(law.inertia_correction)
+        law.update(0.0, state, Setpoint((0.0, 0.0, 0.0)), inertia_diag(math.radians(60.0)))
+        assert np.array(law.inertia_estimate_kgm2) == pytest.approx(np.array(inertia_diag(math.radians(60.0))) * (1 + rho))
+
+
+# --- closed loops ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", CONTROLLER_NAMES)
+def test_each_controller_converges_to_a_setpoint_step_while_folding(name):
+    gains = ControlGains()
+    controller = make_controller(name, PARAMS, gains)
+    body = RigidBody(position=(0.0, 0.0, 1.0), mass_scale=1.1)  # 10 % heavier than the model
+    setpoint = Setpoint((1.0, -0.5, 1.5), yaw_rad=0.8)
+
+    def fold_at(t: float) -> float:  # fold 0 → 70° between 6 and 8 s
+        return math.radians(70.0) * min(max((t - 6.0) / 2.0, 0.0), 1.0)
+
+    out, _ = fly(controller, body, setpoint, 25.0, fold_at=fold_at)
+    error = np.array(body.p) - np.array(setpoint.position_w_m)
+    if name == "pid":
+        bound = np.full(3, 0.01)
+    else:  # the boundary layer |s1| ≤ σ1 bounds the error by σ1/Λ1 (eq. 14)
+        bound = gains.asmc.sigma1 / np.array(gains.asmc.lambda1) + 0.005
+    assert np.all(np.abs(error) < bound), error
+    assert np.linalg.norm(body.v) < 0.01
+    assert abs(wrap_pi(quat_to_euler(tuple(body.q))[2] - 0.8)) < 0.01
+    assert not out.saturated
+    assert sum(out.rotor_thrust_n) == pytest.approx(body.mass * G, rel=0.01)
+
+
+def test_observer_removes_the_steady_error_of_a_lateral_disturbance():
+    errors = {}
+    for name in ("asmc", "asmc-nodob"):
+        body = RigidBody(position=(0.0, 0.0, 1.0), fold=math.radians(50.0), force_w=(0.3, -0.2, 0.0))
+        out, _ = fly(make_controller(name, PARAMS), body, Setpoint((0.0, 0.0, 1.0)), 20.0)
+        errors[name] = math.hypot(body.p[0], body.p[1])
+        if name == "asmc":
+            assert out.force_disturbance_w_n[:2] == pytest.approx((0.3, -0.2), abs=0.01)
+        else:
+            assert out.force_disturbance_w_n == (0.0, 0.0, 0.0)
+    assert errors["asmc"] < 0.01
+    assert errors["asmc-nodob"] > 0.05
+
+
+@pytest.mark.parametrize("name", ["asmc", "pid"])
+def test_yaw_error_wraps_across_pi(name):
+    body = RigidBody(position=(0.0, 0.0, 1.0), yaw=-math.pi + 0.05)
+    _, yaws = fly(make_controller(name, PARAMS), body, Setpoint((0.0, 0.0, 1.0), yaw_rad=math.pi - 0.05), 8.0)
+    assert min(abs(y) for y in yaws) > 3.0  # turned the short way, across ±π, never through 0
+    assert abs(wrap_pi(yaws[-1] - (math.pi - 0.05))) < 0.01
+
+
+def test_time_comes_only_from_now_and_reset_restores_the_start():
+    controller = make_controller("asmc", PARAMS)
+    state = VehicleState((0.1, 0.0, 0.9), (0.0, 0.2, 0.0), euler_to_quat(0.05, 0.0, 0.0), (0.1, 0.0, 0.0))
+    setpoint = Setpoint((0.0, 0.0, 1.0))
+    first = controller.update(100.0, state, setpoint, 0.0)
+    assert controller.update(100.0, state, setpoint, 0.0) == first  # no time passed: nothing integrated
+    later = controller.update(100.5, state, setpoint, 0.0)  # a 0.5 s gap: treated like a first tick
+    assert later.mass_estimate_kg == first.mass_estimate_kg
+    moved = controller.update(100.5025, state, setpoint, 0.0)
+    assert moved.mass_estimate_kg != first.mass_estimate_kg  # 2.5 ms later: m̂ adapts (eq. 23)
+    controller.reset()
+    assert controller.update(7.0, state, setpoint, 0.0) == first
+
+
+# --- construction errors -------------------------------------------------------------------------
+
+
+def test_unknown_controller_name_lists_the_choices():
+    with pytest.raises(ValueError) as excinfo:
+        make_controller("lqr", PARAMS)
+    for name in CONTROLLER_NAMES:
+        assert name in str(excinfo.value)
+    assert "lqr" in str(excinfo.value)
+
+
+def test_shipped_gains_file_holds_every_gain_and_matches_the_defaults():
+    path = REPO / "deploy" / "gains.toml"
+    assert load_gains(path) == ControlGains()
+    text = path.read_text()
+    for section in ("asmc", "observer", "pid", "mixer"):
+        for name in getattr(ControlGains(), section).__dataclass_fields__:
+            spelled = name.replace("_rad", "_deg")
+            lines = [ln for ln in text.splitlines() if ln.split("=")[0].strip() in (name, spelled)]
+            assert lines, f"{section}.{name} missing from gains.toml"
+            assert all("#" in ln for ln in lines), f"{section}.{name} has no comment"
+
+
+def test_gains_file_errors_name_file_line_and_key(tmp_path):
+    path = tmp_path / "gains.toml"
+    path.write_text("[asmc]\nk_p1 = [0.4, 0.4, 3.0]\nk_p3 = [1.0, 1.0, 1.0]\n")
+    with pytest.raises(ConfigError) as excinfo:
+        load_gains(path)
+    err = excinfo.value
+    assert (err.file, err.line, err.key) == (str(path), 3, "asmc.k_p3")
+    assert "unknown key" in str(err) and f"{path}:3" in str(err)
+
+    path.write_text("[observer]\nk_t = [0.5, 0.5, 5.0]\n\n[asmc]\nsigma1 = 0.0\n")
+    with pytest.raises(ConfigError) as excinfo:
+        load_gains(path)
+    assert (excinfo.value.line, excinfo.value.key) == (5, "asmc.sigma1")
+
+    path.write_text("[pid]\nrate_p = [20.0, 20.0]\n")
+    with pytest.raises(ConfigError) as excinfo:
+        load_gains(path)
+    assert (excinfo.value.line, excinfo.value.key) == (2, "pid.rate_p")
+
+    path.write_text("[asmc]\ntilt_max_deg = -5.0\n")
+    with pytest.raises(ConfigError) as excinfo:
+        load_gains(path)
+    assert (excinfo.value.line, excinfo.value.key) == (2, "asmc.tilt_max_deg")
+
+    path.write_text("[asmc]\ntilt_max_deg = 30.0\n[mixer]\nyaw_collective_margin = 0.1\n")
+    gains = load_gains(path)
+    assert gains.asmc.tilt_max_rad == pytest.approx(math.radians(30.0))
+    assert gains.mixer.yaw_collective_margin == 0.1 and gains.pid == ControlGains().pid
