@@ -44,6 +44,8 @@ class FlightConfig:
     max_vertical_speed_m_s: float = 1.0
     gap_margin_m: float = 0.03  # the least total clearance allowed through a gap
     fold_allowed: bool = True
+    default_fold_rate_rad_s: float = math.radians(140.0)  # a morph without a rate: the whole fold in ~0.7 s
+    fold_accel_rad_s2: float = math.radians(700.0)  # the fold command's acceleration limit
     grasp_gap_m: float = 0.0175  # between the body's bottom and an object's top when the gripper closes
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
@@ -118,6 +120,8 @@ class FlightCore:
         self._yaw_sp = 0.0
         self._fold = frame.fold_min_rad
         self._fold_cmd = frame.fold_min_rad
+        self._fold_cmd_rate = 0.0
+        self._fold_cmd_accel = 0.0
         self._last_now: float | None = None
         self._events: list[str] = []
         self._last_step = -1
@@ -182,9 +186,31 @@ class FlightCore:
         return self._cog_z[i] + f * (self._cog_z[i + 1] - self._cog_z[i])
 
     def _advance_fold(self, dt: float, target: float, rate: float | None) -> None:
-        """Rate-limit the fold command and model the servo's slew to estimate the fold angle."""
-        step = (self._slew if rate is None else min(rate, self._slew)) * dt
-        self._fold_cmd += max(-step, min(step, target - self._fold_cmd))
+        """Move the fold command smoothly toward `target`, and model the servo to estimate the fold.
+
+        Folding moves the body 2–3 cm relative to the CoG (eq. 2). To keep the body still the
+        CoG has to move the other way, so the fold command is a smooth profile (limited rate and
+        acceleration, `default_fold_rate_rad_s` when the mission gives no rate) whose velocity
+        and acceleration are fed forward to the position loop (`_to_cog`).
+        """
+        if dt <= 0.0:
+            return
+        v_max = min(self.config.default_fold_rate_rad_s if rate is None else rate, self._slew)
+        a_max = self.config.fold_accel_rad_s2
+        gap = target - self._fold_cmd
+        v = self._fold_cmd_rate
+        if abs(gap) < 1e-6 and abs(v) < a_max * dt:
+            self._fold_cmd, v, accel = target, 0.0, -v / dt
+        else:
+            # Time-optimal approach: the fastest rate from which the target can still be met.
+            v_want = math.copysign(min(v_max, math.sqrt(2.0 * a_max * abs(gap))), gap)
+            accel = max(-a_max, min(a_max, (v_want - v) / dt))
+            v += accel * dt
+            step = v * dt
+            if abs(step) > abs(gap) and step * gap > 0.0:
+                step, v = gap, 0.0
+            self._fold_cmd += step
+        self._fold_cmd_rate, self._fold_cmd_accel = v, accel
         slew = self._slew * dt
         self._fold += max(-slew, min(slew, self._fold_cmd - self._fold))
 
@@ -245,15 +271,27 @@ class FlightCore:
         return FlightOutputs(actuators, telemetry, events)
 
     def _to_cog(self, est: Estimate, setpoint: Setpoint) -> tuple[VehicleState, Setpoint]:
-        """The centre-frame estimate and reference, brought to the CoG: p_CoG = p_c + R r_CoG(α)."""
+        """The centre-frame estimate and reference, brought to the CoG the controller regulates.
+
+        p_CoG = p_c + R r_CoG(α) and ṗ_CoG = ṗ_c + R (ω × r_CoG + ṙ_CoG): while the arms fold the
+        CoG moves in {F_c} at ṙ_CoG = r'(α) α̇. The reference moves the same way, with its
+        velocity and acceleration fed forward, ċ = c'(α) α̇ and c̈ = c''(α) α̇² + c'(α) α̈
+        (derivatives of the tabulated eq. 2), so that folding does not move the body.
+        """
         q = est.attitude_wxyz
-        cz = self._cog_c_z(self._fold)
+        fold = self._fold
+        h = 1e-3
+        cz = self._cog_c_z(fold)
+        c_lo, c_hi = self._cog_c_z(fold - h), self._cog_c_z(fold + h)
+        d1, d2 = (c_hi - c_lo) / (2.0 * h), (c_hi - 2.0 * cz + c_lo) / (h * h)
+        rate, accel = self._fold_cmd_rate, self._fold_cmd_accel
         ox, oy, oz = quat_rotate(q, (0.0, 0.0, cz))
         wx, wy, _ = est.rate_b_rad_s
-        vx, vy, vz = quat_rotate(q, (wy * cz, -wx * cz, 0.0))  # ω × (0, 0, c_z)
+        vx, vy, vz = quat_rotate(q, (wy * cz, -wx * cz, d1 * rate))  # ω × (0, 0, c_z) + ṙ_CoG
         p, v = est.position_w_m, est.velocity_w_m_s
         state = VehicleState((p[0] + ox, p[1] + oy, p[2] + oz), (v[0] + vx, v[1] + vy, v[2] + vz), q, est.rate_b_rad_s)
-        sp = setpoint.position_w_m
-        cog_setpoint = Setpoint((sp[0], sp[1], sp[2] + cz), setpoint.velocity_w_m_s, setpoint.accel_w_m_s2,
+        sp, sv, sa = setpoint.position_w_m, setpoint.velocity_w_m_s, setpoint.accel_w_m_s2
+        cog_setpoint = Setpoint((sp[0], sp[1], sp[2] + cz), (sv[0], sv[1], sv[2] + d1 * rate),
+                                (sa[0], sa[1], sa[2] + d2 * rate * rate + d1 * accel),
                                 setpoint.yaw_rad, setpoint.yaw_rate_rad_s)
         return state, cog_setpoint

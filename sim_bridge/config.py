@@ -79,6 +79,7 @@ class PlantConfig:
     mocap: MocapConfig = field(default_factory=MocapConfig)
     imu: ImuConfig = field(default_factory=ImuConfig)
     ground: bool = True  # a floor at z = 0
+    gripper_capture_m: float = 0.015  # the closing pads centre an object that is off by up to this much
 
     @staticmethod
     def ideal(dt_s: float = 0.001, seed: int = 0) -> "PlantConfig":

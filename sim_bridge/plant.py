@@ -554,7 +554,11 @@ class Plant:
             self.contacts.record(self.time_s, obstacle.name, "frame", body)
 
     def _update_payloads(self) -> None:
-        """Attach a payload when all four gripper pads close on it; drop it when they open."""
+        """Attach a payload when all four gripper pads close on it; drop it when they open.
+
+        The pads close on the object when each is inside its footprint, or within
+        `gripper_capture_m` of it: closing pads push a slightly off-centre object to the middle.
+        """
         pads_c = self._pads[self._contact_index()]
         if self._payload is None:
             for spec in self.world.payloads:
@@ -568,19 +572,23 @@ class Plant:
                 centre = np.array([base[0], base[1], base[2] + spec.size_m[2] / 2.0])
                 pads_w = self._points_w(pads_c)
                 half = np.asarray(spec.size_m) / 2.0
-                if np.all(np.abs(pads_w - centre) <= half):
+                capture = np.array([self.config.gripper_capture_m, self.config.gripper_capture_m, 0.0])
+                if np.all(np.abs(pads_w - centre) <= half + capture):
                     self._attach(spec, centre)
                     return
         else:
             spec = self._payload
             half = np.asarray(spec.size_m) / 2.0
+            capture = np.array([self.config.gripper_capture_m, self.config.gripper_capture_m, 0.0])
             # The payload is fixed in the body; the pads are in {F_c}, the payload centre too.
-            if not np.all(np.abs(pads_c - np.asarray(self._payload_c)) <= half + 1e-9):
+            if not np.all(np.abs(pads_c - np.asarray(self._payload_c)) <= half + capture + 1e-9):
                 self._detach()
 
     def _attach(self, spec: PayloadSpec, centre_w: np.ndarray) -> None:
         rot = self.rotation()
         centre_c = rot.T @ (centre_w - np.asarray(self.centre_position()))
+        centre_c[:2] = 0.0  # the closing pads have centred it under the body
+        centre_w = np.asarray(self.centre_position()) + rot @ centre_c
         m_v = self._mass
         p_before = np.asarray(self._p)
         self._payload = spec

@@ -40,6 +40,7 @@ class ScenarioLog:
 
     time_s: np.ndarray
     position_w_m: np.ndarray  # truth, centre frame
+    estimate_w_m: np.ndarray  # what the flight core believed
     setpoint_w_m: np.ndarray
     fold_rad: np.ndarray  # truth
     fold_command_rad: np.ndarray
@@ -91,18 +92,19 @@ def _pre_roll(world: WorldFile) -> tuple[tuple[float, float, float], Mission]:
 
 
 def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_config: PlantConfig | None = None,
-                 params: vm.VehicleParams | None = None, gains: ControlGains | None = None) -> ScenarioResult:
+                 params: vm.VehicleParams | None = None, gains: ControlGains | None = None,
+                 flight: FlightConfig | None = None) -> ScenarioResult:
     """Fly one experiment and measure it. Raises ValueError for unknown names."""
     if controller not in CONTROLLERS:
         raise ValueError(f"unknown controller '{controller}'; choose one of {', '.join(CONTROLLERS)}")
     mission, world = load_scenario(name)
     params = params or vm.VehicleParams()
-    core = FlightCore(params, gains, FlightConfig(controller=controller))
+    core = FlightCore(params, gains, dataclasses.replace(flight or FlightConfig(), controller=controller))
     errors = core.check_mission(mission)
     if errors:
         raise ValueError("\n".join(str(e) for e in errors))
     ground, pre_roll = _pre_roll(world)
-    config = plant_config or PlantConfig(seed=seed)
+    config = plant_config or PlantConfig(seed=seed, mismatch=world.mismatch)
     plant = Plant(params, dataclasses.replace(config, seed=seed), world.world(), position_w_m=ground, yaw_rad=world.start_yaw_rad)
     rows: list[tuple] = []
     state = {"phase": "converge", "t0": math.inf, "end": math.inf}
@@ -126,7 +128,7 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
             c = out.telemetry.control
             rows.append((now, *truth.position_w_m, *out.telemetry.setpoint_w_m, truth.fold_rad, out.telemetry.fold_command_rad,
                          c.mass_estimate_kg if c else math.nan, *(c.force_disturbance_w_n if c else (math.nan,) * 3),
-                         *(c.torque_disturbance_b_nm if c else (math.nan,) * 3)))
+                         *(c.torque_disturbance_b_nm if c else (math.nan,) * 3), *out.telemetry.estimate.position_w_m))
         return out.actuators
 
     sim = LockstepSim(plant, fly)
@@ -140,6 +142,7 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
     log = ScenarioLog(time_s=data[:, 0] - t0, position_w_m=data[:, 1:4], setpoint_w_m=data[:, 4:7],
                       fold_rad=data[:, 7], fold_command_rad=data[:, 8], mass_estimate_kg=data[:, 9],
                       force_disturbance_w_n=data[:, 10:13], torque_disturbance_b_nm=data[:, 13:16],
+                      estimate_w_m=data[:, 16:19],
                       events=tuple((t - t0, e) for t, e in plant.events))
     metrics = METRICS[name](log, plant, world, params)
     return ScenarioResult(name, controller, seed, float(plant.time_s), wall, metrics, log)

@@ -6,6 +6,8 @@
     name = "box"; position_m = [0, 0, 0]; size_m = [0.12, 0.15, 0.19]; mass_kg = 0.077
     [[wall]]                  # a wall across the passage direction with a vertical gap
     name = "wall"; gap_centre_m = [1, 0, 1]; gap_width_m = 0.43; normal_deg = 0; thickness_m = 0.05
+    [mismatch]                # the real airframe is not the nominal model (sim_bridge/config.py)
+    thrust_scale = 0.97; cog_offset_c_m = [0.004, -0.003, 0.0]
 
 Unknown or mistyped keys are rejected with file, line and key (companion/config_file.py).
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from companion.config_file import ConfigError, bind, load_toml_file
+from sim_bridge.config import Mismatch
 from sim_bridge.world import PayloadSpec, World, wall_with_gap
 
 Vec3 = tuple[float, float, float]
@@ -45,6 +48,7 @@ class WorldFile:
     start_yaw_rad: float = 0.0
     payload: tuple[PayloadEntry, ...] = ()
     wall: tuple[WallEntry, ...] = ()
+    mismatch: Mismatch = Mismatch()  # how the flying airframe differs from the nominal model
 
     def world(self) -> World:
         obstacles = []

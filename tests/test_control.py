@@ -423,8 +423,10 @@ def test_observer_removes_the_steady_error_of_a_lateral_disturbance():
             assert out.force_disturbance_w_n[:2] == pytest.approx((0.3, -0.2), abs=0.01)
         else:
             assert out.force_disturbance_w_n == (0.0, 0.0, 0.0)
-    assert errors["asmc"] < 0.01
-    assert errors["asmc-nodob"] > 0.05
+    assert errors["asmc"] < 0.005
+    # Without the observer the 0.36 N push is held only by the boundary-layer stiffness: a steady offset.
+    assert errors["asmc-nodob"] > 0.02
+    assert errors["asmc-nodob"] > 5 * errors["asmc"]
 
 
 @pytest.mark.parametrize("name", ["asmc", "pid"])

@@ -32,15 +32,15 @@ __all__ = ["AsmcGains", "ObserverGains", "PidGains", "MixerGains", "ControlGains
 class AsmcGains:
     """Cascade adaptive sliding-mode controller, eqs. 13–24 (paper table, SI reading)."""
 
-    k_p1: Vec3 = (0.4, 0.4, 3.0)  # K_p1 (eq. 20), N per m/s of Δ1
-    k_p2: Vec3 = (0.005, 0.005, 0.01)  # K_p2 (eq. 20), N, switching gain on sat(s1/σ1)
-    lambda1: Vec3 = (7.5, 7.5, 1.7)  # Λ1 (eq. 14), 1/s
+    k_p1: Vec3 = (3.0, 3.0, 6.0)  # K_p1 (eq. 20), N per m/s of Δ1
+    k_p2: Vec3 = (0.1, 0.1, 0.45)  # K_p2 (eq. 20), N, switching gain on sat(s1/σ1)
+    lambda1: Vec3 = (4.0, 4.0, 4.5)  # Λ1 (eq. 14), 1/s
     sigma1: float = 0.03  # σ1 (eq. 18), m/s, boundary layer of s1
-    k_zeta1: Vec3 = (0.07, 0.07, 0.1)  # K_ζ1 (eq. 21), N m per rad/s of Δ2
+    k_zeta1: Vec3 = (0.15, 0.15, 0.1)  # K_ζ1 (eq. 21), N m per rad/s of Δ2
     k_zeta2: Vec3 = (0.001, 0.001, 0.01)  # K_ζ2 (eq. 21), N m, switching gain on sat(s2/σ2)
-    lambda2: Vec3 = (7.1, 7.1, 1.0)  # Λ2 (eq. 15), 1/s
+    lambda2: Vec3 = (10.0, 10.0, 2.0)  # Λ2 (eq. 15), 1/s
     sigma2: float = 0.05  # σ2 (eq. 19), rad/s, boundary layer of s2
-    gamma1_inv: float = 0.015  # Γ1⁻¹ (eq. 23), kg s²/m² · 1/s: mass adaptation rate
+    gamma1_inv: float = 0.8  # Γ1⁻¹ (eq. 23), kg s²/m² · 1/s: mass adaptation rate
     gamma2_inv: Vec3 = (0.0, 0.0, 0.0)  # Γ2⁻¹ (eq. 24): inertia adaptation rate; the table's 0 = off
     mass_min_ratio: float = 0.5  # projection of m̂, × nominal mass
     mass_max_ratio: float = 2.0
