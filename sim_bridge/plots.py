@@ -56,9 +56,10 @@ def plot_result(result: ScenarioResult, path: str) -> None:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    metrics = ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in result.metrics.items()
-                        if not k.endswith("time_s"))
-    fig.suptitle(f"{result.scenario} — {result.controller}, seed {result.seed}\n{metrics}", fontsize=8)
+    items = [f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in result.metrics.items()
+             if not k.endswith("time_s")]
+    lines = [", ".join(items[i:i + 4]) for i in range(0, len(items), 4)]
+    fig.suptitle("\n".join([f"{result.scenario} — {result.controller}, seed {result.seed}", *lines]), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -1,0 +1,112 @@
+"""The paper's four experiments (§IV), flown by the real FlightCore in lockstep, each on three seeds."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion import vehicle as vm
+from companion.control.gains import ControlGains
+from companion.flight import FlightConfig, FlightCore
+from companion.mission import MissionRejected, load_and_validate
+from sim_bridge.scenarios import load_scenario, run_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SEEDS = (0, 1, 2)
+_cache: dict = {}
+
+
+def result(name: str, controller: str, seed: int):
+    key = (name, controller, seed)
+    if key not in _cache:
+        _cache[key] = run_scenario(name, controller, seed)
+    return _cache[key]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_hover_morph_observer_keeps_it_still(seed):
+    asmc = result("hover-morph", "asmc", seed).metrics
+    nodob = result("hover-morph", "asmc-nodob", seed).metrics
+    assert asmc["max_pos_err_m"] <= 0.03
+    assert nodob["max_pos_err_m"] >= 2.0 * asmc["max_pos_err_m"]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_circle_morph_tracks_within_the_papers_bound_and_beats_pid(seed):
+    asmc = result("circle-morph", "asmc", seed).metrics
+    pid = result("circle-morph", "pid", seed).metrics
+    assert asmc["max_track_err_m"] <= 0.05
+    assert asmc["rms_track_err_m"] <= 0.02
+    assert asmc["rms_track_err_m"] < pid["rms_track_err_m"]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_grasp_carries_the_box_and_learns_its_mass(seed):
+    m = result("grasp", "asmc", seed).metrics
+    assert m["grasped"] and m["released"]
+    assert 1.2 <= m["grasp_time_s"] < 2.5 and 13.2 <= m["release_time_s"] < 14.0
+    assert m["alt_err_peak_m"] <= 0.10
+    assert m["alt_settle_grasp_s"] <= 2.0 and m["alt_settle_release_s"] <= 2.0
+    assert m["max_xy_err_m"] <= 0.05
+    assert m["mass_estimate_err"] <= 0.05
+
+
+def test_grasp_without_adaptation_would_be_nine_percent_off():
+    _, world = load_scenario("grasp")
+    true_total = vm.VehicleParams().mass_kg + world.payload[0].mass_kg
+    assert (true_total - vm.VehicleParams().mass_kg) / true_total > 0.08
+    gains = ControlGains()
+    frozen = dataclasses.replace(gains, asmc=dataclasses.replace(gains.asmc, gamma1_inv=0.0))
+    m = run_scenario("grasp", "asmc", 0, gains=frozen).metrics
+    assert m["mass_estimate_err"] > 0.08  # the estimate stays at the nominal mass
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_traverse_gap_passes_without_contact(seed):
+    m = result("traverse-gap", "asmc", seed).metrics
+    assert m["passed"]
+    assert m["contacts"] == 0
+    assert m["min_clearance_m"] >= 0.03
+    assert m["max_fold_deg"] == pytest.approx(70.0)
+
+
+def test_traverse_gap_with_folding_forbidden_is_rejected_with_the_widths():
+    core = FlightCore(vm.VehicleParams(), config=FlightConfig(fold_allowed=False))
+    path = ROOT / "deploy" / "missions" / "traverse-gap.yaml"
+    with pytest.raises(MissionRejected) as err:
+        load_and_validate(path.read_text(), str(path), core.envelope)
+    text = str(err.value)
+    assert "0.43 m" in text and "0.41 m" in text and "0.33 m" in text
+    assert str(path) in text
+
+
+def test_scenario_cli_json_and_plot(tmp_path):
+    figure = tmp_path / "hover.png"
+    out = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "scenario", "hover-morph", "--controller", "asmc",
+                          "--seed", "1", "--json", "--plot", str(figure)], capture_output=True, text=True, check=True, cwd=ROOT)
+    data = json.loads(out.stdout)
+    assert {"scenario", "controller", "seed", "sim_s", "wall_s", "metrics"} <= set(data)
+    assert data["scenario"] == "hover-morph" and data["seed"] == 1
+    assert data["metrics"]["max_pos_err_m"] == pytest.approx(result("hover-morph", "asmc", 1).metrics["max_pos_err_m"])
+    assert figure.stat().st_size > 20_000
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_unknown_scenario_and_controller_are_refused():
+    with pytest.raises(ValueError, match="choose one of hover-morph"):
+        run_scenario("loop-the-loop")
+    with pytest.raises(ValueError, match="choose one of asmc, asmc-nodob, pid"):
+        run_scenario("hover-morph", "lqr")
+
+
+def test_same_seed_flies_the_same_scenario():
+    a = run_scenario("traverse-gap", "asmc", 5)
+    b = run_scenario("traverse-gap", "asmc", 5)
+    assert (a.log.position_w_m == b.log.position_w_m).all()
+    assert not math.isnan(a.metrics["min_clearance_m"])
