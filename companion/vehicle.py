@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.config_file import ConfigError, TomlDocument, bind, load_toml_file
+from companion.config_file import TomlDocument, bind, load_toml_file
 
 GRAVITY_M_S2 = 9.80665
 

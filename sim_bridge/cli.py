@@ -1,7 +1,8 @@
 """`mq-sim`: the simulated vehicle's command line.
 
     mq-sim model --fold-deg A [--json] [--params FILE]   the model at one fold angle
-    mq-sim demo [--seconds S]                            the model stretched and folded, then a hover
+    mq-sim demo [--controller C] [--out DIR]             the model, then the four experiments and their figures
+    mq-sim scenario NAME [--controller C] [--seed N] [--json] [--plot FILE.png]
 """
 
 from __future__ import annotations
@@ -10,18 +11,12 @@ import argparse
 import json
 import math
 import sys
-import time
+from pathlib import Path
 
 import numpy as np
 
 from companion import vehicle as vm
 from companion.config_file import ConfigError
-from companion.messages import ActuatorCommand
-from sim_bridge.config import PlantConfig
-from sim_bridge.lockstep import LockstepSim, hold_command
-from sim_bridge.plant import Plant
-
-from pathlib import Path
 
 #: The shipped parameter file, next to the packages in a source checkout.
 SHIPPED_PARAMS = Path(__file__).resolve().parents[1] / "deploy" / "vehicle.toml"
@@ -93,24 +88,26 @@ def cmd_model(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    """The model stretched and folded, then the paper's four experiments with their figures."""
+    from sim_bridge.plots import plot_result
+    from sim_bridge.scenarios import SCENARIOS, run_scenario
+
     params = _load_params(args.params)
     print("morphquad simulated vehicle — the model (paper §II-B)\n")
     for fold in (params.frame.fold_min_rad, params.frame.fold_max_rad):
         _print_model(model_summary(params, fold))
         print()
-    omega = vm.hover_rotor_speed_rad_s(params)
-    print(f"Holding the analytical hover rotor speed {omega:.1f} rad/s open loop for {args.seconds:g} s at 1 m:")
-    for label, config in (("ideal rigid body", PlantConfig.ideal()),
-                          ("every effect on ", PlantConfig(ground=False))):
-        plant = Plant(params, config, position_w_m=(0.0, 0.0, 1.0), on_ground=False, rotor_speed_rad_s=omega)
-        sim = LockstepSim(plant, hold_command(ActuatorCommand((omega,) * 4, 0.0, True)))
-        start = time.perf_counter()
-        run = sim.run(args.seconds)
-        wall = time.perf_counter() - start
-        drift = np.linalg.norm(run.position_w_m - run.position_w_m[0], axis=1).max()
-        print(f"  {label}: max drift {drift * 1000:8.3f} mm   ({args.seconds / wall:5.1f}× real time)")
-    print("\nOpen loop, the disturbances (rotor interaction, drag, mismatch) push it away;"
-          "\nthe controller (issue 3) is what will hold it.")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"The paper's four experiments (§IV), flown by the flight core in lockstep ({args.controller}):\n")
+    for name in SCENARIOS:
+        result = run_scenario(name, args.controller, args.seed, params=params)
+        figure = out / f"{name}.png"
+        plot_result(result, str(figure))
+        shown = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                          for k, v in result.metrics.items() if not k.endswith(("time_s", "_grasp_m", "_release_m", "_grasp_s", "_release_s")))
+        print(f"  {name:13s} {shown}")
+        print(f"  {'':13s} {result.sim_s:.1f} s flown in {result.wall_s:.1f} s; figure {figure}")
     return 0
 
 
@@ -141,8 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     model = sub.add_parser("model", help="print geometry and mass properties at one fold angle")
     model.add_argument("--fold-deg", type=float, required=True)
     model.add_argument("--json", action="store_true", help="one JSON object")
-    demo = sub.add_parser("demo", help="the model stretched and folded, then an open-loop hover")
-    demo.add_argument("--seconds", type=float, default=2.0)
+    demo = sub.add_parser("demo", help="the model, then the paper's four experiments with figures")
+    demo.add_argument("--controller", default="asmc", choices=("asmc", "asmc-nodob", "pid"))
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", default="artifacts/figures", help="where the figures go (default artifacts/figures)")
     from sim_bridge.scenarios import CONTROLLERS, SCENARIOS
     scenario = sub.add_parser("scenario", help="fly one of the paper's experiments in lockstep")
     scenario.add_argument("name", choices=SCENARIOS)

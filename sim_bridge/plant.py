@@ -403,8 +403,8 @@ class Plant:
             # Rotor (blade-flapping / induced) drag: F_i = −k_d ω_i v_⊥ in the rotor plane
             # (Kai, Allibert, Hua & Hamel 2017; Faessler, Franchi & Scaramuzza 2018, RA-L).
             # Body-frame air velocity: Rᵀ v_air.
-            r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
-            r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
+            r00, r01 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz)
+            r10, r11 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz)
             bx = r00 * ax + r10 * ay + r20 * az
             by = r01 * ax + r11 * ay + r21 * az
             kd = ae.rotor_drag_coeff_n_per_rad_m

@@ -65,7 +65,7 @@ def load_world(path: str) -> WorldFile:
     world = bind(WorldFile, doc.data, doc)
     for k, p in enumerate(world.payload):
         if p.mass_kg <= 0.0 or min(p.size_m) <= 0.0:
-            raise doc.error(f"payload", f"payload[{k}] '{p.name}' needs a positive mass and size")
+            raise doc.error("payload", f"payload[{k}] '{p.name}' needs a positive mass and size")
     if world.duration_s <= 0.0:
         raise doc.error("duration_s", f"must be positive, got {world.duration_s}")
     return world

@@ -11,7 +11,7 @@ import pytest
 from companion import vehicle as vm
 from companion.messages import ActuatorCommand
 from sim_bridge.config import AeroConfig, Mismatch, PlantConfig
-from sim_bridge.lockstep import LockstepSim, hold_command
+from sim_bridge.lockstep import LockstepSim
 from sim_bridge.plant import Plant, _quat_to_matrix
 from sim_bridge.world import Obstacle, PayloadSpec, World, wall_with_gap
 
