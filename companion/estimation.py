@@ -111,6 +111,8 @@ class Estimator:
         self._accel_bias_w = [0.0, 0.0, 0.0]
         self._gyro_bias = [0.0, 0.0, 0.0]
         self._rate = [0.0, 0.0, 0.0]
+        self._rate_dt = -1.0
+        self._rate_gain = 0.0
         # (time, predicted position, predicted attitude, position correction so far, attitude correction so far)
         self._history: deque[tuple[float, Vec3, Quat, Vec3, Vec3]] = deque()
         self._pos_correction = (0.0, 0.0, 0.0)
@@ -135,23 +137,29 @@ class Estimator:
             return
         gb = self._gyro_bias
         wx, wy, wz = (sample.gyro_b_rad_s[0] - gb[0], sample.gyro_b_rad_s[1] - gb[1], sample.gyro_b_rad_s[2] - gb[2])
-        a = math.exp(-2.0 * math.pi * self.config.rate_filter_hz * dt)
+        if dt != self._rate_dt:  # the IMU period rarely changes: keep the filter coefficient
+            self._rate_dt = dt
+            self._rate_gain = 1.0 - math.exp(-2.0 * math.pi * self.config.rate_filter_hz * dt)
+        a = self._rate_gain
         r = self._rate
-        r[0] += (1.0 - a) * (wx - r[0])
-        r[1] += (1.0 - a) * (wy - r[1])
-        r[2] += (1.0 - a) * (wz - r[2])
-        q_mid = quat_multiply(self._q, quat_from_rotation_vector(0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt))
+        r[0] += a * (wx - r[0])
+        r[1] += a * (wy - r[1])
+        r[2] += a * (wz - r[2])
+        # Half a step of rotation, applied twice: the midpoint attitude rotates the specific force.
+        half = quat_from_rotation_vector(0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt)
+        q_mid = quat_multiply(self._q, half)
         fx, fy, fz = quat_rotate(q_mid, sample.accel_b_m_s2)
         ab = self._accel_bias_w
         ax, ay, az = fx - ab[0], fy - ab[1], fz - ab[2] - GRAVITY_M_S2
         p, v = self._p, self._v
-        p[0] += v[0] * dt + 0.5 * ax * dt * dt
-        p[1] += v[1] * dt + 0.5 * ay * dt * dt
-        p[2] += v[2] * dt + 0.5 * az * dt * dt
+        hdt2 = 0.5 * dt * dt
+        p[0] += v[0] * dt + ax * hdt2
+        p[1] += v[1] * dt + ay * hdt2
+        p[2] += v[2] * dt + az * hdt2
         v[0] += ax * dt
         v[1] += ay * dt
         v[2] += az * dt
-        self._q = quat_normalize(quat_multiply(self._q, quat_from_rotation_vector(wx * dt, wy * dt, wz * dt)))
+        self._q = quat_normalize(quat_multiply(q_mid, half))
         self._t = sample.time_s
         self._remember()
 

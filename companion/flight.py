@@ -122,6 +122,8 @@ class FlightCore:
         self._fold_cmd = frame.fold_min_rad
         self._fold_cmd_rate = 0.0
         self._fold_cmd_accel = 0.0
+        self._cog_fold = math.nan
+        self._cog_terms = (0.0, 0.0, 0.0)
         self._last_now: float | None = None
         self._events: list[str] = []
         self._last_step = -1
@@ -280,10 +282,13 @@ class FlightCore:
         """
         q = est.attitude_wxyz
         fold = self._fold
-        h = 1e-3
-        cz = self._cog_c_z(fold)
-        c_lo, c_hi = self._cog_c_z(fold - h), self._cog_c_z(fold + h)
-        d1, d2 = (c_hi - c_lo) / (2.0 * h), (c_hi - 2.0 * cz + c_lo) / (h * h)
+        if fold != self._cog_fold:  # most ticks the arms are still: reuse
+            h = 1e-3
+            cz = self._cog_c_z(fold)
+            c_lo, c_hi = self._cog_c_z(fold - h), self._cog_c_z(fold + h)
+            self._cog_fold = fold
+            self._cog_terms = (cz, (c_hi - c_lo) / (2.0 * h), (c_hi - 2.0 * cz + c_lo) / (h * h))
+        cz, d1, d2 = self._cog_terms
         rate, accel = self._fold_cmd_rate, self._fold_cmd_accel
         ox, oy, oz = quat_rotate(q, (0.0, 0.0, cz))
         wx, wy, _ = est.rate_b_rad_s

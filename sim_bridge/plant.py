@@ -34,6 +34,10 @@ from sim_bridge.world import ContactLog, PayloadSpec, World
 
 _FOLD_GRID = 701  # mass-property table: 0.1° steps over 0–70°
 _CONTACT_GRID = 71  # contact-geometry table: 1° steps
+_GE_PER_ROTOR_BELOW_M = 0.5  # ground effect per rotor below this height, one evaluation above
+_MAX_ACCEL_M_S2 = 40.0  # bound on the vehicle's acceleration (thrust/weight < 4): for contact-check skipping
+_MAX_SKIP_S = 0.05
+_EXACT_CLEARANCE_M = 0.06  # clearances below this are measured every step
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,9 +61,9 @@ class PlantTruth:
 
 @dataclass(frozen=True, slots=True)
 class _MassTable:
-    cog: list[list[float]]  # per grid point, 3
-    inertia: list[list[float]]  # per grid point, 9 (row major)
-    rotors: list[list[float]]  # per grid point, 12: rotor hubs in {F_c}
+    """Per fold-grid point: CoG (3), inertia (9, row major), rotor hubs in {F_c} (12), in one row."""
+
+    rows: list[list[float]]
 
 
 def _quat_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
@@ -100,6 +104,8 @@ class Plant:
         self._contact_points = [
             (np.asarray(vm.frame_points_c_m(params, a)), np.asarray(vm.prop_disc_points_c_m(params, a)))
             for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
+        self._contact_stacked = [np.vstack([pp, fp]) for fp, pp in self._contact_points]
+        self._n_prop_points = len(self._contact_points[0][1])
         # No point of the vehicle is farther than this from the centre frame origin.
         self._reach = max(float(np.max(np.linalg.norm(np.vstack(pts), axis=1))) for pts in self._contact_points) + 0.01
         # No frame point is farther than this from the CoG: above it the floor cannot be touched.
@@ -111,6 +117,8 @@ class Plant:
         misc = self._noise["misc"]
         self._rotor_severity = [1.0 + spread * (2.0 * misc.uniform() - 1.0) for _ in range(4)]
         self._turb = [0.0, 0.0, 0.0, 0.0]
+        self._severity_key: tuple[float, float] | None = None
+        self._severity = 0.0
         self._turb_a, self._turb_b = aero.gauss_markov_coefficients(self.dt_s, config.aero.interaction_corner_hz)
         self._gust = [0.0, 0.0, 0.0]
         self._gust_a, self._gust_b = aero.gauss_markov_coefficients(self.dt_s, config.aero.wind_gust_corner_hz)
@@ -128,6 +136,13 @@ class Plant:
         self._payload_c: tuple[float, float, float] = (0.0, 0.0, 0.0)  # payload centre in {F_c}
         self._released: dict[str, list[float]] = {}  # name → [x, y, z, vz] of dropped payloads
         self.contacts = ContactLog()
+        self._next_payload_check = 0
+        self._next_obstacle_check = 0
+        obstacles = world.obstacles
+        self._obstacle_arrays = (np.array([o.centre_w_m for o in obstacles]).reshape(-1, 3),
+                                 np.array([o.half_extents_m for o in obstacles]).reshape(-1, 3),
+                                 np.array([math.cos(o.yaw_rad) for o in obstacles]),
+                                 np.array([math.sin(o.yaw_rad) for o in obstacles]))
         self.touchdowns: list[tuple[float, float]] = []  # (time_s, downward speed m/s) at each touchdown
         self.events: list[tuple[float, str]] = []
         half_yaw = 0.5 * yaw_rad
@@ -157,7 +172,7 @@ class Plant:
             cog.append([float(x) for x in props.cog_c_m + np.asarray(mm.cog_offset_c_m)])
             inertia.append([float(x) for x in (props.inertia_kgm2 * mm.mass_scale * mm.inertia_scale).ravel()])
             rotors.append([float(x) for x in vm.rotor_positions_c_m(params, float(a)).ravel()])
-        return _MassTable(cog, inertia, rotors)
+        return _MassTable([c + j + r for c, j, r in zip(cog, inertia, rotors)])
 
     def _table_lookup(self, rows: list[list[float]], fold: float) -> list[float]:
         frame = self.params.frame
@@ -171,8 +186,8 @@ class Plant:
     def _update_mass_properties(self) -> None:
         """Mass, CoG, inertia and rotor lever arms at the current fold, with any payload held."""
         fold = self._fold
-        cog = self._table_lookup(self._table.cog, fold)
-        inertia = self._table_lookup(self._table.inertia, fold)
+        row = self._table_lookup(self._table.rows, fold)  # one interpolation for all 24 numbers
+        cog, inertia, hubs = row[0:3], row[3:12], row[12:24]
         mass = self._vehicle_mass
         if self._payload is not None:
             total = vm.combine([
@@ -184,7 +199,8 @@ class Plant:
         self._cog = cog
         self._inertia = inertia
         self._inertia_inv = _inv3(inertia)
-        hubs = self._table_lookup(self._table.rotors, fold)
+        off = max(abs(inertia[1]), abs(inertia[2]), abs(inertia[3]), abs(inertia[5]), abs(inertia[6]), abs(inertia[7]))
+        self._inertia_diagonal = off <= 1e-12 * max(inertia[0], inertia[4], inertia[8])
         self._rotor_c = hubs
         self._rotor_b = [hubs[k] - cog[k % 3] for k in range(12)]
         # Rotor-disc tip gap to the neighbours: adjacent hubs are one frame side apart.
@@ -352,16 +368,26 @@ class Plant:
         rb = self._rotor_b
         gap = self._tip_gap
         if ae.interaction:
-            severity = aero.interaction_severity(gap, 2.0 * self._rotor_radius, ae.interaction_decay_diameters)
+            if self._severity_key != (gap, ae.interaction_decay_diameters):
+                self._severity_key = (gap, ae.interaction_decay_diameters)
+                self._severity = aero.interaction_severity(gap, 2.0 * self._rotor_radius, ae.interaction_decay_diameters)
+            severity = self._severity
             loss = ae.interaction_loss_at_contact * severity
             turb_rms = ae.interaction_turbulence_at_contact * severity
             ta, tb = self._turb_a, self._turb_b
             nrm = self._noise["turbulence"].next
             turb = self._turb
         ground_z = None
+        ge_all = 1.0
         if ae.ground_effect and cfg.ground:
             ground_z = self._p[2]
             body_distance = math.hypot(rb[0], rb[1])
+            if ground_z - self._reach > _GE_PER_ROTOR_BELOW_M:
+                # All rotors high: their heights differ by millimetres, one evaluation serves
+                # all four (relative error < 1e-4 above 0.5 m).
+                ge_all = aero.ground_effect_multirotor(ground_z + r22 * rb[2], self._rotor_radius,
+                                                       self._side_m, body_distance, ae.ground_body_coefficient)
+                ground_z = None
         for i in range(4):
             t = kf * omega[i] * omega[i]
             if ae.interaction:
@@ -371,7 +397,7 @@ class Plant:
             if ground_z is not None:
                 height = ground_z + r20 * rb[3 * i] + r21 * rb[3 * i + 1] + r22 * rb[3 * i + 2]
                 t *= aero.ground_effect_multirotor(height, self._rotor_radius, self._side_m, body_distance, ae.ground_body_coefficient)
-            thrust[i] = t
+            thrust[i] = t * ge_all
 
         # Body-frame wrench about the CoG.
         fx = fy = 0.0
@@ -408,15 +434,17 @@ class Plant:
             bx = r00 * ax + r10 * ay + r20 * az
             by = r01 * ax + r11 * ay + r21 * az
             kd = ae.rotor_drag_coeff_n_per_rad_m
-            for i in range(4):
-                dx, dy = -kd * omega[i] * bx, -kd * omega[i] * by
-                fx += dx
-                fy += dy
-                # τ += r_i × (dx, dy, 0)
-                zi = rb[3 * i + 2]
-                tx += -zi * dy
-                ty += zi * dx
-                tz += rb[3 * i] * dy - rb[3 * i + 1] * dx
+            w0, w1, w2, w3 = omega
+            wsum = w0 + w1 + w2 + w3
+            fx -= kd * wsum * bx
+            fy -= kd * wsum * by
+            # τ = Σ r_i × F_i with F_i = −k_d ω_i (bx, by, 0): only Σ ω_i r_i is needed.
+            mx = w0 * rb[0] + w1 * rb[3] + w2 * rb[6] + w3 * rb[9]
+            my = w0 * rb[1] + w1 * rb[4] + w2 * rb[7] + w3 * rb[10]
+            mz = w0 * rb[2] + w1 * rb[5] + w2 * rb[8] + w3 * rb[11]
+            tx += kd * mz * by
+            ty -= kd * mz * bx
+            tz -= kd * (mx * by - my * bx)
 
         self._integrate(fx, fy, fz, fwx, fwy, fwz - self._mass * vm.GRAVITY_M_S2, tx, ty, tz)
         self.steps += 1
@@ -426,9 +454,9 @@ class Plant:
             self._resolve_ground()
         else:
             self.on_ground = False
-        if self.world.payloads:
+        if self.world.payloads and (self.steps >= self._next_payload_check or self._jdot is not None):
             self._update_payloads()
-        if self.world.obstacles:
+        if self.world.obstacles and self.steps >= self._next_obstacle_check:
             self._check_obstacles()
 
         # The centre frame's acceleration for the IMU, by a finite difference over the step
@@ -454,7 +482,26 @@ class Plant:
         gxm, gym, gzm = gx * inv_m, gy * inv_m, gz * inv_m
         fxm, fym, fzm = fx * inv_m, fy * inv_m, fz * inv_m
 
-        def deriv(qw, qx, qy, qz, wx, wy, wz):
+        if self._inertia_diagonal:
+            # The symmetric airframe (and a payload centred by the gripper) has a diagonal J:
+            # Euler's equations per axis, (J_yy − J_zz) ω_y ω_z and so on; the same law, fewer products.
+            ix, iy, iz = 1.0 / j0, 1.0 / j4, 1.0 / j8
+            dyz, dzx, dxy = j4 - j8, j8 - j0, j0 - j4
+            jdx, jdy, jdz = (jd[0], jd[4], jd[8]) if jd is not None else (0.0, 0.0, 0.0)
+
+            def deriv(qw, qx, qy, qz, wx, wy, wz):
+                ax = (1.0 - 2.0 * (qy * qy + qz * qz)) * fxm + 2.0 * (qx * qy - qw * qz) * fym + 2.0 * (qx * qz + qw * qy) * fzm + gxm
+                ay = 2.0 * (qx * qy + qw * qz) * fxm + (1.0 - 2.0 * (qx * qx + qz * qz)) * fym + 2.0 * (qy * qz - qw * qx) * fzm + gym
+                az = 2.0 * (qx * qz - qw * qy) * fxm + 2.0 * (qy * qz + qw * qx) * fym + (1.0 - 2.0 * (qx * qx + qy * qy)) * fzm + gzm
+                return (ax, ay, az,
+                        -0.5 * (qx * wx + qy * wy + qz * wz), 0.5 * (qw * wx + qy * wz - qz * wy),
+                        0.5 * (qw * wy - qx * wz + qz * wx), 0.5 * (qw * wz + qx * wy - qy * wx),
+                        (tx + dyz * wy * wz - jdx * wx) * ix, (ty + dzx * wz * wx - jdy * wy) * iy,
+                        (tz + dxy * wx * wy - jdz * wz) * iz)
+        else:
+            deriv = None
+
+        def general(qw, qx, qy, qz, wx, wy, wz):
             # Acceleration: R f_b / m + f_w / m.
             ax = (1.0 - 2.0 * (qy * qy + qz * qz)) * fxm + 2.0 * (qx * qy - qw * qz) * fym + 2.0 * (qx * qz + qw * qy) * fzm + gxm
             ay = 2.0 * (qx * qy + qw * qz) * fxm + (1.0 - 2.0 * (qx * qx + qz * qz)) * fym + 2.0 * (qy * qz - qw * qx) * fzm + gym
@@ -475,6 +522,9 @@ class Plant:
                 cz -= jd[6] * wx + jd[7] * wy + jd[8] * wz
             return (ax, ay, az, dqw, dqx, dqy, dqz,
                     i0 * cx + i1 * cy + i2 * cz, i3 * cx + i4 * cy + i5 * cz, i6 * cx + i7 * cy + i8 * cz)
+
+        if deriv is None:
+            deriv = general
 
         qw, qx, qy, qz = self._q
         wx, wy, wz = self._w
@@ -535,23 +585,56 @@ class Plant:
         self._p[2] -= lowest
         self.on_ground = True
 
+    def _steps_to_cover(self, distance_m: float) -> int:
+        """Steps in which no point of the vehicle can travel `distance_m`.
+
+        A point moves at most |v| + |ω| · reach now, and the acceleration is bounded by the
+        rotors (_MAX_ACCEL_M_S2, angular terms folded into it); at most _MAX_SKIP_S ahead.
+        """
+        v, w = self._v, self._w
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) + math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * self._reach
+        t = (-speed + math.sqrt(speed * speed + 2.0 * _MAX_ACCEL_M_S2 * distance_m)) / _MAX_ACCEL_M_S2
+        return int(min(t, _MAX_SKIP_S) / self.dt_s)
+
     def _check_obstacles(self) -> None:
+        """Clearance of the propeller discs and the frame to every wall within reach.
+
+        Exact (every step) while anything is within _EXACT_CLEARANCE_M; farther away the next
+        look is put off until the vehicle could have closed the distance to that band, so no
+        contact is missed and every clearance below the band is the true one.
+        """
         cx, cy, cz = self.centre_position()
         reach = self._reach
-        frame_points, prop_points = None, None
-        for obstacle in self.world.obstacles:
+        near = []
+        nearest = math.inf
+        for k, obstacle in enumerate(self.world.obstacles):
             far = obstacle.point_distance(cx, cy, cz) - reach
             if far > 0.0:
-                # Beyond the vehicle's bounding sphere: no contact possible, and the clearance
-                # is only known to exceed `far`; it is measured exactly once within reach.
-                continue
-            if frame_points is None:
-                fp, pp = self._contact_points[self._contact_index()]
-                frame_points, prop_points = self._points_w(fp), self._points_w(pp)
-            prop = float(np.min(obstacle.signed_distance(prop_points)))
-            body = float(np.min(obstacle.signed_distance(frame_points)))
-            self.contacts.record(self.time_s, obstacle.name, "prop", prop)
-            self.contacts.record(self.time_s, obstacle.name, "frame", body)
+                nearest = min(nearest, far)
+            else:
+                near.append(k)
+        if near:
+            points = self._points_w(self._contact_stacked[self._contact_index()])
+            distances = self._obstacle_distances(points, near)  # (len(near), N)
+            n_prop = self._n_prop_points
+            for row, k in enumerate(near):
+                name = self.world.obstacles[k].name
+                prop, body = float(distances[row, :n_prop].min()), float(distances[row, n_prop:].min())
+                self.contacts.record(self.time_s, name, "prop", prop)
+                self.contacts.record(self.time_s, name, "frame", body)
+                nearest = min(nearest, prop, body)
+        band = nearest - _EXACT_CLEARANCE_M
+        self._next_obstacle_check = self.steps + (self._steps_to_cover(band) if band > 0.0 else 0)
+
+    def _obstacle_distances(self, points_w: np.ndarray, which: list[int]) -> np.ndarray:
+        """Signed distances of points (N, 3) to the chosen obstacles' boxes, all in one pass."""
+        centres, halves, cos, sin = (a[which] for a in self._obstacle_arrays)
+        rel = points_w[None, :, :] - centres[:, None, :]
+        lx = cos[:, None] * rel[:, :, 0] + sin[:, None] * rel[:, :, 1]
+        ly = -sin[:, None] * rel[:, :, 0] + cos[:, None] * rel[:, :, 1]
+        q = np.abs(np.stack([lx, ly, rel[:, :, 2]], axis=2)) - halves[:, None, :]
+        outside = np.sqrt((np.maximum(q, 0.0) ** 2).sum(axis=2))
+        return outside + np.minimum(q.max(axis=2), 0.0)
 
     def _update_payloads(self) -> None:
         """Attach a payload when all four gripper pads close on it; drop it when they open.
@@ -560,15 +643,21 @@ class Plant:
         `gripper_capture_m` of it: closing pads push a slightly off-centre object to the middle.
         """
         pads_c = self._pads[self._contact_index()]
+        self._next_payload_check = self.steps  # check again next step, unless everything is far
         if self._payload is None:
+            skip, near = math.inf, False
             for spec in self.world.payloads:
                 if spec.name in self._released and self._released[spec.name][2] > 0.0:
                     self._fall(spec)
+                    near = True
                     continue
                 base = self._released.get(spec.name, spec.position_w_m)
                 cx, cy, _ = self.centre_position()
-                if math.hypot(base[0] - cx, base[1] - cy) > 0.3:
+                far = math.hypot(base[0] - cx, base[1] - cy) - 0.3
+                if far > 0.0:
+                    skip = min(skip, self._steps_to_cover(far))
                     continue
+                near = True
                 centre = np.array([base[0], base[1], base[2] + spec.size_m[2] / 2.0])
                 pads_w = self._points_w(pads_c)
                 half = np.asarray(spec.size_m) / 2.0
@@ -576,6 +665,8 @@ class Plant:
                 if np.all(np.abs(pads_w - centre) <= half + capture):
                     self._attach(spec, centre)
                     return
+            if not near and skip < math.inf:
+                self._next_payload_check = self.steps + skip
         else:
             spec = self._payload
             half = np.asarray(spec.size_m) / 2.0
@@ -583,6 +674,8 @@ class Plant:
             # The payload is fixed in the body; the pads are in {F_c}, the payload centre too.
             if not np.all(np.abs(pads_c - np.asarray(self._payload_c)) <= half + capture + 1e-9):
                 self._detach()
+            else:
+                self._next_payload_check = self.steps + 1_000_000_000  # the pads move only when folding
 
     def _attach(self, spec: PayloadSpec, centre_w: np.ndarray) -> None:
         rot = self.rotation()

@@ -8,7 +8,6 @@ plain-float hot path buys on this machine, whatever its speed.
 from __future__ import annotations
 
 import math
-import statistics
 import time
 
 import numpy as np
@@ -33,18 +32,7 @@ def _world() -> World:
                  payloads=(PayloadSpec("box", (0.0, 0.8, 0.0), (0.12, 0.15, 0.19), 0.077),))
 
 
-def _time_steps(plant: Plant, steps: int, command_at) -> list[float]:
-    """Per-block timings (µs a step) over blocks of 100 steps."""
-    per_step = []
-    for block in range(steps // 100):
-        start = time.perf_counter()
-        for k in range(100):
-            plant.step(command_at(block * 100 + k))
-        per_step.append((time.perf_counter() - start) / 100 * 1e6)
-    return per_step
-
-
-def numpy_baseline_step_us(steps: int = 3000) -> float:
+def numpy_baseline_step_us(steps: int = 2000, repeats: int = 3) -> float:
     """The same rigid body, integrated the obvious way with numpy arrays."""
     props = vm.mass_properties(PARAMS, 0.0)
     j, j_inv, m = props.inertia_kgm2, np.linalg.inv(props.inertia_kgm2), props.mass_kg
@@ -66,35 +54,58 @@ def numpy_baseline_step_us(steps: int = 3000) -> float:
         a = rot(q) @ f_b / m - np.array([0.0, 0.0, vm.GRAVITY_M_S2])
         return np.concatenate([s[3:6], a, qdot, wdot])
 
-    s = np.zeros(13)
-    s[2], s[6] = 1.0, 1.0
     h = 0.001
-    start = time.perf_counter()
-    for _ in range(steps):
-        k1 = deriv(s)
-        k2 = deriv(s + h / 2 * k1)
-        k3 = deriv(s + h / 2 * k2)
-        k4 = deriv(s + h * k3)
-        s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        s[6:10] /= np.linalg.norm(s[6:10])
-    return (time.perf_counter() - start) / steps * 1e6
+    runs = []
+    for _ in range(repeats):
+        s = np.zeros(13)
+        s[2], s[6] = 1.0, 1.0
+        start = time.perf_counter()
+        for _ in range(steps):
+            k1 = deriv(s)
+            k2 = deriv(s + h / 2 * k1)
+            k3 = deriv(s + h / 2 * k2)
+            k4 = deriv(s + h * k3)
+            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            s[6:10] /= np.linalg.norm(s[6:10])
+        runs.append((time.perf_counter() - start) / steps * 1e6)
+    return min(runs)
 
 
 def run() -> list[tuple[str, str]]:
     rows = []
-    cases = {
-        "hover at 1 m, every effect on": dict(position_w_m=(0.0, 0.0, 1.0)),
-        "hover at 0.15 m (ground effect + floor checks)": dict(position_w_m=(0.0, 0.0, 0.15)),
-        "beside the wall (contact narrow phase)": dict(position_w_m=(0.5, 0.0, 1.0)),
-    }
-    fold_cmd = lambda k: ActuatorCommand((HOVER,) * 4, vm.servo_from_fold(PARAMS, math.radians(70.0)) if (k // 500) % 2 else 0.0, True)
+    def folding_every(period_steps):
+        servo = vm.servo_from_fold(PARAMS, math.radians(70.0))
+        return lambda k: ActuatorCommand((HOVER,) * 4, servo if (k // period_steps) % 2 else 0.0, True)
+
+    # (label, start position, fold schedule): the first is the headline figure.
+    cases = [
+        ("hover at 1 m, every effect on, a fold every 2.5 s", (0.0, 0.0, 1.0), folding_every(2500)),
+        ("while folding all the time (J(α), CoG, rotors each step)", (0.0, 0.0, 1.0), folding_every(125)),
+        ("hover at 0.15 m (per-rotor ground effect, floor checks)", (0.0, 0.0, 0.15), folding_every(2500)),
+        ("beside the wall (contact narrow phase each step)", (0.5, 0.0, 1.0), folding_every(2500)),
+    ]
     main_us = None
-    for label, kwargs in cases.items():
-        plant = Plant(PARAMS, _every_effect(), _world(), on_ground=False, rotor_speed_rad_s=HOVER, **kwargs)
-        timings = _time_steps(plant, 5000, fold_cmd)
-        us = statistics.median(timings)
+    for label, position, schedule in cases:
+        plant = Plant(PARAMS, _every_effect(), _world(), on_ground=False, rotor_speed_rad_s=HOVER, position_w_m=position)
+        # The mean over whole fold cycles (not a median of blocks, which would hide the folds);
+        # the best of five such runs, as timeit does, since this shared machine is noisy.
+        # Open loop the vehicle would drift off: every 100 steps it is put back, untimed.
+        total = 5_000
+        cog = tuple(p + c for p, c in zip(position, plant.cog_c_m))
+        runs = []
+        for _ in range(5):
+            elapsed = 0.0
+            for block in range(total // 100):
+                plant.set_state(position_w_m=cog, velocity_w_m_s=(0.0, 0.0, 0.0), attitude_wxyz=(1.0, 0.0, 0.0, 0.0),
+                                rate_b_rad_s=(0.0, 0.0, 0.0))
+                start = time.perf_counter()
+                for k in range(block * 100, block * 100 + 100):
+                    plant.step(schedule(k))
+                elapsed += time.perf_counter() - start
+            runs.append(elapsed / total * 1e6)
+        us = min(runs)
         main_us = main_us or us
-        rows.append((f"plant step, {label}", f"{us:6.1f} µs median  ({1000.0 / us:5.1f}× real time at 1 kHz)"))
+        rows.append((f"plant step, {label}", f"{us:6.1f} µs mean  ({1000.0 / us:5.1f}× real time at 1 kHz)"))
     plant = Plant(PARAMS, _every_effect(), _world(), position_w_m=(0.0, 0.0, 1.0), on_ground=False, rotor_speed_rad_s=HOVER)
     sim = LockstepSim(plant, hold_command(ActuatorCommand((HOVER,) * 4, 0.0, True)))
     start = time.perf_counter()
