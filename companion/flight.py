@@ -23,7 +23,7 @@ from companion import vehicle as vm
 from companion.control.controller import make_controller
 from companion.control.gains import ControlGains
 from companion.control.types import ControlOutput, Setpoint, VehicleState
-from companion.estimation import Estimate, Estimator, EstimatorConfig, quat_rotate
+from companion.estimation import Estimate, Estimator, EstimatorConfig
 from companion.messages import ActuatorCommand, ImuSample, MocapPose, Vec3
 from companion.mission.envelope import Envelope, validate
 from companion.mission.executor import ExecutorLimits, MissionCommand, MissionExecutor
@@ -290,9 +290,17 @@ class FlightCore:
             self._cog_terms = (cz, (c_hi - c_lo) / (2.0 * h), (c_hi - 2.0 * cz + c_lo) / (h * h))
         cz, d1, d2 = self._cog_terms
         rate, accel = self._fold_cmd_rate, self._fold_cmd_accel
-        ox, oy, oz = quat_rotate(q, (0.0, 0.0, cz))
+        qw, qx, qy, qz = q
+        # Columns of R(q): R (0, 0, c_z) = c_z r₃; R (ω × (0, 0, c_z) + ṙ) = c_z (ω_y r₁ − ω_x r₂) + ṙ_z r₃
+        r1 = (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz), 2.0 * (qx * qz - qw * qy))
+        r2 = (2.0 * (qx * qy - qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qw * qx))
+        r3 = (2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+        ox, oy, oz = cz * r3[0], cz * r3[1], cz * r3[2]
         wx, wy, _ = est.rate_b_rad_s
-        vx, vy, vz = quat_rotate(q, (wy * cz, -wx * cz, d1 * rate))  # ω × (0, 0, c_z) + ṙ_CoG
+        a, b, c = cz * wy, -cz * wx, d1 * rate
+        vx = a * r1[0] + b * r2[0] + c * r3[0]
+        vy = a * r1[1] + b * r2[1] + c * r3[1]
+        vz = a * r1[2] + b * r2[2] + c * r3[2]
         p, v = est.position_w_m, est.velocity_w_m_s
         state = VehicleState((p[0] + ox, p[1] + oy, p[2] + oz), (v[0] + vx, v[1] + vy, v[2] + vz), q, est.rate_b_rad_s)
         sp, sv, sa = setpoint.position_w_m, setpoint.velocity_w_m_s, setpoint.accel_w_m_s2

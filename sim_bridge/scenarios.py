@@ -124,9 +124,8 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
         elif phase == "experiment" and (out.telemetry.mission_finished or now >= state["end"]):
             state["phase"] = "done"
         if state["phase"] in ("pre-roll", "experiment"):
-            truth = plant.truth()
             c = out.telemetry.control
-            rows.append((now, *truth.position_w_m, *out.telemetry.setpoint_w_m, truth.fold_rad, out.telemetry.fold_command_rad,
+            rows.append((now, *plant.centre_position(), *out.telemetry.setpoint_w_m, plant.fold_rad, out.telemetry.fold_command_rad,
                          c.mass_estimate_kg if c else math.nan, *(c.force_disturbance_w_n if c else (math.nan,) * 3),
                          *(c.torque_disturbance_b_nm if c else (math.nan,) * 3), *out.telemetry.estimate.position_w_m))
         return out.actuators
