@@ -1,0 +1,104 @@
+"""The daemon's configuration file (TOML), validated whole at start.
+
+    mq-companion --config /etc/morphquad/companion.toml
+
+Every key is optional except where said; an unknown or mistyped key, or a bad value, is an
+error with file, line and key (companion/config_file.py). Relative paths are relative to the
+configuration file's own folder. Example files: deploy/config/lab.toml, deploy/config/sitl.toml.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from companion.config_file import ConfigError, TomlDocument, bind, load_toml_file
+from companion.control.controller import CONTROLLER_NAMES
+from companion.flight import FlightConfig
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    rate_hz: float = 400.0  # the control loop
+    clock: str = "wall"  # "wall" (the lab) or "sensor" (SITL lockstep: time follows the simulator's timestamps)
+    cpu: int = -1  # pin the loop to this CPU (−1: leave it to the scheduler)
+    realtime_priority: int = 0  # SCHED_FIFO priority for the loop (0: normal scheduling)
+    overrun_report_s: float = 1.0  # how often overruns are summarised in the log
+
+
+@dataclass(frozen=True, slots=True)
+class SerialConfig:
+    port: str = "/dev/ttyUSB0"  # the Arduino Nano (in SITL: the pty the simulator prints)
+    baud: int = 500000  # deploy/arduino/PROTOCOL.md
+    link_timeout_s: float = 0.2  # no valid frame for this long: the serial link is lost
+
+
+@dataclass(frozen=True, slots=True)
+class MocapConfig:
+    listen_host: str = "0.0.0.0"
+    listen_port: int = 14550  # MAVLink over UDP from the motion-capture bridge
+    latency_s: float = 0.01  # capture-to-arrival delay, compensated by the estimator
+    timeout_s: float = 0.1  # no pose for this long: mocap is stale
+
+
+@dataclass(frozen=True, slots=True)
+class LogConfig:
+    directory: str = "logs"  # one folder per run: flight.csv and mavlink.tlog
+    flush_s: float = 1.0  # a kill -9 loses at most this much
+
+
+@dataclass(frozen=True, slots=True)
+class DaemonConfig:
+    """The whole file."""
+
+    vehicle_id: str = "mq1"
+    vehicle_file: str = ""  # vehicle parameters (deploy/vehicle.toml); empty: built-in defaults
+    gains_file: str = ""  # controller gains (deploy/gains.toml); empty: built-in defaults
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    serial: SerialConfig = field(default_factory=SerialConfig)
+    mocap: MocapConfig = field(default_factory=MocapConfig)
+    logs: LogConfig = field(default_factory=LogConfig)
+    flight: FlightConfig = field(default_factory=FlightConfig)
+    base_dir: str = ""  # set by the loader: the folder of the file, for relative paths
+
+    def path(self, value: str) -> Path:
+        """A path from the file, relative to the file's folder."""
+        p = Path(value)
+        return p if p.is_absolute() else Path(self.base_dir) / p
+
+
+def _check(doc: TomlDocument, config: DaemonConfig) -> None:
+    rules = [
+        ("loop.rate_hz", 10.0 <= config.loop.rate_hz <= 2000.0, f"must be within 10–2000 Hz, got {config.loop.rate_hz}"),
+        ("loop.clock", config.loop.clock in ("wall", "sensor"), f"must be \"wall\" or \"sensor\", got {config.loop.clock!r}"),
+        ("loop.realtime_priority", 0 <= config.loop.realtime_priority <= 99, "must be within 0–99"),
+        ("serial.baud", config.serial.baud > 0, "must be positive"),
+        ("serial.link_timeout_s", config.serial.link_timeout_s > 0.0, "must be positive"),
+        ("mocap.listen_port", 0 <= config.mocap.listen_port <= 65535, "must be a UDP port (0–65535)"),
+        ("mocap.latency_s", 0.0 <= config.mocap.latency_s < 0.1, "must be within 0–0.1 s (the estimator keeps 0.1 s of history)"),
+        ("mocap.timeout_s", config.mocap.timeout_s > 0.0, "must be positive"),
+        ("logs.flush_s", 0.0 < config.logs.flush_s <= 1.0, "must be within (0, 1] s: a kill -9 may lose at most a second"),
+        ("flight.controller", config.flight.controller in CONTROLLER_NAMES,
+         f"must be one of {', '.join(CONTROLLER_NAMES)}, got {config.flight.controller!r}"),
+        ("vehicle_id", config.vehicle_id.replace("-", "").replace("_", "").isalnum(), "letters, digits, - and _ only (it is a Zenoh key)"),
+    ]
+    for key, ok, message in rules:
+        if not ok:
+            raise doc.error(key, message)
+    for key, value in (("flight.max_speed_m_s", config.flight.max_speed_m_s), ("flight.gap_margin_m", config.flight.gap_margin_m)):
+        if not (math.isfinite(value) and value > 0.0):
+            raise doc.error(key, f"must be positive, got {value}")
+
+
+def load_daemon_config(path: str | Path) -> DaemonConfig:
+    """Load and check the daemon's file. Raises ConfigError (file, line, key) on any problem."""
+    doc = load_toml_file(path)
+    if "base_dir" in doc.data:
+        raise doc.error("base_dir", "unknown key")
+    config = bind(DaemonConfig, doc.data, doc)
+    _check(doc, config)
+    return replace(config, base_dir=str(Path(path).resolve().parent))
+
+
+__all__ = ["ConfigError", "DaemonConfig", "LogConfig", "LoopConfig", "MocapConfig", "SerialConfig", "load_daemon_config"]
