@@ -367,3 +367,20 @@ def prop_disc_points_c_m(params: VehicleParams, fold_rad: float, samples: int = 
     rim = np.column_stack([radius * np.cos(angles), radius * np.sin(angles), np.zeros(samples)])
     hubs = rotor_positions_c_m(params, fold_rad)
     return np.vstack([np.vstack([hub, hub + rim]) for hub in hubs])
+
+
+# --- the ESC's view of a rotor speed ------------------------------------------------------
+
+
+def throttle_from_speed(params: VehicleParams, omega_rad_s: float) -> float:
+    """ESC throttle (0..1) for a rotor speed: linear, full throttle at ω_max.
+
+    An assumption (a speed-controlled ESC, or a calibrated throttle curve); the Arduino maps
+    0..1 to 1000..2000 µs (deploy/arduino/PROTOCOL.md) and the simulator maps it back.
+    """
+    return min(max(omega_rad_s / params.rotor.omega_max_rad_s, 0.0), 1.0)
+
+
+def speed_from_throttle(params: VehicleParams, throttle: float) -> float:
+    """Inverse of `throttle_from_speed`."""
+    return min(max(throttle, 0.0), 1.0) * params.rotor.omega_max_rad_s
