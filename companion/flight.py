@@ -235,7 +235,7 @@ class FlightCore:
             setpoint = command.setpoint
             self._yaw_sp = setpoint.yaw_rad
             fold_target, fold_rate = command.fold_rad, command.fold_rate_rad_s
-            if command.step_index != self._last_step and not command.finished:
+            if command.step_index != self._last_step and not command.finished and command.step_kind != "waiting":
                 self._last_step = command.step_index
                 self._events.append(f"step {command.step_index + 1}/{len(self._executor.mission.steps)}: {command.step_kind}")
             self._hold_w_m = setpoint.position_w_m
