@@ -1,7 +1,7 @@
 """`mq-companion`: the vehicle's command line.
 
-Today it checks a vehicle parameter file; the flight daemon itself (`mq-companion --config
-FILE`) is built on top of the flight core.
+    mq-companion --config FILE [--check] [--mission FILE --autostart]   the flight daemon
+    mq-companion check-params FILE                                     validate a vehicle parameter file
 """
 
 from __future__ import annotations
@@ -28,6 +28,10 @@ def cmd_check_params(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] != "check-params":
+        from companion.daemon.main import main as daemon_main
+        return daemon_main(argv)
     parser = argparse.ArgumentParser(prog="mq-companion", description="morphquad companion computer")
     sub = parser.add_subparsers(dest="command", required=True)
     check = sub.add_parser("check-params", help="validate a vehicle parameter file (e.g. deploy/vehicle.toml)")

@@ -131,6 +131,31 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sitl(args: argparse.Namespace) -> int:
+    from sim_bridge.sitl import Sitl, SitlConfig, open_pty
+    from sim_bridge.worldfile import load_world
+
+    params = _load_params(args.params)
+    try:
+        world = load_world(args.world)
+    except ConfigError as exc:
+        print(f"mq-sim: {exc}", file=sys.stderr)
+        return 2
+    master, _slave, path = open_pty()
+    config = SitlConfig(lockstep=args.lockstep, mocap_port=args.mocap_port, mocap_kind=args.mocap_kind,
+                        loop_rate_hz=args.loop_rate_hz, duration_s=args.duration, seed=args.seed)
+    sitl = Sitl(params, world, config, master, truth_log=args.truth_log)
+    print(f"serial: {path}", flush=True)
+    try:
+        sitl.run()
+    except TimeoutError as exc:
+        print(f"mq-sim: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        sitl.close()
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mq-sim", description="The simulated morphing quadrotor.")
     parser.add_argument("--params", default=None, help="vehicle parameter file (default: the shipped deploy/vehicle.toml)")
@@ -149,8 +174,19 @@ def main(argv: list[str] | None = None) -> int:
     scenario.add_argument("--seed", type=int, default=0)
     scenario.add_argument("--json", action="store_true", help="one JSON object")
     scenario.add_argument("--plot", metavar="FILE.png", help="draw the paper-style figure")
+    sitl = sub.add_parser("sitl", help="play the Arduino on a pty and the mocap on UDP for the real daemon")
+    mode = sitl.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--lockstep", action="store_true", help="the daemon's clock follows the simulator (tests, CI)")
+    mode.add_argument("--realtime", action="store_true", help="wall-clock pace (the demo)")
+    sitl.add_argument("--world", default=str(SHIPPED_PARAMS.parent / "worlds" / "circle-morph.toml"))
+    sitl.add_argument("--mocap-port", type=int, default=14550, help="the daemon's mocap UDP port")
+    sitl.add_argument("--mocap-kind", default="odometry", choices=("odometry", "att_pos_mocap", "vision_position_estimate"))
+    sitl.add_argument("--loop-rate-hz", type=float, default=400.0, help="the daemon's loop rate (lockstep)")
+    sitl.add_argument("--duration", type=float, default=60.0, help="simulated seconds")
+    sitl.add_argument("--seed", type=int, default=0)
+    sitl.add_argument("--truth-log", help="CSV of the true pose at 100 Hz")
     args = parser.parse_args(argv)
-    return {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario}[args.command](args)
+    return {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl}[args.command](args)
 
 
 if __name__ == "__main__":

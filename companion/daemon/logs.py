@@ -1,0 +1,207 @@
+"""Flight logs that lose nothing: every MAVLink frame, and the controller's internals per tick.
+
+Each run gets its own folder (`open_run_logs`) holding two files (deploy/LOGS.md documents them):
+
+- ``mavlink.tlog``: every MAVLink frame in and out, each as ``struct.pack(">Q", time_us) +
+  raw_frame``, the format MAVProxy writes and `mavlogdump.py` / `mavutil.mavlink_connection`
+  read (`TlogWriter`);
+- ``flight.csv``: one row per control tick, header first (`FlightLogWriter`, columns in
+  `FLIGHT_LOG_COLUMNS`).
+
+Both writers keep the rows of the current flush period in memory and hand them to the OS in
+one write when `flush_s` of *log time* (the times the caller passes in; a writer never reads
+a clock) has passed since the last flush, when log time steps backwards, and on `close()`. So
+a ``kill -9`` loses at most the last `flush_s` of log, and the file always ends on a whole
+row or frame. With ``fsync=True`` every flush is also forced to the storage (survives power
+loss, costs milliseconds on an SD card); `close()` always fsyncs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import time
+from pathlib import Path
+
+from companion.flight import Telemetry
+
+TLOG_NAME = "mavlink.tlog"
+FLIGHT_LOG_NAME = "flight.csv"
+
+#: The flight log's columns, in file order (units and meanings: deploy/LOGS.md).
+FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
+    "time_s", "mode", "armed", "step_index", "phase",
+    "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s",
+    "sp_x_m", "sp_y_m", "sp_z_m", "sp_vx_m_s", "sp_vy_m_s", "sp_vz_m_s",
+    "fold_deg", "fold_cmd_deg",
+    "mass_est_kg", "fd_x_n", "fd_y_n", "fd_z_n", "td_x_nm", "td_y_nm", "td_z_nm",
+    "rotor0_rad_s", "rotor1_rad_s", "rotor2_rad_s", "rotor3_rad_s",
+    "thrust0_n", "thrust1_n", "thrust2_n", "thrust3_n", "saturated",
+    "true_x_m", "true_y_m", "true_z_m", "true_fold_deg",
+)
+
+_STAMP = struct.Struct(">Q")
+_DEG = 180.0 / math.pi
+_MAX_PENDING = 100_000  # entries kept in memory at most, whatever the clock does (~250 s of rows at 400 Hz)
+
+
+class _LogFile:
+    """An append-only file that reaches the OS in whole chunks, on a schedule in log time."""
+
+    def __init__(self, path: str | os.PathLike, flush_s: float, fsync: bool) -> None:
+        if not flush_s > 0.0:
+            raise ValueError(f"flush_s must be positive, not {flush_s!r}")
+        self.path = Path(path)
+        self.flush_s = float(flush_s)
+        self._fsync = fsync
+        self._file = open(self.path, "xb")  # never overwrite a log
+        self._pending: list[bytes] = []
+        self._last = math.inf  # log time of the last flush (inf: none yet, so the first entry flushes)
+        self._due = -math.inf
+        self._closed = False
+
+    def _append(self, time_s: float, entry) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path} is closed")
+        pending = self._pending
+        pending.append(entry)
+        if not self._last <= time_s < self._due or len(pending) >= _MAX_PENDING:
+            self._last, self._due = time_s, time_s + self.flush_s
+            self._write_pending()
+
+    def _write_pending(self, sync: bool = False) -> None:
+        if self._pending:
+            self._file.write(b"".join(self._pending))
+            self._pending.clear()
+        self._file.flush()
+        if sync or self._fsync:
+            os.fsync(self._file.fileno())
+
+    def flush(self) -> None:
+        """Hand everything written so far to the OS now (and fsync it if asked to)."""
+        if not self._closed:
+            self._write_pending()
+
+    def close(self) -> None:
+        """Flush, fsync and close. Idempotent."""
+        if not self._closed:
+            try:
+                self._write_pending(sync=True)
+            finally:
+                self._closed = True
+                self._file.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class TlogWriter(_LogFile):
+    """Every MAVLink frame, in and out, as a telemetry log (tlog).
+
+    `write(time_s, frame)` stores the raw frame (header, payload, CRC, signature as on the
+    wire) after a big-endian uint64 of `time_s` in microseconds. Pass Unix time for tools to
+    show real dates (mavlogdump prints the stamps as local time); in SITL, the simulator's.
+    """
+
+    def __init__(self, path: str | os.PathLike, flush_s: float = 1.0, *, fsync: bool = False) -> None:
+        super().__init__(path, flush_s, fsync)
+
+    def write(self, time_s: float, frame: bytes) -> None:
+        """Log one frame received or sent at `time_s` (seconds, ≥ 0)."""
+        try:
+            stamp = _STAMP.pack(int(time_s * 1e6 + 0.5))
+        except struct.error:
+            raise ValueError(f"a tlog time must be ≥ 0 s, not {time_s!r}") from None
+        self._append(time_s, stamp + frame)
+
+
+def _plain(text: str) -> str:
+    """`text` safe for an unquoted CSV field: no commas, quotes or line breaks."""
+    return text.replace(",", ";").replace('"', "'").replace("\n", " ").replace("\r", " ")
+
+
+_F = "%#.9g"  # alternate form: always a decimal point, so readers see floats even for 0 or 35
+_ROW = ("%.6f,%s,%d,%d,%s," + ",".join([_F] * 21)).encode()  # time … fold_cmd_deg
+_CONTROL = ("," + ",".join([_F] * 15) + ",%d").encode()  # mass_est_kg … saturated
+_NO_CONTROL = b"," * 16
+_TRUTH = ("," + ",".join([_F] * 4)).encode()
+_NO_TRUTH = b",,,,"
+_TEMPLATES = {(c, t): _ROW + (_CONTROL if c else _NO_CONTROL) + (_TRUTH if t else _NO_TRUTH) + b"\n"
+              for c in (True, False) for t in (True, False)}
+
+
+class FlightLogWriter(_LogFile):
+    """The controller's internals, one CSV row per tick (columns: `FLIGHT_LOG_COLUMNS`).
+
+    Floats carry 9 significant digits (time: microseconds), booleans are 0/1, text has no
+    commas. The controller's columns (mass_est_kg … saturated) are empty on ticks without a
+    controller output (disarmed, idle); the truth columns are empty unless `truth` is given.
+    """
+
+    def __init__(self, path: str | os.PathLike, flush_s: float = 1.0, *, fsync: bool = False) -> None:
+        super().__init__(path, flush_s, fsync)
+        self._names: dict[str, bytes] = {}
+        self._file.write((",".join(FLIGHT_LOG_COLUMNS) + "\n").encode())
+        self._file.flush()  # a log always has its header
+
+    def _name(self, text: str) -> bytes:
+        names = self._names
+        value = names.get(text)
+        if value is None:
+            if len(names) > 1000:
+                names.clear()
+            value = names[text] = _plain(text).encode()
+        return value
+
+    def write(self, telemetry: Telemetry, truth: tuple[float, float, float, float] | None = None) -> None:
+        """Log one tick. `truth` (simulation only): the true (x_m, y_m, z_m, fold_rad) of the centre frame."""
+        t, est, c = telemetry, telemetry.estimate, telemetry.control
+        values = ((t.time_s, self._name(t.mode), t.armed, t.step_index, self._name(t.phase))
+                  + est.position_w_m + est.velocity_w_m_s + est.attitude_wxyz + est.rate_b_rad_s
+                  + t.setpoint_w_m + t.setpoint_velocity_w_m_s + (t.fold_rad * _DEG, t.fold_command_rad * _DEG))
+        if c is not None:
+            values += ((c.mass_estimate_kg,) + c.force_disturbance_w_n + c.torque_disturbance_b_nm
+                       + c.rotor_speed_rad_s + c.rotor_thrust_n + (c.saturated,))
+        if truth is not None:
+            values += (truth[0], truth[1], truth[2], truth[3] * _DEG)
+        self._append(t.time_s, _TEMPLATES[c is not None, truth is not None] % values)
+
+
+def run_label(time_s: float, vehicle_id: str) -> str:
+    """A run folder's name from a Unix time (UTC) and the vehicle: ``2026-12-12T10-00-00_mq1``."""
+    return time.strftime("%Y-%m-%dT%H-%M-%S", time.gmtime(time_s)) + "_" + vehicle_id
+
+
+def open_run_logs(directory: str | os.PathLike, now_label: str, flush_s: float = 1.0, *,
+                  fsync: bool = False) -> tuple[TlogWriter, FlightLogWriter, Path]:
+    """Make a new folder ``directory/now_label`` (``-2``, ``-3``, … appended if taken) and open both logs in it.
+
+    Nothing is ever overwritten: the folder is created exclusively, and so are the files.
+    """
+    if not now_label or now_label in (".", "..") or "/" in now_label or (os.altsep and os.altsep in now_label):
+        raise ValueError(f"a run label must be a plain folder name, not {now_label!r}")
+    base = Path(directory)
+    base.mkdir(parents=True, exist_ok=True)
+    run_dir, n = base / now_label, 1
+    while True:
+        try:
+            run_dir.mkdir()
+            break
+        except FileExistsError:
+            n += 1
+            run_dir = base / f"{now_label}-{n}"
+    tlog = TlogWriter(run_dir / TLOG_NAME, flush_s, fsync=fsync)
+    try:
+        flight = FlightLogWriter(run_dir / FLIGHT_LOG_NAME, flush_s, fsync=fsync)
+    except BaseException:
+        tlog.close()
+        raise
+    return tlog, flight, run_dir

@@ -1,0 +1,392 @@
+"""`mq-companion --config FILE`: the flight daemon on the vehicle.
+
+A fixed-rate loop runs the FlightCore: each tick drains the serial port (IMU samples and the
+Arduino's status) and the mocap UDP socket without blocking, steps the core, sends the
+actuator frame, and writes the logs. The clock is the wall clock on the vehicle; with
+`loop.clock = "sensor"` (software in the loop, lockstep) time follows the IMU timestamps
+instead, and that is the only difference between the lab and the simulator.
+
+Safe by construction: the daemon starts disarmed, disarms and stops the motors on SIGTERM,
+and never resumes a mission by itself after a restart (a crash is detected from the state
+file it leaves while running, and reported).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from companion import vehicle as vm
+from companion.config_file import ConfigError
+from companion.control.gains import load_gains
+from companion.daemon.config import DaemonConfig, load_daemon_config
+from companion.daemon.logs import open_run_logs, run_label
+from companion.daemon.sdnotify import Notifier
+from companion.flight import FlightCore, FlightInputs
+from companion.links import arduino as wire
+from companion.links.mavlink_mocap import MocapDecoder
+from companion.messages import ImuSample
+from companion.mission import MissionRejected, load_and_validate
+
+
+@dataclass(slots=True)
+class LoopStats:
+    """What the loop measured about itself."""
+
+    ticks: int = 0
+    overruns: int = 0
+    worst_late_s: float = 0.0
+    imu_samples: int = 0
+    mocap_poses: int = 0
+    started_wall_s: float = 0.0
+
+
+class ImuClock:
+    """Arduino micros() (uint32, wraps every 71.6 min) to seconds, unwrapped."""
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+        self._wraps = 0
+
+    def seconds(self, time_us: int) -> float:
+        if self._last is not None and time_us < self._last and self._last - time_us > 0x80000000:
+            self._wraps += 1
+        self._last = time_us
+        return (time_us + self._wraps * 0x100000000) * 1e-6
+
+
+class Daemon:
+    """The shell around one FlightCore. `run()` until `stop()` (or a signal)."""
+
+    def __init__(self, config: DaemonConfig, params: vm.VehicleParams, core: FlightCore, mission=None,
+                 autostart: bool = False, serial_port: str | None = None, mocap_port: int | None = None) -> None:
+        import serial  # pyserial: the shell's dependency, not the core's
+
+        self.config, self.params, self.core = config, params, core
+        self.mission, self.autostart = mission, autostart
+        self.sensor_clock = config.loop.clock == "sensor"
+        self.period = 1.0 / config.loop.rate_hz
+        port = serial_port or config.serial.port
+        self.serial = serial.Serial(port, baudrate=config.serial.baud, timeout=0, write_timeout=0.05)
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.udp.bind((config.mocap.listen_host, config.mocap.listen_port if mocap_port is None else mocap_port))
+        self.udp.setblocking(False)
+        self.uplink = wire.Decoder(wire.Direction.UP)
+        self.downlink = wire.Encoder()
+        self.mocap = MocapDecoder(config.mocap.latency_s)
+        self.imu_clock = ImuClock()
+        self.imu_offset_s: float | None = None  # wall-clock mode: daemon time − Arduino time (its minimum)
+        self.notifier = Notifier.from_environment()
+        self.stats = LoopStats()
+        self.stopped = False
+        self.mission_started = False
+        self.last_serial_s = -math.inf
+        self.last_mocap_s = -math.inf
+        self._pending_imu: list[ImuSample] = []
+        self._pending_mocap: list = []
+        self._now = 0.0
+        self._next_watchdog = 0.0
+        state_dir = config.path(config.logs.directory)
+        state_dir.mkdir(parents=True, exist_ok=True)
+        self.state_file = state_dir / "companion.state"
+        self.restart_reason = self._check_previous_run()
+        label = run_label(time.time(), config.vehicle_id)
+        self.tlog, self.flight_log, self.run_dir = open_run_logs(state_dir, label, config.logs.flush_s)
+        # tlog times are Unix time on the vehicle (real dates in mavlogdump and QGroundControl);
+        # on the simulator's clock they are simulated seconds.
+        self.tlog_epoch_s = 0.0 if self.sensor_clock else time.time() - time.monotonic()
+        self._write_state(running=True)
+
+    # --- bookkeeping ------------------------------------------------------------------------
+
+    def _check_previous_run(self) -> str:
+        if not self.state_file.exists():
+            return "first start"
+        try:
+            previous = json.loads(self.state_file.read_text())
+        except (OSError, ValueError):
+            return "restart after an unreadable state file"
+        if previous.get("running"):
+            return f"restart after an unclean stop (previous pid {previous.get('pid')}, mode {previous.get('mode')})"
+        return "restart after a clean stop"
+
+    def _write_state(self, running: bool) -> None:
+        state = {"pid": os.getpid(), "running": running, "mode": self.core.mode,
+                 "mission": self.mission.name if self.mission else None}
+        tmp = self.state_file.with_suffix(".tmp")
+        tmp.write_text(json.dumps(state))
+        tmp.replace(self.state_file)
+
+    def log(self, text: str) -> None:
+        print(f"mq-companion: {text}", file=sys.stderr, flush=True)
+
+    def stop(self, *_args) -> None:
+        self.stopped = True
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def _read_serial(self, arrival_s: float) -> list:
+        data = self.serial.read(4096)
+        if not data:
+            return []
+        messages = self.uplink.feed(data)
+        if messages:
+            self.last_serial_s = arrival_s
+        return messages
+
+    def _imu_time(self, sample: wire.ImuSample, arrival_s: float) -> float:
+        t = self.imu_clock.seconds(sample.time_us)
+        if self.sensor_clock:
+            return t
+        offset = arrival_s - t
+        if self.imu_offset_s is None or offset < self.imu_offset_s:
+            self.imu_offset_s = offset  # the least delay seen is the best estimate of the offset
+        return t + self.imu_offset_s
+
+    def _take_uplink(self, messages, arrival_s: float) -> None:
+        for msg in messages:
+            if isinstance(msg, wire.ImuSample):
+                self._pending_imu.append(ImuSample(self._imu_time(msg, arrival_s), msg.accel_b_m_s2, msg.gyro_b_rad_s))
+                self.stats.imu_samples += 1
+
+    def _drain_udp(self, arrival_s: float) -> None:
+        while True:
+            try:
+                data = self.udp.recv(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            self.tlog.write(arrival_s + self.tlog_epoch_s, data)
+            poses = self.mocap.feed(data, arrival_s)
+            if poses:
+                self.last_mocap_s = arrival_s
+                self.stats.mocap_poses += len(poses)
+                self._pending_mocap.extend(poses)
+
+    # --- the tick -------------------------------------------------------------------------
+
+    def tick(self, now: float) -> None:
+        inputs = FlightInputs(tuple(self._pending_mocap), tuple(self._pending_imu))
+        self._pending_mocap.clear()
+        self._pending_imu.clear()
+        out = self.core.step(now, inputs)
+        act = out.actuators
+        frame = self.downlink.encode(wire.ActuatorCommand(
+            tuple(vm.throttle_from_speed(self.params, w) for w in act.rotor_speed_rad_s),
+            min(max(math.degrees(act.fold_servo_rad), 0.0), wire.FOLD_MAX_DEG), act.armed))
+        try:
+            self.serial.write(frame)
+        except Exception as exc:  # a vanished port must not kill the loop: the Arduino's watchdog is the last line
+            self.log(f"serial write failed: {exc}")
+        self.flight_log.write(out.telemetry)
+        for event in out.events:
+            self.log(event)
+        if self.autostart and not self.mission_started and self.mission is not None:
+            self._autostart(now, out.telemetry)
+        self.stats.ticks += 1
+
+    def _autostart(self, now: float, telemetry) -> None:
+        if self.restart_reason.startswith("restart after an unclean"):
+            self.log(f"{self.restart_reason}: not resuming the mission; the vehicle stays disarmed")
+            self.mission_started = True  # never try again in this run
+            return
+        if self.core.mode == "disarmed" and telemetry.estimate.converged:
+            ok, reason = self.core.arm(now)
+            if not ok:
+                return
+        if self.core.mode == "idle":
+            problems = self.core.start_mission(now, self.mission)
+            for p in problems:
+                self.log(f"mission refused: {p}")
+            self.mission_started = True
+            self._write_state(running=True)
+
+    # --- loops ----------------------------------------------------------------------------
+
+    def run(self, max_ticks: int | None = None) -> LoopStats:
+        signal.signal(signal.SIGTERM, self.stop)
+        signal.signal(signal.SIGINT, self.stop)
+        self.log(f"up ({self.restart_reason}); serial {self.serial.port}, mocap UDP {self.udp.getsockname()[1]}, "
+                 f"{self.config.loop.rate_hz:g} Hz on the {'sensor' if self.sensor_clock else 'wall'} clock; logs in {self.run_dir}")
+        self._realtime_setup()
+        self.notifier.ready()
+        self.stats.started_wall_s = time.monotonic()
+        try:
+            if self.sensor_clock:
+                self._run_sensor_clock(max_ticks)
+            else:
+                self._run_wall_clock(max_ticks)
+        finally:
+            self.shutdown()
+        return self.stats
+
+    def _realtime_setup(self) -> None:
+        """CPU affinity and SCHED_FIFO when configured; the garbage collector kept off the loop.
+
+        Everything built at start-up is frozen out of the collector's reach (gc.freeze), so
+        the collections the loop triggers only walk the little it allocates per tick.
+        """
+        import gc
+
+        loop = self.config.loop
+        if loop.cpu >= 0:
+            try:
+                os.sched_setaffinity(0, {loop.cpu})
+            except (OSError, AttributeError) as exc:
+                self.log(f"cannot pin the loop to CPU {loop.cpu}: {exc}")
+        if loop.realtime_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop.realtime_priority))
+            except (OSError, AttributeError) as exc:
+                self.log(f"cannot use SCHED_FIFO priority {loop.realtime_priority}: {exc}")
+        gc.collect()
+        gc.freeze()
+
+    def _run_wall_clock(self, max_ticks: int | None) -> None:
+        """Ticks on an absolute schedule (k · period), so lateness never accumulates into the rate.
+
+        A tick that starts late but within its period is jitter (the worst is reported); a
+        tick that starts a whole period or more late has missed its slot: that is an overrun,
+        the missed slots are skipped (no burst to catch up), and the systemd watchdog is not
+        fed until the loop has held its rate again for a watchdog interval.
+        """
+        period = self.period
+        next_tick = time.monotonic()
+        last_overrun = -math.inf
+        while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
+            now = time.monotonic()
+            late = now - next_tick
+            if late >= period:
+                missed = int(late / period)
+                self.stats.overruns += 1
+                next_tick += missed * period
+                last_overrun = now
+                late -= missed * period
+            self.stats.worst_late_s = max(self.stats.worst_late_s, late)
+            self._take_uplink(self._read_serial(now), now)
+            self._drain_udp(now)
+            self.tick(now)
+            interval = self.notifier.watchdog_interval_s or 0.5
+            if self.notifier.enabled and now >= self._next_watchdog and now - last_overrun > interval:
+                self.notifier.watchdog()  # only while the loop holds its rate
+                self._next_watchdog = now + interval
+            next_tick += period
+            pause = next_tick - time.monotonic()
+            if pause > 0.0:
+                time.sleep(pause)
+
+    def _run_sensor_clock(self, max_ticks: int | None) -> None:
+        next_tick: float | None = None
+        while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
+            ready, _, _ = select.select([self.serial.fileno()], [], [], 1.0)
+            if not ready:
+                continue
+            try:
+                data = os.read(self.serial.fileno(), 4096)
+            except OSError:
+                data = b""
+            if not data:
+                self.log("serial port closed: the simulator stopped")
+                return
+            messages = self.uplink.feed(data)
+            for msg in messages:
+                if not isinstance(msg, wire.ImuSample):
+                    continue
+                t = self._imu_time(msg, 0.0)
+                self._pending_imu.append(ImuSample(t, msg.accel_b_m_s2, msg.gyro_b_rad_s))
+                self.stats.imu_samples += 1
+                self.last_serial_s = t
+                if next_tick is None:
+                    next_tick = t
+                while t + 1e-9 >= next_tick:
+                    self._drain_udp(t)
+                    self.tick(t)
+                    next_tick += self.period
+                    if self.notifier.enabled:
+                        self.notifier.watchdog()
+
+    def shutdown(self) -> None:
+        """Disarm, stop the motors, close the logs (SIGTERM, SIGINT, or the end of the run)."""
+        self.notifier.stopping()
+        if self.core.mode != "disarmed":
+            self.core.disarm("disarmed: daemon stopping")
+        stop = self.downlink.encode(wire.ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False))
+        try:
+            for _ in range(3):
+                self.serial.write(stop)
+            self.serial.flush()
+        except Exception:
+            pass
+        self.tlog.close()
+        self.flight_log.close()
+        self._write_state(running=False)
+        self.serial.close()
+        self.udp.close()
+        up = self.uplink.stats
+        mocap = self.mocap.stats
+        self.log(f"serial uplink: frames_ok={up.frames_ok} bad_crc={up.bad_crc} truncated={up.truncated} "
+                 f"malformed={up.malformed} unknown_id={up.unknown_id} seq_gaps={up.seq_gaps} garbage_bytes={up.garbage_bytes}")
+        self.log(f"mocap: poses={mocap.poses} bad_frames={mocap.bad_frames} ignored={mocap.ignored_messages} "
+                 f"rejected={mocap.rejected_values}")
+        self.log(f"stopped after {self.stats.ticks} ticks, {self.stats.overruns} overruns "
+                 f"(worst start {self.stats.worst_late_s * 1000:.2f} ms late); motors off")
+
+
+def _fail(message: str) -> int:
+    print(f"mq-companion: {message}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="mq-companion", description="morphquad flight daemon")
+    parser.add_argument("--config", required=True, help="daemon configuration (deploy/config/lab.toml)")
+    parser.add_argument("--check", action="store_true", help="validate the configuration and the links, then exit")
+    parser.add_argument("--mission", help="a mission file to fly (with --autostart)")
+    parser.add_argument("--autostart", action="store_true", help="arm and start --mission once the estimate has converged")
+    parser.add_argument("--serial-port", help="override serial.port (SITL prints its pty path)")
+    parser.add_argument("--mocap-port", type=int, help="override mocap.listen_port")
+    parser.add_argument("--max-ticks", type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    try:
+        config = load_daemon_config(args.config)
+        params = vm.load_vehicle_params(str(config.path(config.vehicle_file))) if config.vehicle_file else vm.VehicleParams()
+        gains = load_gains(str(config.path(config.gains_file))) if config.gains_file else None
+    except ConfigError as exc:
+        return _fail(str(exc))
+    core = FlightCore(params, gains, config.flight)
+    mission = None
+    if args.mission:
+        try:
+            mission = load_and_validate(Path(args.mission).read_text(), args.mission, core.envelope)
+        except OSError as exc:
+            return _fail(f"{args.mission}: cannot read: {exc.strerror}")
+        except MissionRejected as exc:
+            return _fail(f"mission rejected:\n{exc}")
+    if args.autostart and mission is None:
+        return _fail("--autostart needs --mission")
+    try:
+        daemon = Daemon(config, params, core, mission, args.autostart, args.serial_port, args.mocap_port)
+    except OSError as exc:
+        return _fail(f"cannot open a link: {exc}")
+    except Exception as exc:  # pyserial raises its own SerialException
+        return _fail(f"cannot open the serial port: {exc}")
+    if args.check:
+        daemon.log(f"configuration {args.config} ok; serial {daemon.serial.port} open; mocap UDP bound")
+        daemon.shutdown()
+        return 0
+    daemon.run(args.max_ticks)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

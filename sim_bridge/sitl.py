@@ -1,0 +1,252 @@
+"""Software in the loop: the simulator plays the Arduino on a pseudo-terminal and the mocap on UDP.
+
+    mq-sim sitl --lockstep --world deploy/worlds/circle-morph.toml --mocap-port 14550
+
+prints the pty path (`serial: /dev/pts/N`) for the daemon to open as it would open
+/dev/ttyUSB0, then flies the simulated airframe with whatever the daemon commands.
+
+- `--realtime` (the demo): the plant runs at wall-clock pace; IMU frames go out at their
+  rate and actuator frames are applied as they arrive. The simulated Arduino keeps the
+  board's motor watchdog: no valid command for WATCHDOG_TIMEOUT_S and the motors stop.
+- `--lockstep` (tests and CI): the daemon's clock follows the IMU timestamps (its config
+  says `loop.clock = "sensor"`), and after each IMU frame the simulator waits for the
+  actuator frames of the ticks that frame lets the daemon run, before it steps on. A run
+  flies faster than real time and the same at any speed.
+
+The daemon's tick rule in sensor-clock mode, which the simulator mirrors to know how many
+frames to wait for: the first tick is at the first IMU sample's time; every sample at time t
+runs every tick due by then (`while t ≥ next_tick: tick; next_tick += 1/rate`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import socket
+import time
+import tty
+from dataclasses import dataclass
+
+from companion import vehicle as vm
+from companion.links import arduino as wire
+from companion.links.mavlink_mocap import MocapEncoder
+from companion.messages import ActuatorCommand
+from sim_bridge.config import PlantConfig
+from sim_bridge.plant import Plant
+from sim_bridge.sensors import Imu, Mocap
+from sim_bridge.worldfile import WorldFile
+
+
+@dataclass(frozen=True, slots=True)
+class SitlConfig:
+    lockstep: bool = True
+    mocap_host: str = "127.0.0.1"
+    mocap_port: int = 14550
+    mocap_kind: str = "odometry"  # or "att_pos_mocap", "vision_position_estimate"
+    loop_rate_hz: float = 400.0  # the daemon's loop rate (lockstep: how many frames to wait for)
+    duration_s: float = 60.0
+    seed: int = 0
+    reply_timeout_s: float = 30.0  # lockstep: the daemon is gone if it says nothing this long (wall)
+
+
+class SimulatedArduino:
+    """The board's behaviour, on the same sans-IO codec as the daemon: decode commands, keep the
+    motor watchdog, frame IMU, battery and status messages."""
+
+    def __init__(self, params: vm.VehicleParams) -> None:
+        self.params = params
+        self.decoder = wire.Decoder(wire.Direction.DOWN)
+        self.encoder = wire.Encoder()
+        self.last_command: wire.ActuatorCommand | None = None
+        self.last_command_s = -math.inf
+        self.trips: list[tuple[float, float]] = []  # (time motors stopped, time of the last valid command)
+        self._tripped = False
+
+    def receive(self, data: bytes, now_s: float) -> int:
+        """Take downlink bytes; returns how many actuator commands they held."""
+        count = 0
+        for msg in self.decoder.feed(data):
+            if isinstance(msg, wire.ActuatorCommand):
+                self.last_command, self.last_command_s = msg, now_s
+                self._tripped = False
+                count += 1
+        return count
+
+    def command(self, now_s: float) -> ActuatorCommand:
+        """What the ESCs and servo do now: the last command, or motors off once the watchdog trips."""
+        cmd = self.last_command
+        if cmd is None or now_s - self.last_command_s > wire.WATCHDOG_TIMEOUT_S:
+            if cmd is not None and not self._tripped:
+                self._tripped = True
+                self.trips.append((now_s, self.last_command_s))
+            servo = math.radians(cmd.fold_servo_deg) if cmd is not None else 0.0
+            return ActuatorCommand((0.0, 0.0, 0.0, 0.0), servo, False)
+        speeds = tuple(vm.speed_from_throttle(self.params, t) for t in cmd.throttle)
+        return ActuatorCommand(speeds, math.radians(cmd.fold_servo_deg), cmd.armed)  # type: ignore[arg-type]
+
+    def imu_frame(self, time_s: float, accel: tuple, gyro: tuple) -> bytes:
+        clip = lambda v, lim: max(-lim, min(lim, v))  # noqa: E731 - the sensor saturates, it does not wrap
+        sample = wire.ImuSample(int(round(time_s * 1e6)) & 0xFFFFFFFF,
+                                tuple(clip(a, 163.0) for a in accel), tuple(clip(g, 40.9) for g in gyro))  # type: ignore[arg-type]
+        return self.encoder.encode(sample)
+
+    def status_frames(self, voltage_v: float) -> bytes:
+        stats = self.decoder.stats
+        status = wire.Status(self.last_command is not None and self.last_command.armed, self._tripped,
+                             min(stats.frames_ok, 0xFFFF), min(stats.bad_crc + stats.truncated, 0xFFFF),
+                             min(stats.seq_gaps, 0xFFFF), min(stats.malformed + stats.unknown_id, 0xFFFF), None)
+        return self.encoder.encode(wire.Battery(voltage_v, None)) + self.encoder.encode(status)
+
+
+def open_pty() -> tuple[int, int, str]:
+    """A raw pseudo-terminal pair: (master fd, slave fd, slave path for the daemon).
+
+    The simulator keeps the slave end open too, so that, as with a real Arduino, a daemon that
+    has not opened the port yet, or has died, is silence on the line, not an error.
+    """
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    return master, slave, os.ttyname(slave)
+
+
+class Sitl:
+    """One simulated vehicle served over a pty and UDP."""
+
+    def __init__(self, params: vm.VehicleParams, world: WorldFile, config: SitlConfig, master_fd: int,
+                 truth_log: str | None = None) -> None:
+        self.params, self.world, self.config = params, world, config
+        sx, sy, sz = world.start_position_m
+        plant_config = PlantConfig(seed=config.seed, mismatch=world.mismatch)
+        ground = (sx, sy, 0.0)
+        for p in world.payload:
+            if math.hypot(p.position_m[0] - sx, p.position_m[1] - sy) < 0.4:
+                ground = (sx - 0.6, sy, 0.0)
+        self.plant = Plant(params, plant_config, world.world(), position_w_m=ground, yaw_rad=world.start_yaw_rad)
+        self.mocap = Mocap(plant_config.mocap, self.plant.noise("mocap"))
+        self.imu = Imu(plant_config.imu, self.plant.noise("imu"))
+        self.arduino = SimulatedArduino(params)
+        self.encoder = MocapEncoder()
+        self.master = master_fd
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.target = (config.mocap_host, config.mocap_port)
+        self._next_tick = None
+        self._period = 1.0 / config.loop_rate_hz
+        self._next_status = 0.0
+        self._truth = open(truth_log, "w", encoding="utf-8") if truth_log else None
+        if self._truth:
+            self._truth.write("time_s,x_m,y_m,z_m,fold_deg,armed,on_ground\n")
+        self.frames_applied = 0
+        self.uplink_bytes_dropped = 0
+        os.set_blocking(master_fd, False)
+
+    def _send_mocap(self, poses) -> None:
+        for pose in poses:
+            frame = self.encoder.encode(pose, int(round(pose.time_s * 1e6)), self.config.mocap_kind)
+            try:
+                self.udp.sendto(frame, self.target)
+            except OSError:
+                pass  # nobody listening yet: the lab's mocap does not wait either
+
+    def _write(self, data: bytes) -> None:
+        """Send uplink bytes. Like the board's UART, a line nobody reads never blocks the
+        simulator: in real time the bytes are dropped (counted); in lockstep it waits a while."""
+        view = memoryview(data)
+        while view:
+            try:
+                written = os.write(self.master, view)
+            except BlockingIOError:
+                if not self.config.lockstep:
+                    self.uplink_bytes_dropped += len(view)
+                    return
+                select.select([], [self.master], [], 1.0)
+                continue
+            view = view[written:]
+
+    def _read_commands(self, wait_for: int, now_s: float, last_out: bytes = b"") -> None:
+        """Read downlink bytes; in lockstep block until `wait_for` commands have come.
+
+        Until the daemon has said anything, the last uplink bytes are sent again every
+        0.2 s: a daemon that opens the port late (or flushes it on opening) still gets the
+        sample that starts its clock; a repeated sample does not tick it again.
+        """
+        got = 0
+        deadline = time.monotonic() + self.config.reply_timeout_s
+        while True:
+            timeout = 0.0 if got >= wait_for else min(0.2, max(0.0, deadline - time.monotonic()))
+            ready, _, _ = select.select([self.master], [], [], timeout)
+            if not ready:
+                if got >= wait_for:
+                    return
+                if time.monotonic() >= deadline:
+                    raise TimeoutError(f"no actuator frame from the daemon for {self.config.reply_timeout_s:.0f} s "
+                                       f"(simulated time {now_s:.3f} s)")
+                if self.arduino.last_command is None and last_out:
+                    self._write(last_out)
+                continue
+            try:
+                data = os.read(self.master, 4096)
+            except OSError:  # the daemon closed the port
+                data = b""
+            if not data:
+                if got < wait_for:
+                    raise TimeoutError("the daemon closed the serial port")
+                return
+            got += self.arduino.receive(data, now_s)
+            if got >= wait_for and not select.select([self.master], [], [], 0.0)[0]:
+                return
+
+    def run(self) -> None:
+        """Fly until `duration_s` of simulated time have passed."""
+        plant, cfg = self.plant, self.config
+        dt = plant.dt_s
+        steps = int(round(cfg.duration_s / dt))
+        wall0 = time.monotonic()
+        voltage = 12.4
+        for _ in range(steps):
+            now = plant.time_s
+            self._send_mocap(self.mocap.poll(plant))
+            samples = self.imu.poll(plant)
+            expected = 0
+            out = b""
+            for sample in samples:
+                out += self.arduino.imu_frame(sample.time_s, sample.accel_b_m_s2, sample.gyro_b_rad_s)
+                if self._next_tick is None:
+                    self._next_tick = sample.time_s
+                while sample.time_s + 1e-9 >= self._next_tick:
+                    expected += 1
+                    self._next_tick += self._period
+            if now >= self._next_status:
+                out += self.arduino.status_frames(voltage)
+                self._next_status += 0.1
+            if out:
+                self._write(out)
+            if cfg.lockstep:
+                if expected:
+                    self._read_commands(expected, now, out)
+            else:
+                self._read_commands(0, now)
+                lag = wall0 + now - time.monotonic()
+                if lag > 0.002:  # wake up every couple of milliseconds, not every step
+                    time.sleep(lag)
+            trips = len(self.arduino.trips)
+            command = self.arduino.command(now)
+            if len(self.arduino.trips) > trips:
+                stopped, last = self.arduino.trips[-1]
+                print(f"watchdog: motors stopped at {stopped:.4f} s, {stopped - last:.4f} s after the last valid command",
+                      flush=True)
+            plant.step(command)
+            if self._truth and plant.steps % 10 == 0:
+                if plant.steps % 1000 == 0:
+                    self._truth.flush()
+                x, y, z = plant.centre_position()
+                self._truth.write(f"{plant.time_s:.4f},{x:.6f},{y:.6f},{z:.6f},{math.degrees(plant.fold_rad):.3f},"
+                                  f"{int(command.armed)},{int(plant.on_ground)}\n")
+        self.close()
+
+    def close(self) -> None:
+        if self._truth:
+            self._truth.close()
+            self._truth = None
+        self.udp.close()

@@ -1,0 +1,229 @@
+"""Software in the loop: the real daemon process against the simulator process, over a real pty and UDP."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from companion.daemon.logs import FLIGHT_LOG_COLUMNS
+from companion.links import arduino as wire
+from sim_bridge.scenarios import run_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+MISSION = ROOT / "deploy" / "missions" / "circle-morph-flight.yaml"
+WORLD = ROOT / "deploy" / "worlds" / "circle-morph.toml"
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def daemon_config(tmp: Path, clock: str) -> Path:
+    text = (ROOT / "deploy" / "config" / "sitl.toml").read_text()
+    text = text.replace('vehicle_file = "../vehicle.toml"', f'vehicle_file = "{ROOT / "deploy" / "vehicle.toml"}"')
+    text = text.replace('gains_file = "../gains.toml"', f'gains_file = "{ROOT / "deploy" / "gains.toml"}"')
+    text = re.sub(r'directory = "[^"]*"', f'directory = "{tmp / "logs"}"', text)
+    text = text.replace('clock = "sensor"', f'clock = "{clock}"')
+    if clock == "wall":  # on the wall clock the loop runs as on the vehicle: SCHED_FIFO (CI runs as root)
+        text = re.sub(r"realtime_priority = \d+", "realtime_priority = 50", text)
+    path = tmp / f"companion-{clock}.toml"
+    path.write_text(text)
+    return path
+
+
+class Sim:
+    """`mq-sim sitl` as a child process; its first line is the pty path."""
+
+    def __init__(self, tmp: Path, mode: str, duration_s: float, port: int) -> None:
+        self.truth = tmp / "truth.csv"
+        self.proc = subprocess.Popen(
+            [str(BIN / "mq-sim"), "sitl", f"--{mode}", "--world", str(WORLD), "--duration", str(duration_s),
+             "--mocap-port", str(port), "--truth-log", str(self.truth)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        line = self.proc.stdout.readline()
+        assert line.startswith("serial: "), line + self.proc.stderr.read()
+        self.pty = line.split(": ", 1)[1].strip()
+
+    def finish(self, timeout: float) -> tuple[str, str]:
+        out, err = self.proc.communicate(timeout=timeout)
+        return out, err
+
+
+def start_daemon(config: Path, sim: Sim, port: int, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [str(BIN / "mq-companion"), "--config", str(config), "--serial-port", sim.pty, "--mocap-port", str(port),
+         "--mission", str(MISSION), "--autostart", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def run_dirs(tmp: Path) -> list[Path]:
+    return sorted(p for p in (tmp / "logs").iterdir() if p.is_dir())
+
+
+def circle_metrics(flight: pd.DataFrame, truth: pd.DataFrame) -> dict:
+    """The circle-morph metrics of the in-process scenario, from the daemon's log and the simulator's truth."""
+    circle = flight[flight.step_index == 2]
+    t0 = circle.time_s.iloc[0]
+    circle = circle[circle.time_s >= t0 + 5.0]
+    true = np.column_stack([np.interp(circle.time_s, truth.time_s, truth[c]) for c in ("x_m", "y_m", "z_m")])
+    error = np.linalg.norm(true - circle[["sp_x_m", "sp_y_m", "sp_z_m"]].to_numpy(), axis=1)
+    return {"max_track_err_m": float(error.max()), "rms_track_err_m": float(np.sqrt(np.mean(error ** 2)))}
+
+
+@pytest.fixture(scope="module")
+def lockstep_flight(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("lockstep")
+    port = free_udp_port()
+    sim = Sim(tmp, "lockstep", 36.0, port)
+    daemon = start_daemon(daemon_config(tmp, "sensor"), sim, port)
+    sim_out, sim_err = sim.finish(timeout=240)
+    _, daemon_err = daemon.communicate(timeout=30)
+    return tmp, sim, sim_out, sim_err, daemon, daemon_err
+
+
+def test_lockstep_flight_takes_off_flies_the_circle_lands_and_disarms(lockstep_flight):
+    tmp, sim, _, sim_err, daemon, daemon_err = lockstep_flight
+    assert sim.proc.returncode == 0, sim_err
+    assert daemon.returncode == 0, daemon_err
+    for event in ("armed", "step 1/9: takeoff", "step 3/9: circle", "step 9/9: land", "landed"):
+        assert f"mq-companion: {event}\n" in daemon_err
+    flight = pd.read_csv(run_dirs(tmp)[-1] / "flight.csv")
+    truth = pd.read_csv(sim.truth)
+    assert flight["mode"].iloc[-1] == "disarmed"
+    assert truth.on_ground.iloc[-1] == 1 and truth.armed.iloc[-1] == 0
+    assert truth.z_m.max() > 1.15  # it flew
+
+
+def test_lockstep_sitl_agrees_with_the_in_process_run(lockstep_flight):
+    tmp, sim, *_ = lockstep_flight
+    sitl = circle_metrics(pd.read_csv(run_dirs(tmp)[-1] / "flight.csv"), pd.read_csv(sim.truth))
+    in_process = run_scenario("circle-morph", "asmc", 0).metrics
+    for key in ("max_track_err_m", "rms_track_err_m"):
+        assert sitl[key] == pytest.approx(in_process[key], rel=0.20), (key, sitl[key], in_process[key])
+
+
+def test_logs_open_in_the_standard_tools(lockstep_flight):
+    tmp, *_ = lockstep_flight
+    run = run_dirs(tmp)[-1]
+    flight = pd.read_csv(run / "flight.csv")
+    assert list(flight.columns) == list(FLIGHT_LOG_COLUMNS)
+    assert len(flight) == pytest.approx(36.0 * 400, rel=0.01)
+    assert flight.time_s.is_monotonic_increasing
+    dump = subprocess.run([sys.executable, str(BIN / "mavlogdump.py"), "--types", "ODOMETRY", str(run / "mavlink.tlog")],
+                          capture_output=True, text=True, check=True, env={**os.environ, "TZ": "UTC"})
+    odometry = [line for line in dump.stdout.splitlines() if "ODOMETRY" in line]
+    assert len(odometry) == pytest.approx(36.0 * 100, rel=0.02)  # every mocap frame that came in
+    assert "frame_id : 1" in odometry[0]
+
+
+def test_realtime_flight_holds_the_loop_rate(tmp_path):
+    port = free_udp_port()
+    sim = Sim(tmp_path, "realtime", 10.5, port)
+    daemon = start_daemon(daemon_config(tmp_path, "wall"), sim, port)
+    time.sleep(10.0)
+    daemon.send_signal(signal.SIGTERM)
+    _, err = daemon.communicate(timeout=20)
+    sim.finish(timeout=20)
+    assert daemon.returncode == 0, err
+    assert_holds_its_rate(err, pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv"))
+    assert "step 3/9: circle" in err or "step 2/9: hover" in err  # it was flying the mission
+
+
+def test_kill_9_in_flight_the_arduino_watchdog_stops_the_motors_and_a_restart_stays_disarmed(tmp_path):
+    port = free_udp_port()
+    config = daemon_config(tmp_path, "wall")
+    sim = Sim(tmp_path, "realtime", 9.0, port)
+    daemon = start_daemon(config, sim, port)
+    time.sleep(4.0)  # taking off
+    daemon.send_signal(signal.SIGKILL)
+    daemon.communicate(timeout=10)
+    time.sleep(0.5)
+    restarted = start_daemon(config, sim, port)
+    time.sleep(2.0)
+    restarted.send_signal(signal.SIGTERM)
+    _, err = restarted.communicate(timeout=20)
+    out, _ = sim.finish(timeout=20)
+    stops = re.findall(r"watchdog: motors stopped at ([\d.]+) s, ([\d.]+) s after the last valid command", out)
+    assert stops, out
+    assert float(stops[0][1]) <= 0.100
+    assert "restart after an unclean stop" in err
+    assert "not resuming the mission" in err
+    second = pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv")
+    assert set(second["mode"]) == {"disarmed"}
+    assert (second["armed"] == 0).all()
+    truth = pd.read_csv(sim.truth)
+    killed_at = float(stops[0][0])
+    assert truth[truth.time_s > killed_at + 0.05].armed.max() == 0  # never armed again
+
+
+def assert_holds_its_rate(err: str, flight: pd.DataFrame) -> None:
+    """400 Hz within 1 %, and no more missed slots than this machine's own jitter explains.
+
+    An overrun is a missed slot (a tick that starts a whole period late). On this shared 2-core
+    CI machine a bare sleep loop under SCHED_FIFO is woken 3–6 ms late a few times a minute (a
+    hypervisor, not the daemon: see the closing notes), so one missed slot per thousand ticks
+    is tolerated; a daemon that cannot keep up misses hundreds.
+    """
+    match = re.search(r"stopped after (\d+) ticks, (\d+) overruns", err)
+    assert match, err
+    ticks, overruns = int(match.group(1)), int(match.group(2))
+    span = flight.time_s.iloc[-1] - flight.time_s.iloc[0]
+    assert ticks == len(flight)
+    assert (ticks - 1) / span == pytest.approx(400.0, rel=0.01)
+    assert overruns <= max(1, ticks // 1000), err
+
+
+def _imu(time_us: int) -> wire.ImuSample:
+    return wire.ImuSample(time_us, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0))
+
+
+def test_serial_faults_are_counted_and_dropped_and_the_loop_keeps_its_rate(tmp_path):
+    import tty
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    pty = os.ttyname(slave)
+    port = free_udp_port()
+    config = daemon_config(tmp_path, "wall")
+    daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(config), "--serial-port", pty,
+                               "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = daemon.stderr.readline()  # the port is open (and flushed) once the daemon says it is up
+    assert "mq-companion: up" in first, first
+    encoder = wire.Encoder()
+    good = [encoder.encode(_imu(k * 2000)) for k in range(1000)]
+    frame = good[10]
+    bad_crc = frame[:-1] + bytes([frame[-1] ^ 0xFF])
+    faults = {100: b"\x00\x13\x37garbage\xff", 200: frame[:9], 300: bad_crc}
+    skipped = 400  # a sequence gap: one frame never sent
+    start = time.monotonic()
+    for k, data in enumerate(good):
+        if k == skipped:
+            continue
+        os.write(master, faults.get(k, b"") + data)
+        # 500 Hz, paced on the wall clock: this is a link test, not a closed loop.
+        time.sleep(max(0.0, start + (k + 1) * 0.002 - time.monotonic()))
+    daemon.send_signal(signal.SIGTERM)
+    _, err = daemon.communicate(timeout=20)
+    os.close(master)
+    os.close(slave)
+    err = first + err
+    assert daemon.returncode == 0, err
+    counters = dict(re.findall(r"(\w+)=(\d+)", re.search(r"serial uplink: (.*)", err).group(1)))
+    assert int(counters["frames_ok"]) == 999
+    assert int(counters["bad_crc"]) + int(counters["truncated"]) == 2  # the cut-off frame and the bad CRC
+    assert int(counters["seq_gaps"]) >= 1
+    assert int(counters["garbage_bytes"]) >= 10
+    assert_holds_its_rate(err, pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv"))
