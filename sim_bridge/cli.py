@@ -3,6 +3,8 @@
     mq-sim model --fold-deg A [--json] [--params FILE]   the model at one fold angle
     mq-sim demo [--controller C] [--out DIR]             the model, then the four experiments and their figures
     mq-sim scenario NAME [--controller C] [--seed N] [--json] [--plot FILE.png]
+    mq-sim sitl --lockstep|--realtime [--world FILE]       the Arduino on a pty and the mocap on UDP
+    mq-sim plot LOG [--out FILE.png]                       the paper-style figure from a flight log
 """
 
 from __future__ import annotations
@@ -156,6 +158,18 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from sim_bridge.logplot import plot_flight_log
+
+    try:
+        plot_flight_log(args.log, args.out)
+    except (OSError, ValueError) as exc:
+        print(f"mq-sim: {args.log}: {exc}", file=sys.stderr)
+        return 2
+    print(f"figure: {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mq-sim", description="The simulated morphing quadrotor.")
     parser.add_argument("--params", default=None, help="vehicle parameter file (default: the shipped deploy/vehicle.toml)")
@@ -185,8 +199,12 @@ def main(argv: list[str] | None = None) -> int:
     sitl.add_argument("--duration", type=float, default=60.0, help="simulated seconds")
     sitl.add_argument("--seed", type=int, default=0)
     sitl.add_argument("--truth-log", help="CSV of the true pose at 100 Hz")
+    plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv)")
+    plot.add_argument("log", help="a flight.csv written by mq-companion")
+    plot.add_argument("--out", default="flight.png", help="the PNG to write (default flight.png)")
     args = parser.parse_args(argv)
-    return {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl}[args.command](args)
+    commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot}
+    return commands[args.command](args)
 
 
 if __name__ == "__main__":

@@ -263,6 +263,7 @@ class Daemon:
         period = self.period
         next_tick = time.monotonic()
         last_overrun = -math.inf
+        report_at, reported = next_tick + self.config.loop.overrun_report_s, 0
         while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
             now = time.monotonic()
             late = now - next_tick
@@ -280,6 +281,12 @@ class Daemon:
             if self.notifier.enabled and now >= self._next_watchdog and now - last_overrun > interval:
                 self.notifier.watchdog()  # only while the loop holds its rate
                 self._next_watchdog = now + interval
+            if now >= report_at:  # overruns are summarised, not printed one by one
+                if self.stats.overruns > reported:
+                    self.log(f"{self.stats.overruns - reported} overruns in the last {self.config.loop.overrun_report_s:g} s "
+                             f"(worst start so far {self.stats.worst_late_s * 1000:.2f} ms late)")
+                    reported = self.stats.overruns
+                report_at = now + self.config.loop.overrun_report_s
             next_tick += period
             pause = next_tick - time.monotonic()
             if pause > 0.0:
