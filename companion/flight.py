@@ -14,6 +14,7 @@ The core converts both ways with the model's r_CoG(α), so folding does not move
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -84,6 +85,14 @@ class FlightOutputs:
     events: tuple[str, ...]
 
 
+@functools.lru_cache(maxsize=8)
+def _cog_heights(params: vm.VehicleParams) -> tuple[float, ...]:
+    """Height of the CoG in {F_c} (eq. 2) on a 1° fold grid."""
+    frame = params.frame
+    return tuple(float(vm.mass_properties(params, float(a)).cog_c_m[2])
+                 for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71))
+
+
 class FlightCore:
     """The vehicle's brain. See the module docstring."""
 
@@ -95,7 +104,7 @@ class FlightCore:
         self.controller = make_controller(config.controller, params, gains)
         frame = params.frame
         self._fold_grid = np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71)
-        self._cog_z = [float(vm.mass_properties(params, float(a)).cog_c_m[2]) for a in self._fold_grid]
+        self._cog_z = _cog_heights(params)
         self._slew = vm.fold_rate_max_rad_s(params)
         self.envelope = Envelope(
             geofence_min_w_m=config.geofence_min_w_m, geofence_max_w_m=config.geofence_max_w_m,

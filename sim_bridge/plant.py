@@ -19,6 +19,7 @@ Pure and seeded: no I/O, no clock, no threads; the same seed gives the same traj
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -28,7 +29,7 @@ from companion import vehicle as vm
 from companion.messages import ActuatorCommand
 from companion.vehicle import VehicleParams
 from sim_bridge import aero
-from sim_bridge.config import PlantConfig
+from sim_bridge.config import Mismatch, PlantConfig
 from sim_bridge.noise import streams
 from sim_bridge.world import ContactLog, PayloadSpec, World
 
@@ -84,6 +85,37 @@ def _inv3(m: list[float]) -> list[float]:
             co02 * inv, (b * g - a * h) * inv, (a * e - b * d) * inv]
 
 
+@functools.lru_cache(maxsize=16)
+def _mass_table(params: VehicleParams, mismatch: Mismatch) -> _MassTable:
+    """CoG, inertia and rotor hubs on the fold grid (eqs. 2–5), with the airframe's mismatch.
+
+    Cached: the same airframe in the next run (a test suite flies hundreds) costs nothing.
+    The rows are read-only lists; a plant never writes into them.
+    """
+    cog, inertia, rotors = [], [], []
+    for a in np.linspace(params.frame.fold_min_rad, params.frame.fold_max_rad, _FOLD_GRID):
+        props = vm.mass_properties(params, float(a))
+        cog.append([float(x) for x in props.cog_c_m + np.asarray(mismatch.cog_offset_c_m)])
+        inertia.append([float(x) for x in (props.inertia_kgm2 * mismatch.mass_scale * mismatch.inertia_scale).ravel()])
+        rotors.append([float(x) for x in vm.rotor_positions_c_m(params, float(a)).ravel()])
+    return _MassTable([c + j + r for c, j, r in zip(cog, inertia, rotors)])
+
+
+@functools.lru_cache(maxsize=16)
+def _contact_points(params: VehicleParams) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Frame corners and propeller rims in {F_c} on the contact grid (cached, never written)."""
+    frame = params.frame
+    return [(np.asarray(vm.frame_points_c_m(params, a)), np.asarray(vm.prop_disc_points_c_m(params, a)))
+            for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
+
+
+@functools.lru_cache(maxsize=16)
+def _gripper_pads(params: VehicleParams) -> list[np.ndarray]:
+    """The gripper pads' inner faces in {F_c} on the contact grid (cached, never written)."""
+    frame = params.frame
+    return [np.asarray(vm.gripper_pads_c_m(params, a)) for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
+
+
 class Plant:
     """The simulated vehicle. Drive it with `step(command)`; read it with `truth()`."""
 
@@ -100,17 +132,15 @@ class Plant:
         self._kf = params.rotor.thrust_coeff_n_s2 * mm.thrust_scale
         self._km = self._kf * params.rotor.torque_to_thrust_m
         self._vehicle_mass = params.mass_kg * mm.mass_scale
-        self._table = self._build_mass_table(params, config)
-        self._contact_points = [
-            (np.asarray(vm.frame_points_c_m(params, a)), np.asarray(vm.prop_disc_points_c_m(params, a)))
-            for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
+        self._table = _mass_table(params, config.mismatch)
+        self._contact_points = _contact_points(params)
         self._contact_stacked = [np.vstack([pp, fp]) for fp, pp in self._contact_points]
         self._n_prop_points = len(self._contact_points[0][1])
         # No point of the vehicle is farther than this from the centre frame origin.
         self._reach = max(float(np.max(np.linalg.norm(np.vstack(pts), axis=1))) for pts in self._contact_points) + 0.01
         # No frame point is farther than this from the CoG: above it the floor cannot be touched.
         self._ground_reach = max(float(np.max(np.linalg.norm(fp, axis=1))) for fp, _ in self._contact_points) + 0.05
-        self._pads = [np.asarray(vm.gripper_pads_c_m(params, a)) for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
+        self._pads = _gripper_pads(params)
         self._rotor_radius = frame.prop_diameter_m / 2.0
         self._noise = streams(config.seed, ("turbulence", "wind", "mocap", "imu", "misc"))
         spread = config.aero.interaction_spread
@@ -162,17 +192,6 @@ class Plant:
         self._accel_c = [0.0, 0.0, 0.0]
 
     # --- mass properties ----------------------------------------------------------------
-
-    @staticmethod
-    def _build_mass_table(params: VehicleParams, config: PlantConfig) -> _MassTable:
-        mm = config.mismatch
-        cog, inertia, rotors = [], [], []
-        for a in np.linspace(params.frame.fold_min_rad, params.frame.fold_max_rad, _FOLD_GRID):
-            props = vm.mass_properties(params, float(a))
-            cog.append([float(x) for x in props.cog_c_m + np.asarray(mm.cog_offset_c_m)])
-            inertia.append([float(x) for x in (props.inertia_kgm2 * mm.mass_scale * mm.inertia_scale).ravel()])
-            rotors.append([float(x) for x in vm.rotor_positions_c_m(params, float(a)).ravel()])
-        return _MassTable([c + j + r for c, j, r in zip(cog, inertia, rotors)])
 
     def _table_lookup(self, rows: list[list[float]], fold: float) -> list[float]:
         frame = self.params.frame
