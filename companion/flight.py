@@ -270,14 +270,13 @@ class FlightCore:
             rotors = control.rotor_speed_rad_s
             armed = True
         actuators = ActuatorCommand(rotors, vm.servo_from_fold(self.params, self._fold_cmd), armed)
-        telemetry = Telemetry(
-            time_s=now, mode=self.mode, armed=armed, estimate=est,
-            setpoint_w_m=setpoint.position_w_m, setpoint_velocity_w_m_s=setpoint.velocity_w_m_s,
-            fold_rad=self._fold, fold_command_rad=self._fold_cmd,
-            step_index=command.step_index if command else -1,
-            step_kind=command.step_kind if command else self.mode,
-            phase=command.phase if command else self.mode,
-            mission_finished=bool(command and command.finished), control=control)
+        if command is not None:
+            telemetry = Telemetry(now, self.mode, armed, est, setpoint.position_w_m, setpoint.velocity_w_m_s,
+                                  self._fold, self._fold_cmd, command.step_index, command.step_kind, command.phase,
+                                  command.finished, control)
+        else:
+            telemetry = Telemetry(now, self.mode, armed, est, setpoint.position_w_m, setpoint.velocity_w_m_s,
+                                  self._fold, self._fold_cmd, -1, self.mode, self.mode, False, control)
         events, self._events = tuple(self._events), []
         return FlightOutputs(actuators, telemetry, events)
 

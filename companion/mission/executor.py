@@ -239,15 +239,17 @@ class MissionExecutor:
         """Advance the mission; `fold_rad` is the flight core's estimate of the arms' fold angle."""
         steps = self.mission.steps
         # Parallel morphs: start when due, retire when done.
-        for k in list(self._parallel_pending):
-            if self._ready(steps[k], now):
-                self._parallel_pending.remove(k)
-                self._parallel.append(self._make_parallel(steps[k], now))
-        for runner in self._parallel:
-            runner.reference(now, position_w_m, velocity_w_m_s, fold_rad)
-            if runner.fold is not None:
-                self._fold, self._fold_rate = runner.fold, runner.fold_rate
-        self._parallel = [r for r in self._parallel if not r.done]
+        if self._parallel_pending:
+            for k in list(self._parallel_pending):
+                if self._ready(steps[k], now):
+                    self._parallel_pending.remove(k)
+                    self._parallel.append(self._make_parallel(steps[k], now))
+        if self._parallel:
+            for runner in self._parallel:
+                runner.reference(now, position_w_m, velocity_w_m_s, fold_rad)
+                if runner.fold is not None:
+                    self._fold, self._fold_rate = runner.fold, runner.fold_rate
+            self._parallel = [r for r in self._parallel if not r.done]
 
         while not self.finished:
             if self._blocking is None:
