@@ -155,6 +155,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         return 1
     except KeyboardInterrupt:
         sitl.close()
+    if args.realtime:
+        print(sitl.latency_summary(), flush=True)
     return 0
 
 

@@ -139,6 +139,8 @@ class Sitl:
             self._truth.write("time_s,x_m,y_m,z_m,fold_deg,armed,on_ground\n")
         self.frames_applied = 0
         self.uplink_bytes_dropped = 0
+        self.latencies_s: list[float] = []
+        self._imu_written: list[float] = []
         os.set_blocking(master_fd, False)
 
     def _send_mocap(self, poses) -> None:
@@ -193,9 +195,32 @@ class Sitl:
                 if got < wait_for:
                     raise TimeoutError("the daemon closed the serial port")
                 return
-            got += self.arduino.receive(data, now_s)
+            commands = self.arduino.receive(data, now_s)
+            if commands and self._imu_written:
+                arrived = time.monotonic()
+                self.latencies_s.extend(arrived - w for w in self._imu_written)
+                self._imu_written.clear()
+            got += commands
             if got >= wait_for and not select.select([self.master], [], [], 0.0)[0]:
                 return
+
+    def _wait_reading(self, until_wall_s: float, now_s: float) -> None:
+        """Real time: pass the time until `until_wall_s` reading actuator frames as they arrive,
+        so each is taken (and timed) when it comes, not when the simulator next looks."""
+        while True:
+            left = until_wall_s - time.monotonic()
+            if left <= 0.0:
+                return
+            if select.select([self.master], [], [], left)[0]:
+                self._read_commands(0, now_s)
+
+    def latency_summary(self) -> str:
+        """Sensor in to actuator frame out, as the simulator sees it (real time only)."""
+        if not self.latencies_s:
+            return "latency: no samples"
+        values = sorted(self.latencies_s)
+        pick = lambda q: values[min(len(values) - 1, int(q * len(values)))] * 1000.0  # noqa: E731
+        return f"latency: imu to actuator frame p50 {pick(0.5):.3f} ms p99 {pick(0.99):.3f} ms over {len(values)} samples"
 
     def run(self) -> None:
         """Fly until `duration_s` of simulated time have passed."""
@@ -222,14 +247,16 @@ class Sitl:
                 self._next_status += 0.1
             if out:
                 self._write(out)
+                if samples and not cfg.lockstep and self.arduino.last_command is not None:
+                    self._imu_written.append(time.monotonic())  # once the daemon is talking
             if cfg.lockstep:
                 if expected:
                     self._read_commands(expected, now, out)
             else:
                 self._read_commands(0, now)
                 lag = wall0 + now - time.monotonic()
-                if lag > 0.002:  # wake up every couple of milliseconds, not every step
-                    time.sleep(lag)
+                if lag > 0.002:  # wake up every couple of milliseconds, or when a frame arrives
+                    self._wait_reading(wall0 + now, now)
             trips = len(self.arduino.trips)
             command = self.arduino.command(now)
             if len(self.arduino.trips) > trips:

@@ -8,10 +8,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from tests.bench import bench_flight, bench_plant  # noqa: E402
+from tests.bench import bench_daemon, bench_flight, bench_plant  # noqa: E402
 
 SECTIONS = [("Simulated airframe (issue 2)", bench_plant.run),
-            ("Flight core and the four experiments (issue 3)", bench_flight.run)]
+            ("Flight core and the four experiments (issue 3)", bench_flight.run),
+            ("The daemon in SITL real time (issue 4)", bench_daemon.run)]
 
 
 def main() -> int:
