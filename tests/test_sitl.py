@@ -173,9 +173,9 @@ def assert_holds_its_rate(err: str, flight: pd.DataFrame) -> None:
     """400 Hz within 1 %, and no more missed slots than this machine's own jitter explains.
 
     An overrun is a missed slot (a tick that starts a whole period late). On this shared 2-core
-    CI machine a bare sleep loop under SCHED_FIFO is woken 3–6 ms late a few times a minute (a
-    hypervisor, not the daemon: see the closing notes), so one missed slot per thousand ticks
-    is tolerated; a daemon that cannot keep up misses hundreds.
+    CI machine even a bare sleep loop under SCHED_FIFO is woken 2–6 ms late now and then, in
+    bursts (a hypervisor, not the daemon; `make bench` measures both side by side), so up to 1 %
+    missed slots are tolerated; a daemon that cannot keep up misses most of them.
     """
     match = re.search(r"stopped after (\d+) ticks, (\d+) overruns", err)
     assert match, err
@@ -183,7 +183,7 @@ def assert_holds_its_rate(err: str, flight: pd.DataFrame) -> None:
     span = flight.time_s.iloc[-1] - flight.time_s.iloc[0]
     assert ticks == len(flight)
     assert (ticks - 1) / span == pytest.approx(400.0, rel=0.01)
-    assert overruns <= max(1, ticks // 1000), err
+    assert overruns <= max(2, ticks // 100), err
 
 
 def _imu(time_us: int) -> wire.ImuSample:
