@@ -23,6 +23,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from companion.messages import ImuSample, MocapPose, Quat, Vec3
+from companion.quaternion import quat_from_rotation_vector, quat_multiply, quat_normalize, quat_rotate
 from companion.vehicle import GRAVITY_M_S2
 
 
@@ -51,38 +52,6 @@ class Estimate:
     gyro_bias_b_rad_s: Vec3
     converged: bool
     last_innovation_m: float
-
-
-def quat_multiply(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
-
-
-def quat_from_rotation_vector(rx: float, ry: float, rz: float) -> Quat:
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if angle < 1e-12:
-        return (1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz)
-    s = math.sin(0.5 * angle) / angle
-    return (math.cos(0.5 * angle), rx * s, ry * s, rz * s)
-
-
-def quat_normalize(q: Quat) -> Quat:
-    n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return (q[0] * n, q[1] * n, q[2] * n, q[3] * n)
-
-
-def quat_rotate(q: Quat, v: Vec3) -> Vec3:
-    """R(q) v."""
-    qw, qx, qy, qz = q
-    x, y, z = v
-    cx, cy, cz = qy * z - qz * y, qz * x - qx * z, qx * y - qy * x
-    return (x + 2.0 * (qw * cx + qy * cz - qz * cy),
-            y + 2.0 * (qw * cy + qz * cx - qx * cz),
-            z + 2.0 * (qw * cz + qx * cy - qy * cx))
 
 
 def rotation_error_b(estimate: Quat, measured: Quat) -> Vec3:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 from companion.messages import Quat, Vec3
+from companion.quaternion import euler_to_quat, quat_to_euler  # noqa: F401 - part of this module's API
 
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
 
@@ -43,26 +44,6 @@ def quat_to_matrix(q: Quat) -> Mat3:
     return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
             2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
             2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
-
-
-def quat_to_euler(q: Quat) -> Vec3:
-    """ZYX Euler angles (φ, θ, ψ) of a unit quaternion."""
-    w, x, y, z = q
-    sin_theta = 2.0 * (w * y - x * z)
-    sin_theta = 1.0 if sin_theta > 1.0 else (-1.0 if sin_theta < -1.0 else sin_theta)
-    return (math.atan2(2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)),
-            math.asin(sin_theta),
-            math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z)))
-
-
-def euler_to_quat(phi: float, theta: float, psi: float) -> Quat:
-    """Unit quaternion of R_z(ψ) R_y(θ) R_x(φ), with w ≥ 0."""
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-         cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
 
 
 def euler_to_matrix(phi: float, theta: float, psi: float) -> Mat3:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 
 from companion.messages import Quat, Vec3
+from companion.quaternion import euler_to_quat, quat_multiply, quat_to_euler  # noqa: F401 - quat_multiply is part of this API
 
 SQRT1_2 = math.sqrt(0.5)
 
@@ -35,16 +36,6 @@ Q_NED_ENU: Quat = (0.0, SQRT1_2, SQRT1_2, 0.0)
 """Rotates ENU vectors into NED: the half turn about (1, 1, 0)/√2. Its inverse is ±itself."""
 Q_FLU_FRD: Quat = (0.0, 1.0, 0.0, 0.0)
 """Rotates FRD vectors into FLU: the half turn about x. Its inverse is ±itself."""
-
-
-def quat_multiply(a: Quat, b: Quat) -> Quat:
-    """Hamilton product a ⊗ b of (w, x, y, z) quaternions: R(a ⊗ b) = R(a) R(b)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
 
 
 # --- vectors -------------------------------------------------------------------------------
@@ -98,29 +89,10 @@ def ned_frd_to_enu_flu(q_ned_frd: Quat) -> Quat:
 # --- Euler angles --------------------------------------------------------------------------
 
 
-def euler_zyx_from_quat(q: Quat) -> Vec3:
-    """ZYX Euler angles (roll, pitch, yaw) in rad of a unit quaternion, R = R_z R_y R_x.
-
-    Frame-agnostic: the angles are those of whichever frames ``q`` relates. Pitch is in
-    [−π/2, π/2], roll and yaw in [−π, π].
-    """
-    w, x, y, z = q
-    sin_pitch = 2.0 * (w * y - x * z)
-    sin_pitch = 1.0 if sin_pitch > 1.0 else (-1.0 if sin_pitch < -1.0 else sin_pitch)
-    return (math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
-            math.asin(sin_pitch),
-            math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
-
-
-def quat_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quat:
-    """The unit quaternion of R_z(yaw) R_y(pitch) R_x(roll) (frame-agnostic, angles in rad)."""
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return (cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)
+#: ZYX Euler angles (roll, pitch, yaw) of a quaternion, frame-agnostic (companion/quaternion.py).
+euler_zyx_from_quat = quat_to_euler
+#: The quaternion (w ≥ 0) of R_z(yaw) R_y(pitch) R_x(roll), frame-agnostic (companion/quaternion.py).
+quat_from_euler_zyx = euler_to_quat
 
 
 def euler_ned_frd_from_attitude(q_enu_flu: Quat) -> Vec3:
