@@ -59,7 +59,7 @@ class MocapConfig:
 class ImuConfig:
     """An MPU-6050-class IMU on the Arduino (datasheet noise densities)."""
 
-    rate_hz: float = 500.0
+    rate_hz: float = 400.0  # the sketch's rate: the daemon's loop ticks on each sample
     gyro_noise_density: float = 8.7e-5  # rad/s/√Hz (0.005 °/s/√Hz)
     accel_noise_density: float = 3.9e-3  # m/s²/√Hz (400 µg/√Hz)
     gyro_bias_walk: float = 2.0e-5  # rad/s²/√Hz; assumption

@@ -246,6 +246,9 @@ class Sitl:
                 out += self.arduino.status_frames(voltage)
                 self._next_status += 0.1
             if out:
+                if samples and not cfg.lockstep:
+                    # Real time: an IMU frame leaves when its sample is taken, not early in a batch.
+                    self._wait_reading(wall0 + now, now)
                 self._write(out)
                 if samples and not cfg.lockstep and self.arduino.last_command is not None:
                     self._imu_written.append(time.monotonic())  # once the daemon is talking
@@ -254,9 +257,6 @@ class Sitl:
                     self._read_commands(expected, now, out)
             else:
                 self._read_commands(0, now)
-                lag = wall0 + now - time.monotonic()
-                if lag > 0.002:  # wake up every couple of milliseconds, or when a frame arrives
-                    self._wait_reading(wall0 + now, now)
             trips = len(self.arduino.trips)
             command = self.arduino.command(now)
             if len(self.arduino.trips) > trips:

@@ -278,7 +278,7 @@ def test_same_seed_same_trajectory_bit_for_bit():
     a, sa = fly(7)
     b, sb = fly(7)
     assert np.array_equal(a, b)
-    assert sa == sb and len(sa) > 1000
+    assert sa == sb and len(sa) > 900  # 2 s of IMU at 400 Hz and mocap at 100 Hz
 
 
 def test_different_seeds_differ():
@@ -300,7 +300,7 @@ def test_lockstep_runs_the_controller_at_its_rate_and_sensors_at_theirs():
 
     LockstepSim(plant, controller, controller_rate_hz=400.0).run(1.0)
     assert len(ticks) == 400
-    assert len(imu) == pytest.approx(500, abs=1)
+    assert len(imu) == pytest.approx(400, abs=1)
     assert len(mocap) == pytest.approx(99, abs=1)  # 100 Hz, the first 10 ms still in flight
     # Every mocap frame reaches the controller after its latency, and no later than one tick after.
     assert all(0.010 - 1e-9 <= now - m.time_s <= 0.010 + 1 / 400 + 1e-9 for now, m in mocap)

@@ -203,7 +203,7 @@ def test_serial_faults_are_counted_and_dropped_and_the_loop_keeps_its_rate(tmp_p
     first = daemon.stderr.readline()  # the port is open (and flushed) once the daemon says it is up
     assert "mq-companion: up" in first, first
     encoder = wire.Encoder()
-    good = [encoder.encode(_imu(k * 2000)) for k in range(1000)]
+    good = [encoder.encode(_imu(k * 2500)) for k in range(1000)]  # the Arduino's 400 Hz
     frame = good[10]
     bad_crc = frame[:-1] + bytes([frame[-1] ^ 0xFF])
     faults = {100: b"\x00\x13\x37garbage\xff", 200: frame[:9], 300: bad_crc}
@@ -213,8 +213,8 @@ def test_serial_faults_are_counted_and_dropped_and_the_loop_keeps_its_rate(tmp_p
         if k == skipped:
             continue
         os.write(master, faults.get(k, b"") + data)
-        # 500 Hz, paced on the wall clock: this is a link test, not a closed loop.
-        time.sleep(max(0.0, start + (k + 1) * 0.002 - time.monotonic()))
+        # 400 Hz, paced on the wall clock: this is a link test, not a closed loop.
+        time.sleep(max(0.0, start + (k + 1) * 0.0025 - time.monotonic()))
     daemon.send_signal(signal.SIGTERM)
     _, err = daemon.communicate(timeout=20)
     os.close(master)

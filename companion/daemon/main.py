@@ -253,44 +253,57 @@ class Daemon:
         gc.freeze()
 
     def _run_wall_clock(self, max_ticks: int | None) -> None:
-        """Ticks on an absolute schedule (k · period), so lateness never accumulates into the rate.
+        """Ticks on the arrival of each IMU sample (the Arduino sends them at the loop rate), so
+        the controller acts on a sample as soon as it is in, as PX4's rate controller does on gyro
+        data; the wall clock is the fallback.
 
-        A tick that starts late but within its period is jitter (the worst is reported); a
-        tick that starts a whole period or more late has missed its slot: that is an overrun,
-        the missed slots are skipped (no burst to catch up), and the systemd watchdog is not
-        fed until the loop has held its rate again for a watchdog interval.
+        A tick is due at the first IMU sample after at least half a period since the last tick;
+        if no sample comes by one and a half periods, the loop ticks on the clock anyway (the
+        IMU's age then grows and the failsafes see it) and counts an overrun, a missed slot. The
+        systemd watchdog is fed only while the loop has held its rate for a watchdog interval.
         """
         period = self.period
-        next_tick = time.monotonic()
+        fd = self.serial.fileno()
+        last_tick = time.monotonic()
+        deadline = last_tick + 1.5 * period
         last_overrun = -math.inf
-        report_at, reported = next_tick + self.config.loop.overrun_report_s, 0
+        report_at, reported = last_tick + self.config.loop.overrun_report_s, 0
+        ticks_at_report = 0
         while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
+            wait = deadline - time.monotonic()
+            readable = select.select([fd], [], [], wait)[0] if wait > 0.0 else []
             now = time.monotonic()
-            late = now - next_tick
-            if late >= period:
-                missed = int(late / period)
-                self.stats.overruns += 1
-                next_tick += missed * period
+            before = len(self._pending_imu)
+            if readable:
+                self._take_uplink(self._read_serial(now), now)
+            fresh = len(self._pending_imu) > before
+            if fresh and now - last_tick < 0.5 * period:
+                continue  # a burst: the tick after this one will take these samples too
+            if not fresh and now < deadline:
+                continue
+            if not fresh:
+                self.stats.overruns += 1  # no IMU sample in its slot: ticking on the clock
                 last_overrun = now
-                late -= missed * period
-            self.stats.worst_late_s = max(self.stats.worst_late_s, late)
-            self._take_uplink(self._read_serial(now), now)
+            self.stats.worst_late_s = max(self.stats.worst_late_s, now - last_tick - period)
             self._drain_udp(now)
             self.tick(now)
+            last_tick = now
+            deadline = now + 1.5 * period
             interval = self.notifier.watchdog_interval_s or 0.5
             if self.notifier.enabled and now >= self._next_watchdog and now - last_overrun > interval:
                 self.notifier.watchdog()  # only while the loop holds its rate
                 self._next_watchdog = now + interval
             if now >= report_at:  # overruns are summarised, not printed one by one
+                rate = (self.stats.ticks - ticks_at_report) / self.config.loop.overrun_report_s
+                if abs(rate - self.config.loop.rate_hz) > 0.05 * self.config.loop.rate_hz:
+                    self.log(f"the loop ran at {rate:.0f} Hz, not {self.config.loop.rate_hz:g}: it ticks on the Arduino's "
+                             f"IMU samples, so loop.rate_hz must match the sketch's IMU rate")
+                ticks_at_report = self.stats.ticks
                 if self.stats.overruns > reported:
                     self.log(f"{self.stats.overruns - reported} overruns in the last {self.config.loop.overrun_report_s:g} s "
-                             f"(worst start so far {self.stats.worst_late_s * 1000:.2f} ms late)")
+                             f"(worst tick interval so far {(self.stats.worst_late_s + period) * 1000:.2f} ms)")
                     reported = self.stats.overruns
                 report_at = now + self.config.loop.overrun_report_s
-            next_tick += period
-            pause = next_tick - time.monotonic()
-            if pause > 0.0:
-                time.sleep(pause)
 
     def _run_sensor_clock(self, max_ticks: int | None) -> None:
         next_tick: float | None = None
@@ -346,7 +359,7 @@ class Daemon:
         self.log(f"mocap: poses={mocap.poses} bad_frames={mocap.bad_frames} ignored={mocap.ignored_messages} "
                  f"rejected={mocap.rejected_values}")
         self.log(f"stopped after {self.stats.ticks} ticks, {self.stats.overruns} overruns "
-                 f"(worst start {self.stats.worst_late_s * 1000:.2f} ms late); motors off")
+                 f"(worst tick interval {(self.stats.worst_late_s + self.period) * 1000:.2f} ms); motors off")
 
 
 def _fail(message: str) -> int:

@@ -19,7 +19,7 @@ const uint32_t kBaud = 500000;                   // exact on 16 MHz (PROTOCOL.md
 const uint8_t kEscPins[4] = {3, 5, 6, 9};        // ESC outputs 0..3 (PROTOCOL.md section 5)
 const uint8_t kFoldServoPin = 10;
 const mq::ServoCal kFoldCal = {0, 5000, 1000, 1556};  // 0..50 deg; ~11.1 us/deg: calibrate
-const uint32_t kImuPeriodUs = 2000;              // 500 Hz
+const uint32_t kImuPeriodUs = 2500;              // 400 Hz: the Pi's control loop runs on each sample
 const uint32_t kBatteryPeriodUs = 100000;        // 10 Hz
 const uint32_t kStatusPeriodUs = 100000;         // 10 Hz, offset by half a period from battery
 const uint8_t kMpuAddress = 0x68;                // AD0 low
@@ -78,7 +78,7 @@ bool imu_init() {
   uint8_t who = (uint8_t)Wire.read();
   bool ok = who == 0x68 && mpu_write(0x6B, 0x01)  // PWR_MGMT_1: awake, clock = gyro X PLL
             && mpu_write(0x1A, 0x02)              // CONFIG: DLPF ~94 Hz, gyro at 1 kHz
-            && mpu_write(0x19, 0x01)              // SMPLRT_DIV: 1 kHz / 2 = 500 Hz
+            && mpu_write(0x19, 0x00)              // SMPLRT_DIV: 1 kHz / 1: each 400 Hz read is < 1 ms old
             && mpu_write(0x1B, 0x18)              // GYRO_CONFIG: +-2000 deg/s
             && mpu_write(0x1C, 0x18);             // ACCEL_CONFIG: +-16 g
   if (!ok) send_error(mq::kErrImuInit, who);
