@@ -257,38 +257,42 @@ class Daemon:
         the controller acts on a sample as soon as it is in, as PX4's rate controller does on gyro
         data; the wall clock is the fallback.
 
-        A tick is due at the first IMU sample after at least half a period since the last tick;
-        if no sample comes by one and a half periods, the loop ticks on the clock anyway (the
-        IMU's age then grows and the failsafes see it) and counts an overrun, a missed slot. The
-        systemd watchdog is fed only while the loop has held its rate for a watchdog interval.
+        Slots follow an absolute schedule (one period apart); a slot's tick runs on the first
+        IMU sample that arrives from half a period before it, so a late sample and the next one
+        arriving together still make two ticks and the rate holds. If no sample comes by half a
+        period after its slot, the loop ticks on the clock anyway (the IMU's age then grows and
+        the failsafes see it) and counts an overrun, a missed slot. The systemd watchdog is fed
+        only while the loop has held its rate for a watchdog interval.
         """
         period = self.period
         fd = self.serial.fileno()
         last_tick = time.monotonic()
-        deadline = last_tick + 1.5 * period
+        next_slot = last_tick + period  # the schedule the IMU samples are expected to keep
         last_overrun = -math.inf
         report_at, reported = last_tick + self.config.loop.overrun_report_s, 0
         ticks_at_report = 0
         while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
-            wait = deadline - time.monotonic()
+            wait = next_slot + 0.5 * period - time.monotonic()
             readable = select.select([fd], [], [], wait)[0] if wait > 0.0 else []
             now = time.monotonic()
             before = len(self._pending_imu)
             if readable:
                 self._take_uplink(self._read_serial(now), now)
             fresh = len(self._pending_imu) > before
-            if fresh and now - last_tick < 0.5 * period:
-                continue  # a burst: the tick after this one will take these samples too
-            if not fresh and now < deadline:
+            if fresh and now < next_slot - 0.5 * period:
+                continue  # early (a burst after a late one): its slot has not come yet
+            if not fresh and now < next_slot + 0.5 * period:
                 continue
             if not fresh:
                 self.stats.overruns += 1  # no IMU sample in its slot: ticking on the clock
                 last_overrun = now
+            next_slot += period
+            if next_slot < now - period:  # far behind (the process was stopped): start the schedule again
+                next_slot = now + period
             self.stats.worst_late_s = max(self.stats.worst_late_s, now - last_tick - period)
             self._drain_udp(now)
             self.tick(now)
             last_tick = now
-            deadline = now + 1.5 * period
             interval = self.notifier.watchdog_interval_s or 0.5
             if self.notifier.enabled and now >= self._next_watchdog and now - last_overrun > interval:
                 self.notifier.watchdog()  # only while the loop holds its rate
