@@ -110,15 +110,21 @@ class LockstepSim:
         imu_buf: list[ImuSample] = []
         command = ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False)
         rows = self._rows
+        n_actions = len(schedule)
+        poll_mocap, poll_imu, controller, step = self.mocap.poll, self.imu.poll, self.controller, plant.step
         for _ in range(steps):
             now = plant.time_s
-            while next_action < len(schedule) and schedule[next_action].time_s <= now + 1e-12:
+            while next_action < n_actions and schedule[next_action].time_s <= now + 1e-12:
                 schedule[next_action].action.apply(self)
                 next_action += 1
-            mocap_buf.extend(self.mocap.poll(plant))
-            imu_buf.extend(self.imu.poll(plant))
+            poses = poll_mocap(plant)
+            if poses:
+                mocap_buf.extend(poses)
+            samples = poll_imu(plant)
+            if samples:
+                imu_buf.extend(samples)
             if now + 1e-12 >= next_tick:
-                command = self.controller(now, Observation(now, tuple(mocap_buf), tuple(imu_buf)))
+                command = controller(now, Observation(now, tuple(mocap_buf), tuple(imu_buf)))
                 mocap_buf.clear()
                 imu_buf.clear()
                 next_tick += tick_period
@@ -127,7 +133,7 @@ class LockstepSim:
             if now + 1e-12 >= next_log:
                 rows.append(plant.truth())
                 next_log += log_period
-            plant.step(command)
+            step(command)
         rows.append(plant.truth())
         return self._trajectory()
 

@@ -257,11 +257,11 @@ class Daemon:
         the controller acts on a sample as soon as it is in, as PX4's rate controller does on gyro
         data; the wall clock is the fallback.
 
-        Slots follow an absolute schedule (one period apart); a slot's tick runs on the first
-        IMU sample that arrives from half a period before it, so a late sample and the next one
-        arriving together still make two ticks and the rate holds. If no sample comes by half a
-        period after its slot, the loop ticks on the clock anyway (the IMU's age then grows and
-        the failsafes see it) and counts an overrun, a missed slot. The systemd watchdog is fed
+        Slots follow a schedule one period apart, phase-locked onto the IMU arrivals. A sample
+        ticks when half a period has passed since the last tick, or when its slot is due, so a
+        late sample and the next one arriving together still make two ticks and the rate holds.
+        If no sample comes by half a period after its slot, the loop ticks on the clock anyway
+        (the IMU's age then grows and the failsafes see it) and counts an overrun, a missed slot. The systemd watchdog is fed
         only while the loop has held its rate for a watchdog interval.
         """
         period = self.period
@@ -279,14 +279,20 @@ class Daemon:
             if readable:
                 self._take_uplink(self._read_serial(now), now)
             fresh = len(self._pending_imu) > before
-            if fresh and now < next_slot - 0.5 * period:
-                continue  # early (a burst after a late one): its slot has not come yet
-            if not fresh and now < next_slot + 0.5 * period:
-                continue
-            if not fresh:
+            if fresh:
+                # A sample ticks if half a period has passed since the last tick, or if its slot
+                # is due (the second of a late pair); otherwise it waits for the next tick.
+                if now - last_tick < 0.5 * period and now < next_slot - 0.5 * period:
+                    continue
+                # Phase-lock the slots onto the IMU: a fifth of the phase error per tick.
+                error = max(-period, min(period, now - next_slot))
+                next_slot += period + 0.2 * error
+            else:
+                if now < next_slot + 0.5 * period:
+                    continue
                 self.stats.overruns += 1  # no IMU sample in its slot: ticking on the clock
                 last_overrun = now
-            next_slot += period
+                next_slot += period
             if next_slot < now - period:  # far behind (the process was stopped): start the schedule again
                 next_slot = now + period
             self.stats.worst_late_s = max(self.stats.worst_late_s, now - last_tick - period)
