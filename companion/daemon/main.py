@@ -260,7 +260,7 @@ class Daemon:
         Slots follow a schedule one period apart, phase-locked onto the IMU arrivals. A sample
         ticks when half a period has passed since the last tick, or when its slot is due, so a
         late sample and the next one arriving together still make two ticks and the rate holds.
-        If no sample comes by half a period after its slot, the loop ticks on the clock anyway
+        If no sample comes by a whole period after its slot, the loop ticks on the clock anyway
         (the IMU's age then grows and the failsafes see it) and counts an overrun, a missed slot. The systemd watchdog is fed
         only while the loop has held its rate for a watchdog interval.
         """
@@ -272,7 +272,7 @@ class Daemon:
         report_at, reported = last_tick + self.config.loop.overrun_report_s, 0
         ticks_at_report = 0
         while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
-            wait = next_slot + 0.5 * period - time.monotonic()
+            wait = next_slot + period - time.monotonic()
             readable = select.select([fd], [], [], wait)[0] if wait > 0.0 else []
             now = time.monotonic()
             before = len(self._pending_imu)
@@ -288,7 +288,7 @@ class Daemon:
                 error = max(-period, min(period, now - next_slot))
                 next_slot += period + 0.2 * error
             else:
-                if now < next_slot + 0.5 * period:
+                if now < next_slot + period:
                     continue
                 self.stats.overruns += 1  # no IMU sample in its slot: ticking on the clock
                 last_overrun = now
