@@ -85,6 +85,7 @@ def run() -> list[tuple[str, str]]:
         ("beside the wall (contact narrow phase each step)", (0.5, 0.0, 1.0), folding_every(2500)),
     ]
     main_us = None
+    baselines: list[float] = []
     for label, position, schedule in cases:
         plant = Plant(PARAMS, _every_effect(), _world(), on_ground=False, rotor_speed_rad_s=HOVER, position_w_m=position)
         # The mean over whole fold cycles (not a median of blocks, which would hide the folds);
@@ -94,6 +95,8 @@ def run() -> list[tuple[str, str]]:
         cog = tuple(p + c for p, c in zip(position, plant.cog_c_m))
         runs = []
         for _ in range(5):
+            if main_us is None:  # the headline case: the baseline is timed between its runs
+                baselines.append(numpy_baseline_step_us(steps=1000, repeats=1))
             elapsed = 0.0
             for block in range(total // 100):
                 plant.set_state(position_w_m=cog, velocity_w_m_s=(0.0, 0.0, 0.0), attitude_wxyz=(1.0, 0.0, 0.0, 0.0),
@@ -112,8 +115,8 @@ def run() -> list[tuple[str, str]]:
     sim.run(5.0)
     wall = time.perf_counter() - start
     rows.append(("lockstep runner (plant + mocap + IMU + log, open loop)", f"{5.0 / wall:5.1f}× real time"))
-    baseline = numpy_baseline_step_us()
-    rows.append(("baseline: textbook numpy RK4, rigid body only", f"{baseline:6.1f} µs a step"))
+    baseline = min(baselines)  # interleaved with the headline runs: the same machine, the same minute
+    rows.append(("baseline: textbook numpy RK4, rigid body only (timed between the headline runs)", f"{baseline:6.1f} µs a step"))
     rows.append(("ratio: baseline / our plant with every effect on", f"{baseline / main_us:5.2f}×"))
     rows.append(("goal (issue 2): plant ≥ 50× real time", "met" if 1000.0 / main_us >= 50.0 else "NOT met"))
     return rows
