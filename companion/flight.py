@@ -76,6 +76,8 @@ class Telemetry:
     phase: str
     mission_finished: bool
     control: ControlOutput | None
+    mocap_age_s: float  # since the capture of the newest mocap pose (inf: none yet)
+    imu_age_s: float  # since the newest IMU sample (inf: none yet)
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,6 +134,8 @@ class FlightCore:
         self._fold_cmd_rate = 0.0
         self._fold_cmd_accel = 0.0
         self._cog_fold = math.nan
+        self._last_pose_s = -math.inf
+        self._last_imu_s = -math.inf
         self._cog_terms = (0.0, 0.0, 0.0)
         self._last_now: float | None = None
         self._events: list[str] = []
@@ -229,6 +233,10 @@ class FlightCore:
         dt = 0.0 if self._last_now is None else max(0.0, min(now - self._last_now, 0.1))
         self._last_now = now
         estimator = self.estimator
+        if inputs.mocap:
+            self._last_pose_s = max(self._last_pose_s, inputs.mocap[-1].time_s)
+        if inputs.imu:
+            self._last_imu_s = max(self._last_imu_s, inputs.imu[-1].time_s)
         samples = sorted(inputs.mocap + inputs.imu, key=lambda s: s.time_s) if inputs.mocap else inputs.imu
         for sample in samples:
             if isinstance(sample, MocapPose):
@@ -270,13 +278,14 @@ class FlightCore:
             rotors = control.rotor_speed_rad_s
             armed = True
         actuators = ActuatorCommand(rotors, vm.servo_from_fold(self.params, self._fold_cmd), armed)
+        mocap_age, imu_age = now - self._last_pose_s, now - self._last_imu_s
         if command is not None:
             telemetry = Telemetry(now, self.mode, armed, est, setpoint.position_w_m, setpoint.velocity_w_m_s,
                                   self._fold, self._fold_cmd, command.step_index, command.step_kind, command.phase,
-                                  command.finished, control)
+                                  command.finished, control, mocap_age, imu_age)
         else:
             telemetry = Telemetry(now, self.mode, armed, est, setpoint.position_w_m, setpoint.velocity_w_m_s,
-                                  self._fold, self._fold_cmd, -1, self.mode, self.mode, False, control)
+                                  self._fold, self._fold_cmd, -1, self.mode, self.mode, False, control, mocap_age, imu_age)
         events, self._events = tuple(self._events), []
         return FlightOutputs(actuators, telemetry, events)
 

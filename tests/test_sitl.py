@@ -227,3 +227,12 @@ def test_serial_faults_are_counted_and_dropped_and_the_loop_keeps_its_rate(tmp_p
     assert int(counters["seq_gaps"]) >= 1
     assert int(counters["garbage_bytes"]) >= 10
     assert_holds_its_rate(err, pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv"))
+
+
+def test_input_ages_are_logged(lockstep_flight):
+    tmp, *_ = lockstep_flight
+    flight = pd.read_csv(run_dirs(tmp)[-1] / "flight.csv")
+    flying = flight[flight["mode"] == "mission"]
+    # Mocap at 100 Hz with 10 ms latency: a pose is never older than ~20 ms; the IMU is each tick's.
+    assert 0.0 <= flying.mocap_age_s.min() and flying.mocap_age_s.max() < 0.025
+    assert flying.imu_age_s.max() < 0.003

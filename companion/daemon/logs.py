@@ -34,7 +34,7 @@ FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
     "time_s", "mode", "armed", "step_index", "phase",
     "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s",
     "sp_x_m", "sp_y_m", "sp_z_m", "sp_vx_m_s", "sp_vy_m_s", "sp_vz_m_s",
-    "fold_deg", "fold_cmd_deg",
+    "fold_deg", "fold_cmd_deg", "mocap_age_s", "imu_age_s",
     "mass_est_kg", "fd_x_n", "fd_y_n", "fd_z_n", "td_x_nm", "td_y_nm", "td_z_nm",
     "rotor0_rad_s", "rotor1_rad_s", "rotor2_rad_s", "rotor3_rad_s",
     "thrust0_n", "thrust1_n", "thrust2_n", "thrust3_n", "saturated",
@@ -129,7 +129,7 @@ def _plain(text: str) -> str:
 
 
 _F = "%#.9g"  # alternate form: always a decimal point, so readers see floats even for 0 or 35
-_ROW = ("%.6f,%s,%d,%d,%s," + ",".join([_F] * 21)).encode()  # time … fold_cmd_deg
+_ROW = ("%.6f,%s,%d,%d,%s," + ",".join([_F] * 23)).encode()  # time … imu_age_s
 _CONTROL = ("," + ",".join([_F] * 15) + ",%d").encode()  # mass_est_kg … saturated
 _NO_CONTROL = b"," * 16
 _TRUTH = ("," + ",".join([_F] * 4)).encode()
@@ -166,7 +166,8 @@ class FlightLogWriter(_LogFile):
         t, est, c = telemetry, telemetry.estimate, telemetry.control
         values = ((t.time_s, self._name(t.mode), t.armed, t.step_index, self._name(t.phase))
                   + est.position_w_m + est.velocity_w_m_s + est.attitude_wxyz + est.rate_b_rad_s
-                  + t.setpoint_w_m + t.setpoint_velocity_w_m_s + (t.fold_rad * _DEG, t.fold_command_rad * _DEG))
+                  + t.setpoint_w_m + t.setpoint_velocity_w_m_s
+                  + (t.fold_rad * _DEG, t.fold_command_rad * _DEG, t.mocap_age_s, t.imu_age_s))
         if c is not None:
             values += ((c.mass_estimate_kg,) + c.force_disturbance_w_n + c.torque_disturbance_b_nm
                        + c.rotor_speed_rad_s + c.rotor_thrust_n + (c.saturated,))
