@@ -30,7 +30,7 @@ from companion.mission.envelope import Envelope, validate
 from companion.mission.executor import ExecutorLimits, MissionCommand, MissionExecutor
 from companion.mission.schema import Mission, MissionError
 
-DISARMED, IDLE, MISSION, HOLD, LANDING = "disarmed", "idle", "mission", "hold", "landing"
+DISARMED, IDLE, MISSION, HOLD = "disarmed", "idle", "mission", "hold"
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,7 +181,7 @@ class FlightCore:
 
     def hold(self) -> None:
         """Stop the mission and hold the current reference."""
-        if self.mode in (MISSION, LANDING):
+        if self.mode == MISSION:
             self._executor = None
             self.mode = HOLD
             self._events.append("holding")

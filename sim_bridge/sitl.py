@@ -137,7 +137,6 @@ class Sitl:
         self._truth = open(truth_log, "w", encoding="utf-8") if truth_log else None
         if self._truth:
             self._truth.write("time_s,x_m,y_m,z_m,fold_deg,armed,on_ground\n")
-        self.frames_applied = 0
         self.uplink_bytes_dropped = 0
         self.latencies_s: list[float] = []
         self._imu_written: list[float] = []

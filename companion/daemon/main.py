@@ -45,9 +45,6 @@ class LoopStats:
     ticks: int = 0
     overruns: int = 0
     worst_late_s: float = 0.0
-    imu_samples: int = 0
-    mocap_poses: int = 0
-    started_wall_s: float = 0.0
 
 
 class ImuClock:
@@ -89,11 +86,8 @@ class Daemon:
         self.stats = LoopStats()
         self.stopped = False
         self.mission_started = False
-        self.last_serial_s = -math.inf
-        self.last_mocap_s = -math.inf
         self._pending_imu: list[ImuSample] = []
         self._pending_mocap: list = []
-        self._now = 0.0
         self._next_watchdog = 0.0
         state_dir = config.path(config.logs.directory)
         state_dir.mkdir(parents=True, exist_ok=True)
@@ -134,14 +128,9 @@ class Daemon:
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def _read_serial(self, arrival_s: float) -> list:
+    def _read_serial(self) -> list:
         data = self.serial.read(4096)
-        if not data:
-            return []
-        messages = self.uplink.feed(data)
-        if messages:
-            self.last_serial_s = arrival_s
-        return messages
+        return self.uplink.feed(data) if data else []
 
     def _imu_time(self, sample: wire.ImuSample, arrival_s: float) -> float:
         t = self.imu_clock.seconds(sample.time_us)
@@ -156,7 +145,6 @@ class Daemon:
         for msg in messages:
             if isinstance(msg, wire.ImuSample):
                 self._pending_imu.append(ImuSample(self._imu_time(msg, arrival_s), msg.accel_b_m_s2, msg.gyro_b_rad_s))
-                self.stats.imu_samples += 1
 
     def _drain_udp(self, arrival_s: float) -> None:
         while True:
@@ -167,11 +155,7 @@ class Daemon:
             except OSError:
                 return
             self.tlog.write(arrival_s + self.tlog_epoch_s, data)
-            poses = self.mocap.feed(data, arrival_s)
-            if poses:
-                self.last_mocap_s = arrival_s
-                self.stats.mocap_poses += len(poses)
-                self._pending_mocap.extend(poses)
+            self._pending_mocap.extend(self.mocap.feed(data, arrival_s))
 
     # --- the tick -------------------------------------------------------------------------
 
@@ -220,7 +204,6 @@ class Daemon:
                  f"{self.config.loop.rate_hz:g} Hz on the {'sensor' if self.sensor_clock else 'wall'} clock; logs in {self.run_dir}")
         self._realtime_setup()
         self.notifier.ready()
-        self.stats.started_wall_s = time.monotonic()
         try:
             if self.sensor_clock:
                 self._run_sensor_clock(max_ticks)
@@ -277,7 +260,7 @@ class Daemon:
             now = time.monotonic()
             before = len(self._pending_imu)
             if readable:
-                self._take_uplink(self._read_serial(now), now)
+                self._take_uplink(self._read_serial(), now)
             fresh = len(self._pending_imu) > before
             if fresh:
                 # A sample ticks if half a period has passed since the last tick, or if its slot
@@ -328,14 +311,11 @@ class Daemon:
             if not data:
                 self.log("serial port closed: the simulator stopped")
                 return
-            messages = self.uplink.feed(data)
-            for msg in messages:
+            for msg in self.uplink.feed(data):
                 if not isinstance(msg, wire.ImuSample):
                     continue
-                t = self._imu_time(msg, 0.0)
-                self._pending_imu.append(ImuSample(t, msg.accel_b_m_s2, msg.gyro_b_rad_s))
-                self.stats.imu_samples += 1
-                self.last_serial_s = t
+                self._take_uplink((msg,), 0.0)  # on the sensor clock the arrival time is unused
+                t = self._pending_imu[-1].time_s
                 if next_tick is None:
                     next_tick = t
                 while t + 1e-9 >= next_tick:
