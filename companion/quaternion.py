@@ -37,6 +37,14 @@ def quat_rotate(q: Quat, v: Vec3) -> Vec3:
             z + 2.0 * (qw * cz + qx * cy - qy * cx))
 
 
+def quat_to_matrix(q: Quat) -> tuple[float, ...]:
+    """Rotation matrix (body → world) of a unit quaternion, row major as a 9-tuple."""
+    w, x, y, z = q
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 def quat_from_rotation_vector(rx: float, ry: float, rz: float) -> Quat:
     """exp(½ r): the rotation by |r| about r/|r| (first order below 1e-12 rad)."""
     angle = math.sqrt(rx * rx + ry * ry + rz * rz)

@@ -27,6 +27,7 @@ import numpy as np
 
 from companion import vehicle as vm
 from companion.messages import ActuatorCommand
+from companion.quaternion import quat_rotate, quat_to_matrix
 from companion.vehicle import VehicleParams
 from sim_bridge import aero
 from sim_bridge.config import Mismatch, PlantConfig
@@ -65,14 +66,6 @@ class _MassTable:
     """Per fold-grid point: CoG (3), inertia (9, row major), rotor hubs in {F_c} (12), in one row."""
 
     rows: list[list[float]]
-
-
-def _quat_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
-    return np.array([
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-        [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-        [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
-    ])
 
 
 def _inv3(m: list[float]) -> list[float]:
@@ -254,20 +247,11 @@ class Plant:
         return self._payload
 
     def rotation(self) -> np.ndarray:
-        return _quat_to_matrix(*self._q)
-
-    def _rotate(self, x: float, y: float, z: float) -> tuple[float, float, float]:
-        """R v for a body-frame vector, in plain floats (the hot path avoids numpy)."""
-        qw, qx, qy, qz = self._q
-        # v + 2 qw (u × v) + 2 u × (u × v), u = (qx, qy, qz)
-        cx, cy, cz = qy * z - qz * y, qz * x - qx * z, qx * y - qy * x
-        return (x + 2.0 * (qw * cx + qy * cz - qz * cy),
-                y + 2.0 * (qw * cy + qz * cx - qx * cz),
-                z + 2.0 * (qw * cz + qx * cy - qy * cx))
+        return np.array(quat_to_matrix(self._q)).reshape(3, 3)
 
     def centre_position(self) -> tuple[float, float, float]:
         """The centre frame origin in the world: p_c = p_CoG − R r_CoG."""
-        r = self._rotate(*self._cog)
+        r = quat_rotate(self._q, self._cog)
         return (self._p[0] - r[0], self._p[1] - r[1], self._p[2] - r[2])
 
     def centre_velocity(self) -> tuple[float, float, float]:
@@ -278,7 +262,7 @@ class Plant:
         wx, wy, wz = self._w
         cx, cy, cz = self._cog
         dx, dy, dz = self._cog_rate
-        r = self._rotate(wy * cz - wz * cy + dx, wz * cx - wx * cz + dy, wx * cy - wy * cx + dz)
+        r = quat_rotate(self._q, (wy * cz - wz * cy + dx, wz * cx - wx * cz + dy, wx * cy - wy * cx + dz))
         return (self._v[0] - r[0], self._v[1] - r[1], self._v[2] - r[2])
 
     @property
@@ -292,13 +276,8 @@ class Plant:
     def specific_force_b(self) -> tuple[float, float, float]:
         """What an accelerometer at the centre frame origin reads: Rᵀ (a_c + g e_z)."""
         a = self._accel_c
-        x, y, z = a[0], a[1], a[2] + vm.GRAVITY_M_S2
         qw, qx, qy, qz = self._q
-        # Rᵀ v: rotate by the conjugate quaternion.
-        cx, cy, cz = -(qy * z - qz * y), -(qz * x - qx * z), -(qx * y - qy * x)
-        return (x + 2.0 * (qw * cx - qy * cz + qz * cy),
-                y + 2.0 * (qw * cy - qz * cx + qx * cz),
-                z + 2.0 * (qw * cz - qx * cy + qy * cx))
+        return quat_rotate((qw, -qx, -qy, -qz), (a[0], a[1], a[2] + vm.GRAVITY_M_S2))  # Rᵀ v: the conjugate
 
     def truth(self) -> PlantTruth:
         p = self.centre_position()

@@ -79,10 +79,7 @@ def load_scenario(name: str) -> tuple[Mission, WorldFile]:
 def _pre_roll(world: WorldFile) -> tuple[tuple[float, float, float], Mission]:
     """Where the vehicle waits on the floor, and the take-off that brings it to the start point."""
     sx, sy, sz = world.start_position_m
-    ground = (sx, sy, 0.0)
-    for p in world.payload:  # never take off from on top of the payload
-        if math.hypot(p.position_m[0] - sx, p.position_m[1] - sy) < 0.4:
-            ground = (sx - 0.6, sy, 0.0)
+    ground = world.ground_position_m()
     cruise = max(sz, 0.5)
     steps = [Takeoff(cruise, 0.5)]
     if (ground[0], ground[1], cruise) != (sx, sy, sz):

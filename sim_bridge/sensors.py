@@ -10,23 +10,10 @@ import math
 from collections import deque
 
 from companion.messages import ImuSample, MocapPose
+from companion.quaternion import quat_from_rotation_vector, quat_multiply
 from sim_bridge.config import ImuConfig, MocapConfig
 from sim_bridge.noise import NormalStream
 from sim_bridge.plant import Plant
-
-
-def _small_rotation(q: tuple[float, float, float, float], rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
-    """q ⊗ exp(½ r): perturb an attitude by a small body-frame rotation vector r."""
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if angle < 1e-12:
-        return q
-    s = math.sin(0.5 * angle) / angle
-    dw, dx, dy, dz = math.cos(0.5 * angle), rx * s, ry * s, rz * s
-    w, x, y, z = q
-    return (w * dw - x * dx - y * dy - z * dz,
-            w * dx + x * dw + y * dz - z * dy,
-            w * dy - x * dz + y * dw + z * dx,
-            w * dz + x * dy - y * dx + z * dw)
 
 
 class Mocap:
@@ -60,7 +47,7 @@ class Mocap:
                 n = self._noise.next
                 px, py, pz = plant.centre_position()
                 sp, sa = cfg.position_noise_m, cfg.attitude_noise_rad
-                q = _small_rotation(plant.attitude_wxyz, sa * n(), sa * n(), sa * n())
+                q = quat_multiply(plant.attitude_wxyz, quat_from_rotation_vector(sa * n(), sa * n(), sa * n()))  # q ⊗ exp(½ r)
                 pose = MocapPose(now, (px + sp * n(), py + sp * n(), pz + sp * n()), q)
                 self._pending.append((now + cfg.latency_s, pose))
                 self.frames_captured += 1

@@ -117,13 +117,9 @@ class Sitl:
     def __init__(self, params: vm.VehicleParams, world: WorldFile, config: SitlConfig, master_fd: int,
                  truth_log: str | None = None) -> None:
         self.params, self.world, self.config = params, world, config
-        sx, sy, sz = world.start_position_m
         plant_config = PlantConfig(seed=config.seed, mismatch=world.mismatch)
-        ground = (sx, sy, 0.0)
-        for p in world.payload:
-            if math.hypot(p.position_m[0] - sx, p.position_m[1] - sy) < 0.4:
-                ground = (sx - 0.6, sy, 0.0)
-        self.plant = Plant(params, plant_config, world.world(), position_w_m=ground, yaw_rad=world.start_yaw_rad)
+        self.plant = Plant(params, plant_config, world.world(), position_w_m=world.ground_position_m(),
+                           yaw_rad=world.start_yaw_rad)
         self.mocap = Mocap(plant_config.mocap, self.plant.noise("mocap"))
         self.imu = Imu(plant_config.imu, self.plant.noise("imu"))
         self.arduino = SimulatedArduino(params)

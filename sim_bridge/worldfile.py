@@ -14,6 +14,7 @@ Unknown or mistyped keys are rejected with file, line and key (companion/config_
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from companion.config_file import ConfigError, bind, load_toml_file
@@ -49,6 +50,15 @@ class WorldFile:
     payload: tuple[PayloadEntry, ...] = ()
     wall: tuple[WallEntry, ...] = ()
     mismatch: Mismatch = Mismatch()  # how the flying airframe differs from the nominal model
+
+    def ground_position_m(self) -> Vec3:
+        """Where the vehicle waits on the floor: under its start point, or beside it (0.6 m
+        back along x) when a payload stands there, so it never takes off from on top of one."""
+        sx, sy, _ = self.start_position_m
+        for p in self.payload:
+            if math.hypot(p.position_m[0] - sx, p.position_m[1] - sy) < 0.4:
+                return (sx - 0.6, sy, 0.0)
+        return (sx, sy, 0.0)
 
     def world(self) -> World:
         obstacles = []

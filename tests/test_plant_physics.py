@@ -12,7 +12,8 @@ from companion import vehicle as vm
 from companion.messages import ActuatorCommand
 from sim_bridge.config import AeroConfig, Mismatch, PlantConfig
 from sim_bridge.lockstep import LockstepSim
-from sim_bridge.plant import Plant, _quat_to_matrix
+from companion.quaternion import quat_to_matrix
+from sim_bridge.plant import Plant
 from sim_bridge.world import Obstacle, PayloadSpec, World, wall_with_gap
 
 PARAMS = vm.VehicleParams()
@@ -44,7 +45,7 @@ def test_torque_free_tumbling_conserves_momentum_and_energy(fold_deg, payload):
 
     def momentum_and_energy():
         w = np.array(plant.rate_b_rad_s)
-        r = _quat_to_matrix(*plant.attitude_wxyz)
+        r = np.array(quat_to_matrix(plant.attitude_wxyz)).reshape(3, 3)
         return r @ j @ w, 0.5 * w @ j @ w
 
     l0, e0 = momentum_and_energy()

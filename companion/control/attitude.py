@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import math
 
-from companion.messages import Quat, Vec3
-from companion.quaternion import euler_to_quat, quat_to_euler  # noqa: F401 - part of this module's API
+from companion.messages import Vec3
+from companion.quaternion import euler_to_quat, quat_to_euler, quat_to_matrix  # noqa: F401 - part of this module's API
 
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
 
@@ -36,14 +36,6 @@ def wrap_pi(angle: float) -> float:
 
 
 # --- quaternion, matrix and Euler conversions ------------------------------------------
-
-
-def quat_to_matrix(q: Quat) -> Mat3:
-    """Rotation matrix (body → world) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
-            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
-            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
 
 
 def euler_to_matrix(phi: float, theta: float, psi: float) -> Mat3:
