@@ -38,6 +38,7 @@ class EstimatorConfig:
     converge_poses: int = 20  # poses before the estimate is called converged
     converge_position_error_m: float = 0.01  # innovation below which a pose counts as consistent
     rate_filter_hz: float = 100.0  # first-order low-pass of the body rates handed to the controller
+    gate_m: float = 0.3  # a pose this far from the prediction is rejected as a jump, not fused
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +53,7 @@ class Estimate:
     gyro_bias_b_rad_s: Vec3
     converged: bool
     last_innovation_m: float
+    last_attitude_innovation_rad: float = 0.0
 
 
 def rotation_error_b(estimate: Quat, measured: Quat) -> Vec3:
@@ -90,6 +92,9 @@ class Estimator:
         self._innovation = math.inf
         self._last_pose_time = -math.inf
         self.poses_rejected = 0
+        self.poses_gated = 0
+        self.jumps_in_a_row = 0
+        self._att_innovation = 0.0
 
     @property
     def initialised(self) -> bool:
@@ -182,6 +187,18 @@ class Estimator:
         ey = pose.position_w_m[1] - (p_then[1] + pc[1] - pc_then[1])
         ez = pose.position_w_m[2] - (p_then[2] + pc[2] - pc_then[2])
         self._innovation = math.sqrt(ex * ex + ey * ey + ez * ez)
+        rx, ry, rz = rotation_error_b(q_then, q_meas)
+        # Small-angle bookkeeping of the attitude corrections made since the stored state.
+        ac = self._att_correction
+        rx, ry, rz = rx - (ac[0] - ac_then[0]), ry - (ac[1] - ac_then[1]), rz - (ac[2] - ac_then[2])
+        self._att_innovation = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if self._innovation > self.config.gate_m and self._good_poses >= self.config.converge_poses:
+            # A jump (a re-zeroed or swapped rigid body, a reflection): do not fly to it. The
+            # failsafes see `jumps_in_a_row` grow and the vehicle descends blind.
+            self.poses_gated += 1
+            self.jumps_in_a_row += 1
+            return False
+        self.jumps_in_a_row = 0
         k1, k2, k3 = self._l1 * dt, self._l2 * dt, self._l3 * dt
         p, v, ab = self._p, self._v, self._accel_bias_w
         for k, e in enumerate((ex, ey, ez)):
@@ -189,9 +206,6 @@ class Estimator:
             v[k] += k2 * e
             ab[k] -= k3 * e
         self._pos_correction = (pc[0] + k1 * ex, pc[1] + k1 * ey, pc[2] + k1 * ez)
-        rx, ry, rz = rotation_error_b(q_then, q_meas)
-        # Small-angle bookkeeping of the attitude corrections made since the stored state.
-        rx, ry, rz = rx - (ac[0] - ac_then[0]), ry - (ac[1] - ac_then[1]), rz - (ac[2] - ac_then[2])
         ka, kb = self.config.attitude_gain, self.config.gyro_bias_gain
         self._att_correction = (ac[0] + ka * rx, ac[1] + ka * ry, ac[2] + ka * rz)
         self._q = quat_normalize(quat_multiply(self._q, quat_from_rotation_vector(ka * rx, ka * ry, ka * rz)))
@@ -215,4 +229,5 @@ class Estimator:
             gyro_bias_b_rad_s=(self._gyro_bias[0], self._gyro_bias[1], self._gyro_bias[2]),
             converged=self._initialised and self._good_poses >= self.config.converge_poses,
             last_innovation_m=self._innovation,
+            last_attitude_innovation_rad=self._att_innovation,
         )

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -25,12 +25,24 @@ from companion.control.controller import make_controller
 from companion.control.gains import ControlGains
 from companion.control.types import ControlOutput, Setpoint, VehicleState
 from companion.estimation import Estimate, Estimator, EstimatorConfig
-from companion.messages import ActuatorCommand, ImuSample, MocapPose, Vec3
+from companion.messages import ActuatorCommand, Event, ImuSample, LinkStatus, MocapPose, Vec3
 from companion.mission.envelope import Envelope, validate
 from companion.mission.executor import ExecutorLimits, MissionCommand, MissionExecutor
+from companion.commands import (ACCEPTED, Abort, Arm, Command, CommandResult, Disarm, Gripper, Hold, Kill, Land,
+                                OffboardSetpoint, Resume, SetFold, SetOffboard, StartMission, Takeoff, refused)
+from companion.mission.schema import Land as StepLand
 from companion.mission.schema import Mission, MissionError
+from companion.mission.schema import Takeoff as StepTakeoff
+from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, SafetyConfig, arming_checks,
+                              geofence_excess_m)
 
-DISARMED, IDLE, MISSION, HOLD = "disarmed", "idle", "mission", "hold"
+DISARMED, IDLE, TAKEOFF, MISSION, HOLD, LAND, OFFBOARD, DESCEND = (
+    "disarmed", "idle", "takeoff", "mission", "hold", "land", "offboard", "descend")
+# disarmed: motors off; idle: armed on the ground, rotors at idle; takeoff / land: climbing to
+# / descending from a commanded height; mission: flying a mission; hold: holding a position
+# (also a paused mission); offboard: following an offboard program's setpoints; descend: the
+# blind descent of a failsafe (no position reference: level, thrust below hover).
+MODES = (DISARMED, IDLE, TAKEOFF, MISSION, HOLD, LAND, OFFBOARD, DESCEND)
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +61,7 @@ class FlightConfig:
     fold_accel_rad_s2: float = math.radians(700.0)  # the fold command's acceleration limit
     grasp_gap_m: float = 0.0175  # between the body's bottom and an object's top when the gripper closes
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,6 +70,7 @@ class FlightInputs:
 
     mocap: tuple[MocapPose, ...] = ()
     imu: tuple[ImuSample, ...] = ()
+    links: LinkStatus = LinkStatus()
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,13 +92,24 @@ class Telemetry:
     control: ControlOutput | None
     mocap_age_s: float  # since the capture of the newest mocap pose (inf: none yet)
     imu_age_s: float  # since the newest IMU sample (inf: none yet)
+    landed: bool = True  # on the ground: disarmed, idle, or touched down
+    failsafe: str = "none"  # the action of the active failsafe (companion/safety.py Action names)
+    failsafe_reasons: tuple[str, ...] = ()  # every active failsafe trigger, one line each
+    battery_v: float = math.nan  # NaN: unknown
+    battery_remaining: float = math.nan  # 0–1 from the voltage (NaN: unknown)
+    serial_age_s: float = 0.0  # since the newest valid frame from the Arduino
+    ground_link_age_s: float = math.inf  # since the newest message from a ground station
+    mission_name: str = ""  # the mission flying or paused ("" none)
+    mission_id: str = ""  # the id the ground station gave it
+    step_count: int = 0  # steps in that mission
+    rotor_speed_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # commanded
 
 
 @dataclass(frozen=True, slots=True)
 class FlightOutputs:
     actuators: ActuatorCommand
     telemetry: Telemetry
-    events: tuple[str, ...]
+    events: tuple[Event, ...]
 
 
 @functools.lru_cache(maxsize=8)
@@ -95,14 +120,103 @@ def _cog_heights(params: vm.VehicleParams) -> tuple[float, ...]:
                  for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71))
 
 
+@dataclass(frozen=True, slots=True)
+class Settings:
+    """Everything a parameter can change (companion/params.py): gains, flight and safety limits, the model."""
+
+    gains: ControlGains
+    flight: FlightConfig
+    vehicle: vm.VehicleParams
+
+
+def settings_problems(settings: Settings) -> tuple[str, ...]:
+    """Cross-field problems that make a set of settings unflyable (each one a sentence)."""
+    problems = []
+    c, s = settings.flight, settings.flight.safety
+    if not all(lo < hi for lo, hi in zip(c.geofence_min_w_m, c.geofence_max_w_m)):
+        problems.append("the geofence's minimum corner must be below its maximum on every axis")
+    if not s.battery_critical_v < s.battery_low_v < s.battery_arm_v:
+        problems.append("battery thresholds must rise: critical < low < arming")
+    values = [v for v in _numbers(settings)]
+    if not all(math.isfinite(v) for v in values):
+        problems.append("a parameter is not finite")
+    return tuple(problems)
+
+
+def _numbers(obj) -> list[float]:
+    out: list[float] = []
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, bool):
+            continue
+        if isinstance(v, (int, float)):
+            out.append(float(v))
+        elif isinstance(v, tuple):
+            out.extend(float(x) for x in v if isinstance(x, (int, float)) and not isinstance(x, bool))
+        elif hasattr(v, "__dataclass_fields__"):
+            out.extend(_numbers(v))
+    return out
+
+
+_FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
+                      Action.DESCEND: "critical", Action.TERMINATE: "emergency"}
+
+
+def _battery_remaining(voltage_v: float) -> float:
+    """Charge left of a 3S LiPo from its voltage, linear between 10.5 V (empty) and 12.6 V (full); NaN unknown."""
+    if not math.isfinite(voltage_v):
+        return math.nan
+    return min(1.0, max(0.0, (voltage_v - 10.5) / 2.1))
+
+
 class FlightCore:
     """The vehicle's brain. See the module docstring."""
 
     def __init__(self, params: vm.VehicleParams, gains: ControlGains | None = None,
                  config: FlightConfig = FlightConfig()) -> None:
-        self.params = params
-        self.config = config
         self.estimator = Estimator(config.estimator)
+        self.failsafes = FailsafeMachine()
+        self._build(params, gains if gains is not None else ControlGains(), config)
+        frame = params.frame
+        self.mode = DISARMED
+        self._executor: MissionExecutor | None = None
+        self._mission: Mission | None = None  # the pilot's mission (flying or paused)
+        self._mission_id = ""
+        self._paused_step = -1  # the step a Hold paused (Resume continues from it)
+        self._pending_gains: ControlGains | None = None
+        self._hold_w_m: Vec3 = (0.0, 0.0, 0.0)
+        self._yaw_sp = 0.0
+        self._fold = frame.fold_min_rad
+        self._fold_cmd = frame.fold_min_rad
+        self._fold_target = frame.fold_min_rad
+        self._fold_target_rate: float | None = None
+        self._fold_cmd_rate = 0.0
+        self._fold_cmd_accel = 0.0
+        self._cog_fold = math.nan
+        self._last_pose_s = -math.inf
+        self._last_imu_s = -math.inf
+        self._cog_terms = (0.0, 0.0, 0.0)
+        self._last_now: float | None = None
+        self._now = 0.0
+        self._events: list[Event] = []
+        self._last_step = -1
+        self._links = LinkStatus()
+        self._offboard_sp: Setpoint | None = None
+        self._offboard_s = -math.inf
+        self._failsafe = FailsafeState(Action.NONE, (), (), ())
+        self._descend_z = 0.0
+        self._touchdown_since: float | None = None
+        self._payload_peak_kg = 0.0
+        self._finite = True
+        self._executor_index = -1
+        self._step_offset = 0
+        self._saturated_since: float | None = None
+        self._mass_estimate = params.mass_kg
+        self._finite_out = True
+
+    def _build(self, params: vm.VehicleParams, gains: ControlGains, config: FlightConfig) -> None:
+        """Everything derived from the settings (at start, and when a parameter changes)."""
+        self.params, self.gains, self.config = params, gains, config
         self.controller = make_controller(config.controller, params, gains)
         frame = params.frame
         self._fold_grid = np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71)
@@ -125,21 +239,53 @@ class FlightCore:
             width_stretched_m=self.envelope.width_stretched_m,
             grasp_clearance_m=frame.body_height_m / 2.0 + config.grasp_gap_m,
             landed_height_m=-lowest, gap_margin_m=config.gap_margin_m)
-        self.mode = DISARMED
-        self._executor: MissionExecutor | None = None
-        self._hold_w_m: Vec3 = (0.0, 0.0, 0.0)
-        self._yaw_sp = 0.0
-        self._fold = frame.fold_min_rad
-        self._fold_cmd = frame.fold_min_rad
-        self._fold_cmd_rate = 0.0
-        self._fold_cmd_accel = 0.0
-        self._cog_fold = math.nan
-        self._last_pose_s = -math.inf
-        self._last_imu_s = -math.inf
-        self._cog_terms = (0.0, 0.0, 0.0)
-        self._last_now: float | None = None
-        self._events: list[str] = []
-        self._last_step = -1
+        self._settings_problems = settings_problems(Settings(gains, config, params))
+
+    # --- settings (parameters) ---------------------------------------------------------------
+
+    @property
+    def settings(self) -> Settings:
+        return Settings(self._pending_gains or self.gains, self.config, self.params)
+
+    def apply_settings(self, now: float, settings: Settings) -> CommandResult:
+        """Apply new settings at this tick boundary, where it is safe.
+
+        The vehicle model, the controller's kind and the estimator only change while disarmed
+        (they rebuild the controller). Gains change on the ground at once; set in flight they
+        wait for the landing (a gain swap resets the adaptive estimates, which must not happen
+        mid-manoeuvre). Limits and failsafe thresholds apply at the next tick.
+        """
+        problems = settings_problems(settings)
+        if problems:
+            return refused(*problems)
+        on_ground = self.mode in (DISARMED, IDLE)
+        structural = (settings.vehicle != self.params or settings.flight.controller != self.config.controller
+                      or settings.flight.estimator != self.config.estimator)
+        if structural and self.mode != DISARMED:
+            return refused("the vehicle model, the controller and the estimator change only while disarmed")
+        if structural:
+            self.estimator = Estimator(settings.flight.estimator) if settings.flight.estimator != self.config.estimator else self.estimator
+            self._build(settings.vehicle, settings.gains, settings.flight)
+            self._pending_gains = None
+            return ACCEPTED
+        gains_changed = settings.gains != (self._pending_gains or self.gains)
+        self._build_limits(settings.flight)
+        if gains_changed:
+            if on_ground:
+                self.gains = settings.gains
+                self.controller = make_controller(self.config.controller, self.params, settings.gains)
+                self._pending_gains = None
+            else:
+                self._pending_gains = settings.gains
+                self._event("notice", "new controller gains take effect after landing")
+                return CommandResult(True, ("new controller gains take effect after landing",))
+        return ACCEPTED
+
+    def _build_limits(self, config: FlightConfig) -> None:
+        if config != self.config:
+            controller, gains = self.controller, self.gains
+            self._build(self.params, gains, config)
+            self.controller = controller  # keep the flying controller and its adaptive state
 
     # --- commands ------------------------------------------------------------------------
 
@@ -147,44 +293,214 @@ class FlightCore:
         """Every reason this vehicle cannot fly `mission` here (empty: it can)."""
         return validate(mission, self.envelope)
 
-    def arm(self, now: float) -> tuple[bool, str]:
-        """Arm on the spot (rotors at idle). Refused while the estimate has not converged."""
-        if self.mode != DISARMED:
-            return False, "already armed"
-        estimate = self.estimator.estimate()
-        if not estimate.converged:
-            return False, "estimator not converged: no consistent motion-capture poses yet"
-        self.mode = IDLE
-        self.controller.reset()
-        self._hold_w_m = estimate.position_w_m
-        self._events.append("armed")
-        return True, "armed"
+    def arming_report(self, now: float) -> tuple[str, ...]:
+        """Every failing arming check's reason (companion/safety.py); empty: ready to arm."""
+        reasons = arming_checks(self._health_now(now), self.config.safety)
+        if self._failsafe.active:
+            reasons += tuple(f"failsafe active: {r}" for r in self._failsafe.active)
+        return reasons
 
-    def disarm(self, reason: str = "disarmed") -> None:
-        self.mode = DISARMED
-        self._executor = None
-        self._events.append(reason)
+    def _event(self, severity: str, text: str) -> None:
+        self._events.append(Event(self._now, severity, text))
 
-    def start_mission(self, now: float, mission: Mission) -> list[MissionError]:
-        """Start a mission from where the reference is now; returns the reasons if it is refused."""
+    def _refuse(self, what: str, *reasons: str) -> CommandResult:
+        self._event("warning", f"{what} refused: {'; '.join(reasons)}")
+        return refused(*reasons)
+
+    def _flying_blocked(self) -> tuple[str, ...]:
+        """Reasons a flying command (take off, mission, resume, offboard) must wait."""
+        if self._failsafe.action >= Action.HOLD:
+            return tuple(f"failsafe active: {r}" for r in self._failsafe.active)
+        return ()
+
+    def command(self, now: float, cmd: Command) -> CommandResult:
+        """Carry out one command (companion/commands.py) at `now`; never raises.
+
+        A refused command changes nothing, and its reasons are also an event (so every ground
+        tool sees why). What each command may do in each mode: deploy/SAFETY.md.
+        """
+        self._now = now
+        try:
+            return self._command(now, cmd)
+        except Exception as exc:  # a bug must not take the loop down; it is reported, not hidden
+            return self._refuse(type(cmd).__name__, f"internal error: {exc!r}")
+
+    def _command(self, now: float, cmd: Command) -> CommandResult:
+        mode = self.mode
+        in_air = mode not in (DISARMED, IDLE)
+        if isinstance(cmd, OffboardSetpoint):
+            values = cmd.position_w_m + cmd.velocity_w_m_s + ((cmd.yaw_rad,) if cmd.yaw_rad is not None else ())
+            if not all(math.isfinite(v) for v in values):
+                return refused("offboard setpoint not finite")
+            outside = geofence_excess_m(cmd.position_w_m, self.config.geofence_min_w_m, self.config.geofence_max_w_m, 0.0)
+            if outside > 0.0:
+                return refused(f"offboard setpoint outside the geofence by {outside:.2f} m")
+            yaw = self._yaw_sp if cmd.yaw_rad is None else cmd.yaw_rad
+            self._offboard_sp = Setpoint(cmd.position_w_m, cmd.velocity_w_m_s, yaw_rad=yaw)
+            self._offboard_s = now
+            return ACCEPTED
+        if isinstance(cmd, Kill):
+            if mode != DISARMED:
+                self._disarm("critical", "killed: motors stopped by command")
+            return ACCEPTED
+        if isinstance(cmd, Arm):
+            if mode != DISARMED:
+                return refused("already armed")
+            reasons = self.arming_report(now)
+            if reasons:
+                return self._refuse("arming", *reasons)
+            self.mode = IDLE
+            self.controller.reset()
+            self._hold_w_m = self.estimator.estimate().position_w_m
+            self._yaw_sp = self._yaw_now()
+            self._event("info", "armed")
+            return ACCEPTED
+        if isinstance(cmd, Disarm):
+            if mode == DISARMED:
+                return ACCEPTED
+            if in_air:
+                return self._refuse("disarming", "in flight: land first, or kill")
+            self._disarm("info", "disarmed")
+            return ACCEPTED
+        if isinstance(cmd, StartMission):
+            return self._start_mission(now, cmd.mission, cmd.mission_id)
+        if isinstance(cmd, Takeoff):
+            if mode == DISARMED:
+                return self._refuse("takeoff", "disarmed: arm first")
+            if mode != IDLE:
+                return self._refuse("takeoff", "already flying")
+            blocked = self._flying_blocked()
+            if blocked:
+                return self._refuse("takeoff", *blocked)
+            mission = Mission("takeoff", (StepTakeoff(cmd.altitude_m, speed_m_s=0.5),))
+            errors = self.check_mission(mission)
+            if errors:
+                return self._refuse("takeoff", *(e.message for e in errors))
+            self._run(now, mission, TAKEOFF)
+            self._event("info", f"taking off to {cmd.altitude_m:.2f} m")
+            return ACCEPTED
+        if isinstance(cmd, (Land, Abort)):
+            if not in_air:
+                if isinstance(cmd, Abort) and mode == IDLE:
+                    self._disarm("info", "aborted on the ground: disarmed")
+                    return ACCEPTED
+                return self._refuse("land", "on the ground")
+            if mode == DESCEND:
+                return self._refuse("land", "descending blind: no position to land with")
+            if mode == LAND:
+                return ACCEPTED
+            if isinstance(cmd, Abort) and self._mission is not None:
+                self._event("warning", f"mission '{self._mission.name}' aborted")
+            self._mission, self._mission_id, self._paused_step = None, "", -1
+            self._land(now)
+            return ACCEPTED
+        if isinstance(cmd, Hold):
+            if not in_air:
+                return self._refuse("hold", "on the ground")
+            if mode == DESCEND:
+                return self._refuse("hold", "descending blind: no position to hold")
+            self._hold(now, "holding")
+            return ACCEPTED
+        if isinstance(cmd, Resume):
+            if mode != HOLD or self._mission is None or self._paused_step < 0:
+                return self._refuse("resume", "no paused mission")
+            blocked = self._flying_blocked()
+            if blocked:
+                return self._refuse("resume", *blocked)
+            rest = tuple(replace(step, at_s=None) for step in self._mission.steps[self._paused_step:])
+            mission = replace(self._mission, steps=rest)
+            self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self._fold_cmd)
+            self._step_offset = self._paused_step
+            self.mode = MISSION
+            self._last_step = -1
+            self._event("info", f"mission '{self._mission.name}' resumed at step {self._paused_step + 1}")
+            self._paused_step = -1
+            return ACCEPTED
+        if isinstance(cmd, (SetFold, Gripper)):
+            frame = self.params.frame
+            if isinstance(cmd, Gripper):
+                target, rate = (frame.fold_max_rad if cmd.close else frame.fold_min_rad), None
+            else:
+                target, rate = cmd.fold_rad, cmd.rate_rad_s
+                if not (math.isfinite(target) and frame.fold_min_rad - 1e-9 <= target <= frame.fold_max_rad + 1e-9):
+                    return self._refuse("fold", f"fold angle must be within {math.degrees(frame.fold_min_rad):.0f}–"
+                                                f"{math.degrees(frame.fold_max_rad):.0f}°")
+                if rate is not None and not (math.isfinite(rate) and rate > 0.0):
+                    return self._refuse("fold", "fold rate must be positive")
+            if mode in (MISSION, TAKEOFF, LAND, DESCEND):
+                return self._refuse("fold", f"the vehicle is in {mode}: hold first")
+            self._fold_target, self._fold_target_rate = target, rate
+            self._event("info", f"folding to {math.degrees(target):.0f}°" if not isinstance(cmd, Gripper)
+                        else ("closing the gripper" if cmd.close else "opening the gripper"))
+            return ACCEPTED
+        if isinstance(cmd, SetOffboard):
+            if not cmd.enabled:
+                if mode == OFFBOARD:
+                    self._hold(now, "offboard ended: holding")
+                return ACCEPTED
+            if mode == DISARMED:
+                return self._refuse("offboard", "disarmed: arm first")
+            if mode in (LAND, DESCEND):
+                return self._refuse("offboard", f"the vehicle is in {mode}")
+            blocked = self._flying_blocked()
+            if blocked:
+                return self._refuse("offboard", *blocked)
+            if self._offboard_sp is None or now - self._offboard_s > self.config.safety.offboard_timeout_s:
+                return self._refuse("offboard", "send setpoints first (none in the last "
+                                                f"{self.config.safety.offboard_timeout_s:g} s)")
+            self._executor, self._mission, self._paused_step = None, None, -1
+            self.mode = OFFBOARD
+            self._event("info", "offboard control")
+            return ACCEPTED
+        return refused(f"unknown command {type(cmd).__name__}")
+
+    def _start_mission(self, now: float, mission: Mission, mission_id: str) -> CommandResult:
         errors = self.check_mission(mission)
         if errors:
-            return errors
+            return self._refuse(f"mission '{mission.name}'", *(str(e) for e in errors))
         if self.mode == DISARMED:
-            return [MissionError(mission.source.file, None, "", "vehicle is disarmed")]
-        start = self._hold_w_m
-        self._executor = MissionExecutor(mission, self.limits, now, start, self._yaw_now(), self._fold_cmd)
-        self.mode = MISSION
-        self._last_step = -1
-        self._events.append(f"mission '{mission.name}' started")
-        return []
+            return self._refuse(f"mission '{mission.name}'", "disarmed: arm first")
+        if self.mode not in (IDLE, HOLD):
+            return self._refuse(f"mission '{mission.name}'", f"the vehicle is in {self.mode}: hold first")
+        blocked = self._flying_blocked()
+        if blocked:
+            return self._refuse(f"mission '{mission.name}'", *blocked)
+        self._run(now, mission, MISSION)
+        self._mission, self._mission_id, self._paused_step = mission, mission_id, -1
+        self._event("info", f"mission '{mission.name}' started")
+        return ACCEPTED
 
-    def hold(self) -> None:
-        """Stop the mission and hold the current reference."""
-        if self.mode == MISSION:
-            self._executor = None
-            self.mode = HOLD
-            self._events.append("holding")
+    def _run(self, now: float, mission: Mission, mode: str) -> None:
+        self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self._fold_cmd)
+        self._step_offset = 0
+        self.mode = mode
+        self._last_step = -1
+
+    def _land(self, now: float) -> None:
+        speed = self.config.safety.land_speed_m_s
+        self._run(now, Mission("land", (StepLand(speed_m_s=speed),)), LAND)
+        self._event("info", "landing")
+
+    def _hold(self, now: float, text: str) -> None:
+        if self.mode == MISSION and self._executor is not None and self._mission is not None:
+            self._paused_step = self._step_offset + max(self._executor_index, 0)
+        self._executor = None
+        self.mode = HOLD
+        self._event("info", text)
+
+    def _disarm(self, severity: str, text: str) -> None:
+        self.mode = DISARMED
+        self._executor = None
+        if self._mission is not None and self._paused_step < 0 and severity != "info":
+            self._event("warning", f"mission '{self._mission.name}' ended: {text}")
+        self._mission, self._mission_id, self._paused_step = None, "", -1
+        self._touchdown_since = None
+        self._payload_peak_kg = 0.0
+        if self._pending_gains is not None:
+            self.gains, self._pending_gains = self._pending_gains, None
+            self.controller = make_controller(self.config.controller, self.params, self.gains)
+            self._event("info", "new controller gains applied")
+        self._event(severity, text)
 
     # --- the tick ----------------------------------------------------------------------
 
@@ -229,9 +545,78 @@ class FlightCore:
         slew = self._slew * dt
         self._fold += max(-slew, min(slew, self._fold_cmd - self._fold))
 
+    def _health_now(self, now: float) -> Health:
+        est = self.estimator.estimate()
+        links = self._links
+        qw, qx, qy, qz = est.attitude_wxyz
+        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
+        v = est.velocity_w_m_s
+        fold_error = math.nan
+        if links.servo_feedback_rad is not None and math.isfinite(links.servo_feedback_rad):
+            fold_error = vm.fold_from_servo(self.params, links.servo_feedback_rad) - self._fold
+        innovation = est.last_innovation_m if math.isfinite(est.last_innovation_m) else 0.0
+        payload = self._payload_peak_kg - self.params.mass_kg
+        payload = payload if payload > 0.03 else 0.0
+        mass_now = self._mass_estimate
+        return Health(
+            time_s=now, armed=self.mode != DISARMED, in_air=self.mode not in (DISARMED, IDLE), mode=self.mode,
+            mocap_age_s=now - self._last_pose_s, mocap_jumps=self.estimator.jumps_in_a_row,
+            imu_age_s=now - self._last_imu_s, serial_age_s=links.serial_age_s,
+            watchdog_tripped=links.arduino_watchdog_tripped, estimator_converged=est.converged,
+            position_error_m=innovation, attitude_error_rad=est.last_attitude_innovation_rad,
+            speed_m_s=math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), tilt_rad=tilt,
+            position_w_m=est.position_w_m, geofence_min_w_m=self.config.geofence_min_w_m,
+            geofence_max_w_m=self.config.geofence_max_w_m, battery_v=links.battery_v,
+            ground_link_age_s=links.ground_link_age_s, ground_link_seen=links.ground_link_seen,
+            offboard=self.mode == OFFBOARD, offboard_age_s=now - self._offboard_s, fold_error_rad=fold_error,
+            payload_kg=payload, mass_drop_kg=max(0.0, self._payload_peak_kg - mass_now) if payload else 0.0,
+            saturated=self._saturated_since is not None, finite=self._finite,
+            autonomous=self.mode in (MISSION, TAKEOFF, LAND, DESCEND), settings_problems=self._settings_problems)
+
+    def _react(self, now: float, state: FailsafeState, est: Estimate) -> None:
+        """Fly the failsafe action that was just raised (never a lower one than is being flown)."""
+        action = state.action
+        if action <= Action.WARN:
+            return
+        if action == Action.TERMINATE:
+            self._disarm("emergency", f"failsafe: {state.active[0]}: motors off")
+            return
+        if self.mode == IDLE:
+            if action >= Action.LAND:
+                self._disarm("critical", f"failsafe on the ground: {state.active[0]}: disarmed")
+            return
+        if self.mode == DISARMED:
+            return
+        if action == Action.DESCEND:
+            if self.mode != DESCEND:
+                self._pause_for_failsafe()
+                self._executor = None
+                self.mode = DESCEND
+                self._descend_z = est.position_w_m[2]
+                self._touchdown_since = None
+            return
+        if action == Action.LAND:
+            if self.mode not in (LAND, DESCEND):
+                self._pause_for_failsafe()
+                self._land(now)
+            return
+        if self.mode not in (HOLD, LAND, DESCEND):  # HOLD
+            self._pause_for_failsafe()
+            self._hold(now, "failsafe: holding")
+        if any(r.startswith("geofence") for r in state.active):
+            lo, hi, m = self.config.geofence_min_w_m, self.config.geofence_max_w_m, self.config.safety.geofence_margin_m
+            p = est.position_w_m
+            self._hold_w_m = tuple(min(max(p[k], lo[k] + m), hi[k] - m) for k in range(3))  # type: ignore[assignment]
+
+    def _pause_for_failsafe(self) -> None:
+        if self.mode == MISSION and self._executor is not None and self._mission is not None:
+            self._paused_step = self._step_offset + max(self._executor_index, 0)
+
     def step(self, now: float, inputs: FlightInputs) -> FlightOutputs:
         dt = 0.0 if self._last_now is None else max(0.0, min(now - self._last_now, 0.1))
         self._last_now = now
+        self._now = now
+        self._links = inputs.links
         estimator = self.estimator
         if inputs.mocap:
             self._last_pose_s = max(self._last_pose_s, inputs.mocap[-1].time_s)
@@ -244,50 +629,126 @@ class FlightCore:
             else:
                 estimator.predict(sample)
         est = estimator.estimate()
+        p, v, q = est.position_w_m, est.velocity_w_m_s, est.attitude_wxyz
+        self._finite = math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + q[0] + q[1] + q[2] + q[3]) and self._finite_out
+
+        fs = self.failsafes.update(self._health_now(now), self.config.safety)
+        self._failsafe = fs
+        if fs.raised or fs.cleared:
+            for action, reason in fs.raised:
+                self._event(_FAILSAFE_SEVERITY[action], f"failsafe: {reason}: {action.label}")
+            for name in fs.cleared:
+                self._event("notice", f"failsafe cleared: {name}")
+            if fs.raised:
+                self._react(now, fs, est)
 
         command: MissionCommand | None = None
-        fold_target, fold_rate = self._fold_cmd, None
-        if self.mode == MISSION and self._executor is not None:
-            command = self._executor.update(now, est.position_w_m, est.velocity_w_m_s, self._fold)
+        fold_target, fold_rate = self._fold_target, self._fold_target_rate
+        mode = self.mode
+        if mode in (MISSION, TAKEOFF, LAND) and self._executor is not None:
+            executor = self._executor
+            command = executor.update(now, p, v, self._fold)
             setpoint = command.setpoint
             self._yaw_sp = setpoint.yaw_rad
-            fold_target, fold_rate = command.fold_rad, command.fold_rate_rad_s
-            if command.step_index != self._last_step and not command.finished and command.step_kind != "waiting":
-                self._last_step = command.step_index
-                self._events.append(f"step {command.step_index + 1}/{len(self._executor.mission.steps)}: {command.step_kind}")
+            self._executor_index = command.step_index
+            if mode == MISSION:
+                fold_target, fold_rate = command.fold_rad, command.fold_rate_rad_s
+                self._fold_target, self._fold_target_rate = fold_target, fold_rate
+                if command.step_index != self._last_step and not command.finished and command.step_kind != "waiting":
+                    self._last_step = command.step_index
+                    total = len(self._mission.steps) if self._mission is not None else len(executor.mission.steps)
+                    self._event("info", f"step {command.step_index + self._step_offset + 1}/{total}: {command.step_kind}")
             self._hold_w_m = setpoint.position_w_m
             if command.landed:
-                self.disarm("landed")
+                self._disarm("info", "landed")
             elif command.finished:
+                self._executor = None
                 self.mode = HOLD
-                self._events.append("mission complete")
+                if mode == MISSION and self._mission is not None:
+                    self._event("info", f"mission '{self._mission.name}' complete")
+                    self._mission, self._paused_step = None, -1
+                elif mode == TAKEOFF:
+                    self._event("info", "takeoff complete: holding")
+        elif mode == OFFBOARD and self._offboard_sp is not None:
+            setpoint = self._offboard_sp
+            self._yaw_sp = setpoint.yaw_rad
+            self._hold_w_m = setpoint.position_w_m
+        elif mode == DESCEND:
+            rate = self.config.safety.descend_speed_m_s
+            self._descend_z -= rate * dt
+            setpoint = Setpoint((p[0], p[1], self._descend_z), (0.0, 0.0, -rate), yaw_rad=self._yaw_sp)
+            self._hold_w_m = setpoint.position_w_m
         else:
-            if self.mode == IDLE:
+            if mode == IDLE:
                 self._yaw_sp = self._yaw_now()
             setpoint = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
+        moving_before = abs(self._fold_cmd - fold_target) > 1e-6
         self._advance_fold(dt, fold_target, fold_rate)
+        if moving_before and abs(self._fold_cmd - fold_target) <= 1e-6:
+            self._event("info", f"fold at {math.degrees(fold_target):.0f}°")
 
         control = None
         if self.mode in (DISARMED, IDLE):
             speed = 0.0 if self.mode == DISARMED else self.params.rotor.omega_idle_rad_s
             rotors = (speed, speed, speed, speed)
             armed = self.mode == IDLE
+            self._saturated_since = None
         else:
             state, cog_setpoint = self._to_cog(est, setpoint)
             control = self.controller.update(now, state, cog_setpoint, self._fold)
             rotors = control.rotor_speed_rad_s
             armed = True
+            self._track_flight(now, control, est)
+            if self.mode == DESCEND:
+                self._blind_touchdown(now, control, est)
+        self._finite_out = math.isfinite(rotors[0] + rotors[1] + rotors[2] + rotors[3])
+        if not self._finite_out:  # never send a NaN down the wire; the failsafe terminates next tick
+            rotors = (0.0, 0.0, 0.0, 0.0)
         actuators = ActuatorCommand(rotors, vm.servo_from_fold(self.params, self._fold_cmd), armed)
-        mocap_age, imu_age = now - self._last_pose_s, now - self._last_imu_s
-        if command is not None:
-            telemetry = Telemetry(now, self.mode, armed, est, setpoint.position_w_m, setpoint.velocity_w_m_s,
-                                  self._fold, self._fold_cmd, command.step_index, command.step_kind, command.phase,
-                                  command.finished, control, mocap_age, imu_age)
+        links = self._links
+        mission = self._mission
+        if command is not None and mode == MISSION:
+            step_index, step_kind, phase, finished = (command.step_index + self._step_offset, command.step_kind,
+                                                      command.phase, command.finished)
+        elif command is not None:
+            step_index, step_kind, phase, finished = -1, self.mode, command.phase, command.finished
         else:
-            telemetry = Telemetry(now, self.mode, armed, est, setpoint.position_w_m, setpoint.velocity_w_m_s,
-                                  self._fold, self._fold_cmd, -1, self.mode, self.mode, False, control, mocap_age, imu_age)
+            step_index, step_kind, phase, finished = -1, self.mode, self.mode, False
+        telemetry = Telemetry(
+            now, self.mode, armed, est, setpoint.position_w_m, setpoint.velocity_w_m_s, self._fold, self._fold_cmd,
+            step_index, step_kind, phase, finished, control, now - self._last_pose_s, now - self._last_imu_s,
+            self.mode in (DISARMED, IDLE), fs.action.label, fs.active, links.battery_v,
+            _battery_remaining(links.battery_v), links.serial_age_s, links.ground_link_age_s,
+            mission.name if mission is not None else "", self._mission_id if mission is not None else "",
+            len(mission.steps) if mission is not None else 0, rotors)
         events, self._events = tuple(self._events), []
         return FlightOutputs(actuators, telemetry, events)
+
+    def _track_flight(self, now: float, control: ControlOutput, est: Estimate) -> None:
+        """Saturation time and the payload's mass (for the failsafes)."""
+        if control.saturated:
+            if self._saturated_since is None:
+                self._saturated_since = now
+        else:
+            self._saturated_since = None
+        self._mass_estimate = control.mass_estimate_kg
+        if self._fold_cmd >= self.params.frame.fold_max_rad - math.radians(1.0):  # the gripper is closed
+            self._payload_peak_kg = max(self._payload_peak_kg, control.mass_estimate_kg)
+        else:
+            self._payload_peak_kg = 0.0
+
+    def _blind_touchdown(self, now: float, control: ControlOutput, est: Estimate) -> None:
+        """Touchdown without position: the collective thrust has fallen well below the weight for a while."""
+        thrust = sum(control.rotor_thrust_n)
+        low = thrust < 0.5 * control.mass_estimate_kg * 9.80665
+        near_floor = est.position_w_m[2] <= self.limits.landed_height_m + 0.03 and abs(est.velocity_w_m_s[2]) < 0.1
+        if low or near_floor:
+            if self._touchdown_since is None:
+                self._touchdown_since = now
+            if now - self._touchdown_since >= self.limits.land_detect_s:
+                self._disarm("warning", "touched down (blind descent): disarmed")
+        else:
+            self._touchdown_since = None
 
     def _to_cog(self, est: Estimate, setpoint: Setpoint) -> tuple[VehicleState, Setpoint]:
         """The centre-frame estimate and reference, brought to the CoG the controller regulates.

@@ -42,3 +42,38 @@ class ActuatorCommand:
     rotor_speed_rad_s: tuple[float, float, float, float]
     fold_servo_rad: float
     armed: bool
+
+
+SEVERITIES = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")  # MAV_SEVERITY order
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something a pilot must see (arming refused, failsafe, mission step, fold done).
+
+    `severity` is one of SEVERITIES (MAVLink's MAV_SEVERITY names, most severe first); the
+    MAVLink shell sends it as STATUSTEXT, the Zenoh shell on the event stream, the log prints it.
+    """
+
+    time_s: float
+    severity: str
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class LinkStatus:
+    """What the daemon's shells know about the links, handed to the core every tick.
+
+    Ages are seconds on the core's clock since the newest valid input (inf: none yet).
+    `battery_v` is NaN while unknown; `servo_feedback_rad` None when the board has no feedback.
+    `ground_link_age_s` counts from the newest message of any ground station (MAVLink or
+    Zenoh); `ground_link_seen` is False until one has ever spoken (no ground-link failsafe
+    before that, as in PX4).
+    """
+
+    serial_age_s: float = 0.0
+    arduino_watchdog_tripped: bool = False
+    battery_v: float = float("nan")
+    servo_feedback_rad: float | None = None
+    ground_link_age_s: float = float("inf")
+    ground_link_seen: bool = False

@@ -19,11 +19,14 @@ import numpy as np
 
 from companion import vehicle as vm
 from companion.control.gains import ControlGains
+from companion.commands import Arm, StartMission
+from companion.messages import LinkStatus
 from companion.flight import FlightConfig, FlightCore, FlightInputs
 from companion.messages import ActuatorCommand
 from companion.mission import Mission, load_mission
 from companion.mission.schema import Goto, Hover, Takeoff
 from sim_bridge.config import PlantConfig
+from sim_bridge.faults import FaultInjector
 from sim_bridge.lockstep import LockstepSim, Observation
 from sim_bridge.plant import Plant
 from sim_bridge.worldfile import WorldFile, load_world
@@ -88,6 +91,10 @@ def _pre_roll(world: WorldFile) -> tuple[tuple[float, float, float], Mission]:
     return ground, Mission("pre-roll", tuple(steps))
 
 
+# What the simulated Arduino reports in-process when no injector plays it: a healthy link and a charged 3S pack.
+SIM_LINKS = LinkStatus(battery_v=12.4)
+
+
 def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_config: PlantConfig | None = None,
                  params: vm.VehicleParams | None = None, gains: ControlGains | None = None,
                  flight: FlightConfig | None = None) -> ScenarioResult:
@@ -107,16 +114,15 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
     state = {"phase": "converge", "t0": math.inf, "end": math.inf}
 
     def fly(now: float, observation: Observation) -> ActuatorCommand:
-        out = core.step(now, FlightInputs(observation.mocap, observation.imu))
+        out = core.step(now, FlightInputs(observation.mocap, observation.imu, observation.links))
         phase = state["phase"]
         if phase == "converge" and out.telemetry.estimate.converged:
-            ok, reason = core.arm(now)
-            if ok and not core.start_mission(now, pre_roll):
+            if core.command(now, Arm()).accepted and core.command(now, StartMission(pre_roll)).accepted:
                 state["phase"] = "pre-roll"
         elif phase == "pre-roll" and out.telemetry.mission_finished:
-            problems = core.start_mission(now, mission)
-            if problems:
-                raise RuntimeError("\n".join(str(p) for p in problems))
+            result = core.command(now, StartMission(mission))
+            if not result.accepted:
+                raise RuntimeError("\n".join(result.reasons))
             state.update(phase="experiment", t0=now, end=now + world.duration_s)
         elif phase == "experiment" and (out.telemetry.mission_finished or now >= state["end"]):
             state["phase"] = "done"
@@ -127,7 +133,9 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
                          *(c.torque_disturbance_b_nm if c else (math.nan,) * 3), *out.telemetry.estimate.position_w_m))
         return out.actuators
 
-    sim = LockstepSim(plant, fly)
+    # The injector plays the board and the links as the daemon would see them (battery, servo
+    # feedback, serial age): sim_bridge/faults.py. No faults here.
+    sim = LockstepSim(plant, fly, injector=FaultInjector((), plant))
     start = time.perf_counter()
     sim.run(60.0 + world.duration_s, until=lambda: state["phase"] == "done")
     wall = time.perf_counter() - start

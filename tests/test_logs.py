@@ -24,6 +24,8 @@ from pymavlink.dialects.v20 import common
 from companion import vehicle as vm
 from companion.daemon.logs import (FLIGHT_LOG_COLUMNS, FLIGHT_LOG_NAME, TLOG_NAME, FlightLogWriter, TlogWriter,
                                    open_run_logs, run_label)
+from companion.commands import Arm, StartMission
+from companion.messages import LinkStatus
 from companion.flight import FlightCore, FlightInputs, Telemetry
 from companion.messages import ImuSample, MocapPose
 from companion.mission import Hover, Mission, Morph, Takeoff
@@ -50,12 +52,12 @@ def fly_still(ticks: int, mission: Mission | None = FOLD_50, t0: float = 0.0) ->
         now = t0 + k * DT
         mocap = (MocapPose(now, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0)),) if k % 4 == 0 else ()
         imu = (ImuSample(now, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0)),)
-        telemetry = core.step(now, FlightInputs(mocap=mocap, imu=imu)).telemetry
+        telemetry = core.step(now, FlightInputs(mocap=mocap, imu=imu, links=LinkStatus(battery_v=12.4))).telemetry
         out.append(telemetry)
         if core.mode == "disarmed" and telemetry.estimate.converged:
-            assert core.arm(now)[0]
+            assert core.command(now, Arm()).accepted
             if mission is not None:
-                assert core.start_mission(now, mission) == []
+                assert core.command(now, StartMission(mission)).accepted
     return out
 
 
@@ -333,9 +335,9 @@ def fly_in_sim(log: FlightLogWriter) -> float:
     state = {"start": math.nan, "done": False}
 
     def fly(now, observation):
-        out = core.step(now, FlightInputs(observation.mocap, observation.imu))
+        out = core.step(now, FlightInputs(observation.mocap, observation.imu, LinkStatus(battery_v=12.4)))
         if core.mode == "disarmed" and out.telemetry.estimate.converged:
-            assert core.arm(now)[0] and core.start_mission(now, mission) == []
+            assert core.command(now, Arm()).accepted and core.command(now, StartMission(mission)).accepted
             state["start"] = now
         state["done"] = out.telemetry.mission_finished
         log.write(out.telemetry, (*plant.centre_position(), plant.fold_rad))

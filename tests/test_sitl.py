@@ -99,7 +99,7 @@ def test_lockstep_flight_takes_off_flies_the_circle_lands_and_disarms(lockstep_f
     assert sim.proc.returncode == 0, sim_err
     assert daemon.returncode == 0, daemon_err
     for event in ("armed", "step 1/9: takeoff", "step 3/9: circle", "step 9/9: land", "landed"):
-        assert f"mq-companion: {event}\n" in daemon_err
+        assert f"mq-companion: info: {event}\n" in daemon_err
     flight = pd.read_csv(run_dirs(tmp)[-1] / "flight.csv")
     truth = pd.read_csv(sim.truth)
     assert flight["mode"].iloc[-1] == "disarmed"

@@ -49,6 +49,32 @@ class LogConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class MavlinkLinkConfig:
+    """One MAVLink 2 endpoint for a ground tool (deploy/MAVLINK.md)."""
+
+    name: str = "gcs"
+    url: str = "udpout:127.0.0.1:14550"  # udpout:HOST:PORT sends first (QGroundControl listens on 14550); udpin:HOST:PORT waits for a peer
+    signing_key_file: str = ""  # the link's signing key (deploy/MAVLINK.md); empty: unsigned
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkConfig:
+    enabled: bool = True
+    system_id: int = 1
+    links: tuple[MavlinkLinkConfig, ...] = (MavlinkLinkConfig(),)
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohConfig:
+    enabled: bool = True
+    prefix: str = "morphquad"  # key space: <prefix>/<vehicle_id>/... (deploy/ZENOH.md)
+    config_file: str = ""  # a Zenoh JSON5 configuration (deploy/zenoh/); empty: peer mode, scouting off, on `listen`
+    telemetry_hz: float = 50.0  # >= 50 Hz (issue 6)
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)  # without config_file: where ground stations connect
+    connect: tuple[str, ...] = ()  # without config_file: peers or a router to connect to
+
+
+@dataclass(frozen=True, slots=True)
 class DaemonConfig:
     """The whole file."""
 
@@ -59,6 +85,8 @@ class DaemonConfig:
     serial: SerialConfig = field(default_factory=SerialConfig)
     mocap: MocapConfig = field(default_factory=MocapConfig)
     logs: LogConfig = field(default_factory=LogConfig)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     flight: FlightConfig = field(default_factory=FlightConfig)
     base_dir: str = ""  # set by the loader: the folder of the file, for relative paths
 
@@ -82,6 +110,9 @@ def _check(doc: TomlDocument, config: DaemonConfig) -> None:
         ("flight.controller", config.flight.controller in CONTROLLER_NAMES,
          f"must be one of {', '.join(CONTROLLER_NAMES)}, got {config.flight.controller!r}"),
         ("vehicle_id", config.vehicle_id.replace("-", "").replace("_", "").isalnum(), "letters, digits, - and _ only (it is a Zenoh key)"),
+        ("zenoh.telemetry_hz", 50.0 <= config.zenoh.telemetry_hz <= 400.0, f"must be within 50–400 Hz, got {config.zenoh.telemetry_hz}"),
+        ("zenoh.prefix", all(c and c.replace("-", "").replace("_", "").isalnum() for c in config.zenoh.prefix.split("/")),
+         "chunks of letters, digits, - and _ separated by / (it is a Zenoh key)"),
     ]
     for key, ok, message in rules:
         if not ok:
@@ -101,4 +132,5 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
     return replace(config, base_dir=str(Path(path).resolve().parent))
 
 
-__all__ = ["ConfigError", "DaemonConfig", "LogConfig", "LoopConfig", "MocapConfig", "SerialConfig", "load_daemon_config"]
+__all__ = ["ConfigError", "DaemonConfig", "LogConfig", "LoopConfig", "MavlinkConfig", "MavlinkLinkConfig", "MocapConfig",
+           "SerialConfig", "ZenohConfig", "load_daemon_config"]

@@ -31,10 +31,11 @@ from companion.control.gains import load_gains
 from companion.daemon.config import DaemonConfig, load_daemon_config
 from companion.daemon.logs import open_run_logs, run_label
 from companion.daemon.sdnotify import Notifier
+from companion.commands import Arm, Kill, StartMission
 from companion.flight import FlightCore, FlightInputs
 from companion.links import arduino as wire
 from companion.links.mavlink_mocap import MocapDecoder
-from companion.messages import ImuSample
+from companion.messages import ImuSample, LinkStatus
 from companion.mission import MissionRejected, load_and_validate
 
 
@@ -86,6 +87,7 @@ class Daemon:
         self.stats = LoopStats()
         self.stopped = False
         self.mission_started = False
+        self._arm_wait: tuple[str, ...] = ()
         self._pending_imu: list[ImuSample] = []
         self._pending_mocap: list = []
         self._next_watchdog = 0.0
@@ -98,7 +100,24 @@ class Daemon:
         # tlog times are Unix time on the vehicle (real dates in mavlogdump and QGroundControl);
         # on the simulator's clock they are simulated seconds.
         self.tlog_epoch_s = 0.0 if self.sensor_clock else time.time() - time.monotonic()
+        # What the Arduino last told us, for LinkStatus (the failsafes and telemetry see it).
+        self._serial_last_s = -math.inf
+        self._watchdog_tripped = False
+        self._battery_v = math.nan
+        self._servo_feedback_rad: float | None = None
+        self._last_now = 0.0
+        # The ground-link shells (MAVLink, Zenoh): each is serviced once per tick after the core
+        # has stepped (`service(now, outputs)`) and says when it last heard a ground station
+        # (`last_ground_s`, on the daemon's clock; −inf: never).
+        self.shells: list = []
+        self._open_shells()
         self._write_state(running=True)
+
+    def _open_shells(self) -> None:
+        """Open the MAVLink and Zenoh shells the configuration enables (each opens its own sockets)."""
+        if self.config.zenoh.enabled:  # issue 6: companion/daemon/zenoh_shell.py, deploy/ZENOH.md
+            from companion.daemon.zenoh_shell import ZenohShell
+            self.shells.append(ZenohShell.for_daemon(self))
 
     # --- bookkeeping ------------------------------------------------------------------------
 
@@ -144,7 +163,23 @@ class Daemon:
     def _take_uplink(self, messages, arrival_s: float) -> None:
         for msg in messages:
             if isinstance(msg, wire.ImuSample):
-                self._pending_imu.append(ImuSample(self._imu_time(msg, arrival_s), msg.accel_b_m_s2, msg.gyro_b_rad_s))
+                sample = ImuSample(self._imu_time(msg, arrival_s), msg.accel_b_m_s2, msg.gyro_b_rad_s)
+                self._pending_imu.append(sample)
+                self._serial_last_s = sample.time_s if self.sensor_clock else arrival_s
+            elif isinstance(msg, wire.Status):
+                self._watchdog_tripped = msg.watchdog_tripped
+                if msg.servo_feedback_deg is not None:
+                    self._servo_feedback_rad = math.radians(msg.servo_feedback_deg)
+                if not self.sensor_clock:
+                    self._serial_last_s = arrival_s
+            elif isinstance(msg, wire.Battery):
+                self._battery_v = msg.voltage_v
+
+    def link_status(self, now: float) -> LinkStatus:
+        """The links as the core sees them this tick."""
+        ground = max((shell.last_ground_s for shell in self.shells), default=-math.inf)
+        return LinkStatus(now - self._serial_last_s, self._watchdog_tripped, self._battery_v,
+                          self._servo_feedback_rad, now - ground, ground > -math.inf)
 
     def _drain_udp(self, arrival_s: float) -> None:
         while True:
@@ -160,9 +195,10 @@ class Daemon:
     # --- the tick -------------------------------------------------------------------------
 
     def tick(self, now: float) -> None:
-        inputs = FlightInputs(tuple(self._pending_mocap), tuple(self._pending_imu))
+        inputs = FlightInputs(tuple(self._pending_mocap), tuple(self._pending_imu), self.link_status(now))
         self._pending_mocap.clear()
         self._pending_imu.clear()
+        self._last_now = now
         out = self.core.step(now, inputs)
         act = out.actuators
         frame = self.downlink.encode(wire.ActuatorCommand(
@@ -174,7 +210,12 @@ class Daemon:
             self.log(f"serial write failed: {exc}")
         self.flight_log.write(out.telemetry)
         for event in out.events:
-            self.log(event)
+            self.log(f"{event.severity}: {event.text}")
+        for shell in self.shells:
+            try:
+                shell.service(now, out)
+            except Exception as exc:  # a ground link must never take the loop down
+                self.log(f"{type(shell).__name__} failed: {exc!r}")
         if self.autostart and not self.mission_started and self.mission is not None:
             self._autostart(now, out.telemetry)
         self.stats.ticks += 1
@@ -185,13 +226,18 @@ class Daemon:
             self.mission_started = True  # never try again in this run
             return
         if self.core.mode == "disarmed" and telemetry.estimate.converged:
-            ok, reason = self.core.arm(now)
-            if not ok:
+            reasons = self.core.arming_report(now)
+            if reasons:  # not ready yet (the link or the estimate is still settling): try again next tick
+                if reasons != self._arm_wait:
+                    self.log(f"autostart waiting to arm: {'; '.join(reasons)}")
+                    self._arm_wait = reasons
+                return
+            if not self.core.command(now, Arm()).accepted:
                 return
         if self.core.mode == "idle":
-            problems = self.core.start_mission(now, self.mission)
-            for p in problems:
-                self.log(f"mission refused: {p}")
+            result = self.core.command(now, StartMission(self.mission, "autostart"))
+            for reason in result.reasons:
+                self.log(f"mission refused: {reason}")
             self.mission_started = True
             self._write_state(running=True)
 
@@ -312,9 +358,9 @@ class Daemon:
                 self.log("serial port closed: the simulator stopped")
                 return
             for msg in self.uplink.feed(data):
+                self._take_uplink((msg,), 0.0)  # on the sensor clock the arrival time is unused
                 if not isinstance(msg, wire.ImuSample):
                     continue
-                self._take_uplink((msg,), 0.0)  # on the sensor clock the arrival time is unused
                 t = self._pending_imu[-1].time_s
                 if next_tick is None:
                     next_tick = t
@@ -329,7 +375,8 @@ class Daemon:
         """Disarm, stop the motors, close the logs (SIGTERM, SIGINT, or the end of the run)."""
         self.notifier.stopping()
         if self.core.mode != "disarmed":
-            self.core.disarm("disarmed: daemon stopping")
+            self.core.command(self._last_now, Kill())
+            self.log("disarmed: daemon stopping")
         stop = self.downlink.encode(wire.ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False))
         try:
             for _ in range(3):
@@ -337,6 +384,11 @@ class Daemon:
             self.serial.flush()
         except Exception:
             pass
+        for shell in self.shells:
+            try:
+                shell.close()
+            except Exception as exc:
+                self.log(f"closing {type(shell).__name__}: {exc!r}")
         self.tlog.close()
         self.flight_log.close()
         self._write_state(running=False)

@@ -1,0 +1,431 @@
+"""Arming checks and the ranked failsafe state machine (pure: `now` and data in, data out).
+
+Modelled on PX4's commander: each arming check is a small named function that returns the
+reason a pilot reads when it fails, and each failsafe is a row of one table (`FAILSAFE_RULES`)
+with its trigger, hold-off delay, action and how it clears. Actions are ranked
+
+    NONE < WARN < HOLD < LAND < DESCEND < TERMINATE
+
+and the machine's action is the highest of the active rules. The flight core (companion/
+flight.py) builds a `Health` snapshot every tick, asks `arming_checks` before arming and
+`FailsafeMachine.update` every tick, and flies the action. `deploy/SAFETY.md` documents the
+table (generated from it) and the measured outcome of every fault (sim_bridge/safety_report.py).
+
+Every threshold is a `SafetyConfig` field, hence a parameter (companion/params.py).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+from companion.messages import Vec3
+
+
+class Action(enum.IntEnum):
+    """Failsafe actions, ranked: a higher one always wins."""
+
+    NONE = 0
+    WARN = 1  # tell the pilot, keep flying
+    HOLD = 2  # stop and hold the position (inside the geofence)
+    LAND = 3  # descend where the vehicle is, with position control, and disarm on touchdown
+    DESCEND = 4  # no position: level attitude, descend slowly on the IMU alone, disarm on touchdown
+    TERMINATE = 5  # motors off now
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyConfig:
+    """Every threshold of the arming checks and failsafes (SI units). Defaults are argued in deploy/SAFETY.md."""
+
+    mocap_timeout_s: float = 0.2  # 20 missed frames at 100 Hz
+    mocap_jump_poses: int = 5  # consecutive poses rejected by the estimator's gate (EstimatorConfig.gate_m)
+    imu_timeout_s: float = 0.05  # 20 missed samples at 400 Hz
+    serial_timeout_s: float = 0.1  # no valid frame from the Arduino (its own watchdog trips at 75 ms)
+    ground_link_timeout_s: float = 5.0  # after a ground station has once spoken
+    offboard_timeout_s: float = 0.5  # PX4's COM_OF_LOSS_T default is 1 s; our loop is in a small room
+    geofence_margin_m: float = 0.1  # a breach is this far beyond the fence; the hold point is this far inside
+    battery_arm_v: float = 11.1  # 3.7 V/cell on a 3S pack
+    battery_low_v: float = 10.8  # 3.6 V/cell: warn
+    battery_critical_v: float = 10.5  # 3.5 V/cell: land
+    battery_delay_s: float = 2.0  # voltage sags under load: it must stay low this long
+    estimator_position_error_m: float = 0.1  # innovation that, held for estimator_delay_s, means divergence
+    estimator_attitude_error_rad: float = 0.35  # 20°
+    estimator_max_speed_m_s: float = 6.0  # beyond this the estimate is not believable in a lab
+    estimator_delay_s: float = 0.3
+    fold_error_rad: float = 0.17  # 10° between the servo's feedback and the command
+    fold_delay_s: float = 0.5  # longer than a full fold at the servo's top speed
+    payload_drop_fraction: float = 0.5  # mass estimate fell by this fraction of the carried mass
+    payload_delay_s: float = 0.5
+    saturation_delay_s: float = 1.5  # the mixer saturated continuously this long
+    clear_s: float = 1.0  # a trigger must be gone this long before its failsafe clears
+    arm_tilt_max_rad: float = 0.35  # mocap and IMU agree on the vehicle standing level within 20°
+    arm_fold_error_rad: float = 0.09  # 5°: the arms must be where commanded to arm
+    descend_speed_m_s: float = 0.4  # blind descent rate
+    land_speed_m_s: float = 0.4  # failsafe land rate
+
+
+@dataclass(frozen=True, slots=True)
+class Health:
+    """Everything the checks and failsafes look at, for one tick (built by the flight core)."""
+
+    time_s: float
+    armed: bool
+    in_air: bool
+    mode: str
+    mocap_age_s: float
+    mocap_jumps: int  # consecutive poses the estimator rejected as jumps
+    imu_age_s: float
+    serial_age_s: float
+    watchdog_tripped: bool
+    estimator_converged: bool
+    position_error_m: float  # the estimator's newest position innovation
+    attitude_error_rad: float  # and attitude innovation
+    speed_m_s: float
+    tilt_rad: float  # the estimated attitude's tilt from level
+    position_w_m: Vec3
+    geofence_min_w_m: Vec3
+    geofence_max_w_m: Vec3
+    battery_v: float  # NaN: unknown
+    ground_link_age_s: float
+    ground_link_seen: bool
+    offboard: bool
+    offboard_age_s: float
+    fold_error_rad: float  # servo feedback − command (NaN: no feedback)
+    payload_kg: float  # mass the gripper holds, as the adaptation saw it at the grasp (0: none)
+    mass_drop_kg: float  # how far the mass estimate fell since the grasp
+    saturated: bool
+    finite: bool  # no NaN or inf anywhere in the loop's state and outputs
+    autonomous: bool  # a mission or a landing is running (ground-link loss does not interrupt it)
+    settings_problems: tuple[str, ...] = ()
+
+
+# --------------------------------------------------------------------------- arming checks
+# Each returns None when it passes, or the reason, in words a pilot acts on.
+
+def check_mocap_fresh(h: Health, c: SafetyConfig) -> str | None:
+    if not math.isfinite(h.mocap_age_s):
+        return "no motion-capture pose received: is the mocap bridge sending to this vehicle?"
+    if h.mocap_age_s > c.mocap_timeout_s:
+        return f"motion capture stale: newest pose {h.mocap_age_s * 1000:.0f} ms old (limit {c.mocap_timeout_s * 1000:.0f} ms)"
+    return None
+
+
+def check_mocap_consistent(h: Health, c: SafetyConfig) -> str | None:
+    if h.mocap_jumps > 0:
+        return f"motion capture jumping: {h.mocap_jumps} poses rejected in a row"
+    if math.isfinite(h.attitude_error_rad) and h.attitude_error_rad > c.estimator_attitude_error_rad:
+        return (f"motion capture and IMU disagree on the attitude by {math.degrees(h.attitude_error_rad):.0f}° "
+                "(rigid body defined with the wrong axes?)")
+    if h.tilt_rad > c.arm_tilt_max_rad:
+        return f"vehicle tilted {math.degrees(h.tilt_rad):.0f}° (limit {math.degrees(c.arm_tilt_max_rad):.0f}°): not level on the ground"
+    return None
+
+
+def check_imu_fresh(h: Health, c: SafetyConfig) -> str | None:
+    if not math.isfinite(h.imu_age_s):
+        return "no IMU sample received from the Arduino"
+    if h.imu_age_s > c.imu_timeout_s:
+        return f"IMU stale: newest sample {h.imu_age_s * 1000:.0f} ms old (limit {c.imu_timeout_s * 1000:.0f} ms)"
+    return None
+
+
+def check_serial_link(h: Health, c: SafetyConfig) -> str | None:
+    if h.serial_age_s > c.serial_timeout_s:
+        return f"serial link to the Arduino silent for {h.serial_age_s * 1000:.0f} ms"
+    if h.watchdog_tripped:
+        return "the Arduino's motor watchdog is tripped: it is not receiving our commands"
+    return None
+
+
+def check_battery(h: Health, c: SafetyConfig) -> str | None:
+    if not math.isfinite(h.battery_v):
+        return "battery voltage unknown: no battery report from the Arduino"
+    if h.battery_v < c.battery_arm_v:
+        return f"battery {h.battery_v:.2f} V below the arming threshold {c.battery_arm_v:.2f} V"
+    return None
+
+
+def check_fold(h: Health, c: SafetyConfig) -> str | None:
+    if math.isfinite(h.fold_error_rad) and abs(h.fold_error_rad) > c.arm_fold_error_rad:
+        return f"fold servo {math.degrees(h.fold_error_rad):+.0f}° from its command"
+    return None
+
+
+def check_geofence(h: Health, c: SafetyConfig) -> str | None:
+    outside = geofence_excess_m(h.position_w_m, h.geofence_min_w_m, h.geofence_max_w_m, -1e-9)
+    if outside > 0.0:
+        return f"outside the geofence by {outside:.2f} m"
+    return None
+
+
+def check_estimator(h: Health, c: SafetyConfig) -> str | None:
+    if not h.finite:
+        return "estimator state is not finite"
+    if not h.estimator_converged:
+        return "estimator not converged: waiting for consistent motion-capture poses"
+    return None
+
+
+def check_settings(h: Health, c: SafetyConfig) -> str | None:
+    return "parameters invalid: " + "; ".join(h.settings_problems) if h.settings_problems else None
+
+
+ARMING_CHECKS: tuple[tuple[str, Callable[[Health, SafetyConfig], str | None]], ...] = (
+    ("mocap fresh", check_mocap_fresh),
+    ("mocap consistent with the IMU", check_mocap_consistent),
+    ("IMU fresh", check_imu_fresh),
+    ("serial link and Arduino watchdog", check_serial_link),
+    ("battery", check_battery),
+    ("fold servo where commanded", check_fold),
+    ("inside the geofence", check_geofence),
+    ("estimator converged", check_estimator),
+    ("parameters valid", check_settings),
+)
+
+
+def arming_checks(h: Health, c: SafetyConfig) -> tuple[str, ...]:
+    """Every failing check's reason, in table order (empty: the vehicle may arm)."""
+    reasons = []
+    for _, check in ARMING_CHECKS:
+        reason = check(h, c)
+        if reason is not None:
+            reasons.append(reason)
+    return tuple(reasons)
+
+
+def geofence_excess_m(p: Vec3, lo: Vec3, hi: Vec3, margin_m: float) -> float:
+    """How far `p` is beyond the box [lo − margin, hi + margin] (0 inside)."""
+    worst = 0.0
+    for k in range(3):
+        worst = max(worst, lo[k] - margin_m - p[k], p[k] - hi[k] - margin_m)
+    return worst
+
+
+# --------------------------------------------------------------------------- failsafes
+
+Trigger = Callable[[Health, SafetyConfig], "str | None"]
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeRule:
+    """One row of the failsafe table."""
+
+    name: str
+    action: Action
+    delay: Callable[[SafetyConfig], float]  # hold-off: the trigger must hold this long
+    trigger: Trigger  # returns the reason while the condition holds
+    trigger_text: str  # for deploy/SAFETY.md
+    delay_text: str
+    clears_text: str
+    in_air_only: bool = True  # on the ground (armed, idle) an action ≥ LAND disarms instead
+
+
+def _mocap_stale(h: Health, c: SafetyConfig) -> str | None:
+    if h.mocap_age_s > c.mocap_timeout_s:
+        age = "none since start" if not math.isfinite(h.mocap_age_s) else f"{h.mocap_age_s * 1000:.0f} ms"
+        return f"motion capture lost ({age})"
+    return None
+
+
+def _mocap_jump(h: Health, c: SafetyConfig) -> str | None:
+    if h.mocap_jumps >= c.mocap_jump_poses:
+        return f"motion capture jumped: {h.mocap_jumps} poses in a row far from the estimate"
+    return None
+
+
+def _imu_stale(h: Health, c: SafetyConfig) -> str | None:
+    return f"IMU lost ({h.imu_age_s * 1000:.0f} ms)" if h.imu_age_s > c.imu_timeout_s else None
+
+
+def _serial_lost(h: Health, c: SafetyConfig) -> str | None:
+    if h.serial_age_s > c.serial_timeout_s:
+        return f"serial link to the Arduino lost ({h.serial_age_s * 1000:.0f} ms)"
+    return None
+
+
+def _ground_lost(h: Health, c: SafetyConfig) -> str | None:
+    if h.ground_link_seen and h.ground_link_age_s > c.ground_link_timeout_s:
+        return f"ground link lost ({h.ground_link_age_s:.1f} s)"
+    return None
+
+
+def _ground_lost_autonomous(h: Health, c: SafetyConfig) -> str | None:
+    return _ground_lost(h, c) if h.autonomous else None
+
+
+def _ground_lost_attended(h: Health, c: SafetyConfig) -> str | None:
+    return _ground_lost(h, c) if not h.autonomous else None
+
+
+def _offboard_lost(h: Health, c: SafetyConfig) -> str | None:
+    if h.offboard and h.offboard_age_s > c.offboard_timeout_s:
+        return f"offboard setpoints stopped ({h.offboard_age_s:.2f} s)"
+    return None
+
+
+def _geofence(h: Health, c: SafetyConfig) -> str | None:
+    excess = geofence_excess_m(h.position_w_m, h.geofence_min_w_m, h.geofence_max_w_m, c.geofence_margin_m)
+    return f"geofence breached by {excess:.2f} m" if excess > 0.0 else None
+
+
+def _battery_low(h: Health, c: SafetyConfig) -> str | None:
+    if math.isfinite(h.battery_v) and h.battery_v < c.battery_low_v:
+        return f"battery low ({h.battery_v:.2f} V)"
+    return None
+
+
+def _battery_critical(h: Health, c: SafetyConfig) -> str | None:
+    if math.isfinite(h.battery_v) and h.battery_v < c.battery_critical_v:
+        return f"battery critical ({h.battery_v:.2f} V)"
+    return None
+
+
+def _estimator(h: Health, c: SafetyConfig) -> str | None:
+    if h.speed_m_s > c.estimator_max_speed_m_s:
+        return f"estimator diverged: speed {h.speed_m_s:.1f} m/s"
+    if h.mocap_age_s <= c.mocap_timeout_s:  # innovations only mean something while poses arrive
+        if h.position_error_m > c.estimator_position_error_m:
+            return f"estimator diverged: {h.position_error_m:.2f} m from the motion capture"
+        if h.attitude_error_rad > c.estimator_attitude_error_rad:
+            return f"estimator diverged: attitude {math.degrees(h.attitude_error_rad):.0f}° from the motion capture"
+    return None
+
+
+def _not_finite(h: Health, c: SafetyConfig) -> str | None:
+    return None if h.finite else "NaN or infinity in the control loop"
+
+
+def _fold(h: Health, c: SafetyConfig) -> str | None:
+    if math.isfinite(h.fold_error_rad) and abs(h.fold_error_rad) > c.fold_error_rad:
+        return f"fold servo not following its command ({math.degrees(h.fold_error_rad):+.0f}°)"
+    return None
+
+
+def _payload(h: Health, c: SafetyConfig) -> str | None:
+    if h.payload_kg > 0.0 and h.mass_drop_kg > c.payload_drop_fraction * h.payload_kg:
+        return f"payload lost: mass estimate fell {h.mass_drop_kg * 1000:.0f} g (carrying {h.payload_kg * 1000:.0f} g)"
+    return None
+
+
+def _saturated(h: Health, c: SafetyConfig) -> str | None:
+    return "rotors saturated" if h.saturated else None
+
+
+_CLEARS = "the trigger gone for clear_s; the action then stays flown until the pilot commands otherwise"
+
+FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
+    FailsafeRule("mocap_lost", Action.DESCEND, lambda c: 0.0, _mocap_stale,
+                 "no pose for mocap_timeout_s", "0 (the timeout is the delay)", _CLEARS),
+    FailsafeRule("mocap_jump", Action.DESCEND, lambda c: 0.0, _mocap_jump,
+                 "mocap_jump_poses poses in a row beyond EstimatorConfig.gate_m (not fused)", "0 (counted in poses)", _CLEARS),
+    FailsafeRule("imu_lost", Action.TERMINATE, lambda c: 0.0, _imu_stale,
+                 "no IMU sample for imu_timeout_s (nothing measures the body rates)", "0", "never in flight: motors are off"),
+    FailsafeRule("serial_lost", Action.TERMINATE, lambda c: 0.0, _serial_lost,
+                 "no valid frame from the Arduino for serial_timeout_s (its watchdog stops the motors at 75 ms anyway)",
+                 "0", "never in flight: motors are off"),
+    FailsafeRule("ground_link_lost", Action.LAND, lambda c: 0.0, _ground_lost_attended,
+                 "no MAVLink or Zenoh message from any ground station for ground_link_timeout_s, after one has spoken,"
+                 " outside a mission", "0", _CLEARS),
+    FailsafeRule("ground_link_lost_in_mission", Action.WARN, lambda c: 0.0, _ground_lost_autonomous,
+                 "the same during a mission or a landing: the accepted mission goes on", "0", "a ground message"),
+    FailsafeRule("offboard_lost", Action.HOLD, lambda c: 0.0, _offboard_lost,
+                 "in offboard mode, no setpoint for offboard_timeout_s", "0", _CLEARS),
+    FailsafeRule("geofence", Action.HOLD, lambda c: 0.0, _geofence,
+                 "estimate beyond the geofence by geofence_margin_m", "0",
+                 "back inside; the hold point is geofence_margin_m inside the fence"),
+    FailsafeRule("battery_low", Action.WARN, lambda c: c.battery_delay_s, _battery_low,
+                 "voltage below battery_low_v", "battery_delay_s", _CLEARS),
+    FailsafeRule("battery_critical", Action.LAND, lambda c: c.battery_delay_s, _battery_critical,
+                 "voltage below battery_critical_v", "battery_delay_s", _CLEARS),
+    FailsafeRule("estimator_diverged", Action.DESCEND, lambda c: c.estimator_delay_s, _estimator,
+                 "innovation beyond estimator_position_error_m or estimator_attitude_error_rad, or speed beyond"
+                 " estimator_max_speed_m_s", "estimator_delay_s", _CLEARS),
+    FailsafeRule("not_finite", Action.TERMINATE, lambda c: 0.0, _not_finite,
+                 "NaN or infinity in the estimate, the controller or the motor commands", "0", "never in flight"),
+    FailsafeRule("fold_servo", Action.HOLD, lambda c: c.fold_delay_s, _fold,
+                 "servo feedback more than fold_error_rad from the command", "fold_delay_s", _CLEARS),
+    FailsafeRule("payload_lost", Action.HOLD, lambda c: c.payload_delay_s, _payload,
+                 "mass estimate fell by payload_drop_fraction of the carried mass", "payload_delay_s", _CLEARS),
+    FailsafeRule("saturation", Action.LAND, lambda c: c.saturation_delay_s, _saturated,
+                 "the mixer saturated continuously", "saturation_delay_s", _CLEARS),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeState:
+    """The machine's output for one tick."""
+
+    action: Action  # the highest active rule's action
+    active: tuple[str, ...]  # reasons of every active rule, highest action first
+    raised: tuple[tuple[Action, str], ...]  # rules that became active this tick
+    cleared: tuple[str, ...]  # rules that cleared this tick
+
+
+class FailsafeMachine:
+    """Table-driven: a rule is active once its trigger has held for its delay, and clears once the
+    trigger has been gone for `clear_s`. Rules only run while armed; disarming resets them."""
+
+    def __init__(self, rules: tuple[FailsafeRule, ...] = FAILSAFE_RULES) -> None:
+        self.rules = rules
+        self._since: list[float | None] = [None] * len(rules)  # trigger holding since
+        self._gone: list[float | None] = [None] * len(rules)  # trigger gone since (while active)
+        self._active: list[str | None] = [None] * len(rules)  # the reason, while active
+
+    def reset(self) -> None:
+        n = len(self.rules)
+        self._since, self._gone, self._active = [None] * n, [None] * n, [None] * n
+
+    def update(self, h: Health, c: SafetyConfig) -> FailsafeState:
+        if not h.armed:
+            if any(self._active):
+                self.reset()
+            return FailsafeState(Action.NONE, (), (), ())
+        now = h.time_s
+        raised: list[tuple[Action, str]] = []
+        cleared: list[str] = []
+        for i, rule in enumerate(self.rules):
+            reason = rule.trigger(h, c)
+            if reason is not None:
+                self._gone[i] = None
+                if self._since[i] is None:
+                    self._since[i] = now
+                if self._active[i] is None:
+                    if now - self._since[i] >= rule.delay(c) - 1e-9:
+                        self._active[i] = reason
+                        raised.append((rule.action, reason))
+                else:
+                    self._active[i] = reason  # keep the newest figures in the reason
+            else:
+                self._since[i] = None
+                if self._active[i] is not None:
+                    if self._gone[i] is None:
+                        self._gone[i] = now
+                    if now - self._gone[i] >= c.clear_s - 1e-9:
+                        cleared.append(rule.name)
+                        self._active[i] = None
+                        self._gone[i] = None
+        order = sorted((rule.action, reason) for rule, reason in zip(self.rules, self._active) if reason is not None)
+        order.reverse()
+        action = order[0][0] if order else Action.NONE
+        return FailsafeState(action, tuple(r for _, r in order), tuple(raised), tuple(cleared))
+
+
+def rules_markdown() -> str:
+    """The failsafe table for deploy/SAFETY.md (generated, never typed)."""
+    lines = ["| Failsafe | Trigger | Delay | Action | Clears |", "|---|---|---|---|---|"]
+    for rule in FAILSAFE_RULES:
+        lines.append(f"| `{rule.name}` | {rule.trigger_text} | {rule.delay_text} | **{rule.action.label}** | {rule.clears_text} |")
+    return "\n".join(lines)
+
+
+def arming_markdown() -> str:
+    lines = ["| Arming check | Function |", "|---|---|"]
+    for name, fn in ARMING_CHECKS:
+        lines.append(f"| {name} | `companion.safety.{fn.__name__}` |")
+    return "\n".join(lines)
