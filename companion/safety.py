@@ -50,6 +50,7 @@ class SafetyConfig:
     ground_link_timeout_s: float = 5.0  # after a ground station has once spoken
     offboard_timeout_s: float = 0.5  # PX4's COM_OF_LOSS_T default is 1 s; our loop is in a small room
     geofence_margin_m: float = 0.1  # a breach is this far beyond the fence; the hold point is this far inside
+    geofence_hard_margin_m: float = 0.5  # this far beyond, the vehicle is flying away: motors off (the lab's net)
     battery_arm_v: float = 11.1  # 3.7 V/cell on a 3S pack
     battery_low_v: float = 10.8  # 3.6 V/cell: warn
     battery_critical_v: float = 10.5  # 3.5 V/cell: land
@@ -274,6 +275,11 @@ def _geofence(h: Health, c: SafetyConfig) -> str | None:
     return f"geofence breached by {excess:.2f} m" if excess > 0.0 else None
 
 
+def _geofence_hard(h: Health, c: SafetyConfig) -> str | None:
+    excess = geofence_excess_m(h.position_w_m, h.geofence_min_w_m, h.geofence_max_w_m, c.geofence_hard_margin_m)
+    return f"fly-away: {excess + c.geofence_hard_margin_m:.2f} m beyond the geofence" if excess > 0.0 else None
+
+
 def _battery_low(h: Health, c: SafetyConfig) -> str | None:
     if math.isfinite(h.battery_v) and h.battery_v < c.battery_low_v:
         return f"battery low ({h.battery_v:.2f} V)"
@@ -339,6 +345,9 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
     FailsafeRule("geofence", Action.HOLD, lambda c: 0.0, _geofence,
                  "estimate beyond the geofence by geofence_margin_m", "0",
                  "back inside; the hold point is geofence_margin_m inside the fence"),
+    FailsafeRule("geofence_hard", Action.TERMINATE, lambda c: 0.0, _geofence_hard,
+                 "estimate beyond the geofence by geofence_hard_margin_m: a fly-away that HOLD did not stop", "0",
+                 "never in flight: motors are off"),
     FailsafeRule("battery_low", Action.WARN, lambda c: c.battery_delay_s, _battery_low,
                  "voltage below battery_low_v", "battery_delay_s", _CLEARS),
     FailsafeRule("battery_critical", Action.LAND, lambda c: c.battery_delay_s, _battery_critical,

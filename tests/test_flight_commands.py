@@ -1,0 +1,217 @@
+"""The flight core's commands, flown in closed loop (in-process lockstep with the simulated airframe):
+each is accepted or refused with its reasons, and a refused command changes nothing."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from companion import vehicle as vm
+from companion.commands import (Abort, Arm, Disarm, Gripper, Hold, Kill, Land, OffboardSetpoint, Resume, SetFold,
+                                SetOffboard, StartMission, Takeoff)
+from companion.control.gains import ControlGains
+from companion.flight import FlightCore, FlightInputs
+from companion.messages import LinkStatus
+from companion.mission import Goto, Hover, Mission
+from companion.mission.schema import Takeoff as TakeoffStep
+from sim_bridge.config import PlantConfig
+from sim_bridge.lockstep import LockstepSim
+from sim_bridge.plant import Plant
+
+LINKS = LinkStatus(battery_v=12.4)
+
+
+class Pilot:
+    """A FlightCore flying the simulated airframe; `script(now, telemetry)` may send commands each tick."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.params = vm.VehicleParams()
+        self.core = FlightCore(self.params)
+        lowest = float(min(vm.frame_points_c_m(self.params, 0.0)[:, 2]))
+        self.plant = Plant(self.params, PlantConfig(seed=seed), position_w_m=(0.0, 0.0, -lowest))
+        self.events: list[str] = []
+        self.telemetry = []
+        self.script = None
+        self.sim = LockstepSim(self.plant, self._fly)
+
+    def _fly(self, now, observation):
+        out = self.core.step(now, FlightInputs(observation.mocap, observation.imu, LINKS))
+        self.events.extend(e.text for e in out.events)
+        self.telemetry.append(out.telemetry)
+        if self.script is not None:
+            self.script(now, out.telemetry)
+        return out.actuators
+
+    def fly(self, duration_s: float, script=None, until=None):
+        self.script = script
+        return self.sim.run(duration_s, until)
+
+    def converge(self) -> None:
+        self.fly(3.0, until=lambda: bool(self.telemetry) and self.telemetry[-1].estimate.converged)
+        assert self.telemetry[-1].estimate.converged
+
+    def command(self, cmd):
+        return self.core.command(self.plant.time_s, cmd)
+
+
+def test_arm_take_off_hold_land_and_disarm():
+    pilot = Pilot()
+    pilot.converge()
+    assert pilot.command(Arm()).accepted
+    assert pilot.core.mode == "idle"
+    assert pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    assert pilot.core.mode == "hold"
+    assert "takeoff complete: holding" in pilot.events
+    assert pilot.plant.centre_position()[2] == pytest.approx(1.0, abs=0.03)
+    assert pilot.command(Land()).accepted
+    traj = pilot.fly(8.0)
+    assert pilot.core.mode == "disarmed" and "landed" in pilot.events
+    assert traj.touchdowns and max(speed for _, speed in traj.touchdowns) < 0.5
+
+
+def test_refused_commands_say_why_and_change_nothing():
+    pilot = Pilot()
+    pilot.converge()
+    for cmd, words in ((Takeoff(1.0), "disarmed: arm first"), (Land(), "on the ground"), (Hold(), "on the ground"),
+                       (Resume(), "no paused mission"), (SetOffboard(True), "disarmed: arm first")):
+        result = pilot.command(cmd)
+        assert not result.accepted and words in result.reason, (cmd, result)
+        assert pilot.core.mode == "disarmed"
+    assert pilot.command(Arm()).accepted
+    assert pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    outside = Mission("too-far", (Goto((5.0, 0.0, 1.0)),))
+    result = pilot.command(StartMission(outside))
+    assert not result.accepted and "geofence" in result.reason
+    for cmd, words in ((Disarm(), "in flight: land first, or kill"), (Arm(), "already armed"),
+                       (Takeoff(1.5), "already flying"), (SetFold(math.radians(90.0)), "within 0–70°"),
+                       (OffboardSetpoint(0.0, (0.0, 9.0, 1.0)), "outside the geofence")):
+        result = pilot.command(cmd)
+        assert not result.accepted and words in result.reason, (cmd, result)
+    assert pilot.core.mode == "hold"
+    pilot.fly(1.0)
+    assert pilot.plant.centre_position()[2] == pytest.approx(1.0, abs=0.03)
+    assert any(e.startswith("mission 'too-far' refused") for e in pilot.events)
+
+
+def test_hold_pauses_a_mission_and_resume_finishes_it():
+    pilot = Pilot()
+    pilot.converge()
+    mission = Mission("square", (TakeoffStep(1.0), Goto((1.0, 0.0, 1.0)), Goto((1.0, 1.0, 1.0)), Hover(1.0)))
+    assert pilot.command(Arm()).accepted and pilot.command(StartMission(mission, "m-1")).accepted
+    pilot.fly(20.0, until=lambda: pilot.telemetry[-1].step_index == 2)
+    assert pilot.telemetry[-1].mission_id == "m-1" and pilot.telemetry[-1].step_count == 4
+    assert pilot.command(Hold()).accepted
+    pilot.fly(2.0)
+    paused_at = pilot.plant.centre_position()
+    pilot.fly(1.0)
+    assert pilot.core.mode == "hold"
+    assert math.dist(paused_at, pilot.plant.centre_position()) < 0.03  # it stays put
+    assert pilot.command(Resume()).accepted
+    pilot.fly(15.0, until=lambda: pilot.core.mode == "hold")
+    assert "mission 'square' complete" in pilot.events
+    assert "mission 'square' resumed at step 3" in pilot.events
+    assert math.dist(pilot.plant.centre_position(), (1.0, 1.0, 1.0)) < 0.05
+
+
+def test_offboard_follows_setpoints_and_holds_when_they_stop():
+    pilot = Pilot()
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    result = pilot.command(SetOffboard(True))
+    assert not result.accepted and "send setpoints first" in result.reason
+    target = (0.5, -0.5, 1.2)
+    stop_at = pilot.plant.time_s + 6.0
+
+    def stream(now, telemetry):
+        if now < stop_at:
+            pilot.core.command(now, OffboardSetpoint(now, target))
+
+    pilot.fly(0.1, stream)
+    assert pilot.command(SetOffboard(True)).accepted and pilot.core.mode == "offboard"
+    pilot.fly(6.0, stream)
+    assert math.dist(pilot.plant.centre_position(), target) < 0.05
+    pilot.fly(1.0, stream)
+    assert pilot.core.mode == "hold"
+    assert any(e.startswith("failsafe: offboard setpoints stopped") for e in pilot.events)
+    held = [t for t in pilot.telemetry if t.mode == "hold" and t.time_s > stop_at]
+    assert held[0].time_s - stop_at == pytest.approx(0.5, abs=0.01)
+
+
+def test_fold_and_gripper_commands_move_the_arms_in_hold_but_not_in_a_mission():
+    pilot = Pilot()
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    result = pilot.command(SetFold(math.radians(35.0)))
+    assert not result.accepted and "hold first" in result.reason
+    pilot.fly(6.0)
+    assert pilot.command(SetFold(math.radians(35.0))).accepted
+    pilot.fly(2.0)
+    assert math.degrees(pilot.plant.fold_rad) == pytest.approx(35.0, abs=0.5)
+    assert "fold at 35°" in pilot.events
+    assert pilot.command(Gripper(close=True)).accepted
+    pilot.fly(2.0)
+    assert math.degrees(pilot.plant.fold_rad) == pytest.approx(70.0, abs=0.5)
+    assert pilot.plant.centre_position()[2] == pytest.approx(1.0, abs=0.04)  # folding does not move the body
+
+
+def test_kill_stops_the_motors_in_flight_and_abort_lands():
+    pilot = Pilot()
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    assert pilot.command(Abort()).accepted and pilot.core.mode == "land"
+    pilot.fly(8.0)
+    assert pilot.core.mode == "disarmed"
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(3.0)
+    assert pilot.command(Kill()).accepted and pilot.core.mode == "disarmed"
+    pilot.fly(0.01)
+    assert "killed: motors stopped by command" in pilot.events
+    assert pilot.telemetry[-1].rotor_speed_rad_s == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_gains_apply_on_the_ground_at_once_and_in_flight_after_landing():
+    pilot = Pilot()
+    pilot.converge()
+    core = pilot.core
+    stiffer = dataclasses.replace(core.gains.asmc, k_p1=tuple(1.25 * k for k in core.gains.asmc.k_p1))
+    new = dataclasses.replace(core.settings, gains=dataclasses.replace(core.gains, asmc=stiffer))
+    assert core.apply_settings(0.0, new).accepted
+    assert core.controller.law.gains.k_p1 == stiffer.k_p1  # in use
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    softer = dataclasses.replace(stiffer, k_p1=tuple(k / 1.25 for k in stiffer.k_p1))
+    result = core.apply_settings(pilot.plant.time_s, dataclasses.replace(core.settings, gains=dataclasses.replace(core.gains, asmc=softer)))
+    assert result.accepted and "after landing" in result.reason
+    assert core.controller.law.gains.k_p1 == stiffer.k_p1  # not mid-flight
+    assert core.settings.gains.asmc.k_p1 == softer.k_p1  # but reported as the set value
+    heavier = dataclasses.replace(core.settings, vehicle=dataclasses.replace(core.params))
+    bad = dataclasses.replace(core.settings, flight=dataclasses.replace(
+        core.config, safety=dataclasses.replace(core.config.safety, battery_low_v=13.0)))
+    assert not core.apply_settings(pilot.plant.time_s, bad).accepted
+    assert core.apply_settings(pilot.plant.time_s, heavier).accepted  # unchanged model: nothing structural
+    assert pilot.command(Land()).accepted
+    pilot.fly(8.0)
+    assert core.mode == "disarmed"
+    assert core.controller.law.gains.k_p1 == softer.k_p1
+    assert "new controller gains applied" in pilot.events
+
+
+def test_arming_is_refused_with_every_failing_check_and_accepted_when_all_pass():
+    pilot = Pilot()
+    core = pilot.core
+    result = pilot.command(Arm())
+    assert not result.accepted
+    assert any("no motion-capture pose" in r for r in result.reasons)
+    assert any("no IMU sample" in r for r in result.reasons)
+    pilot.fly(0.01)
+    assert any(e.startswith("arming refused: no motion-capture pose") for e in pilot.events)  # every ground tool sees it
+    pilot.converge()
+    assert core.arming_report(pilot.plant.time_s) == ()
+    assert pilot.command(Arm()).accepted
