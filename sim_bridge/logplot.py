@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-_TEXT_COLUMNS = ("mode", "phase")
+_TEXT_COLUMNS = ("mode", "phase", "failsafe", "events")
 _GROUNDED = ("disarmed", "idle")
 
 

@@ -159,10 +159,12 @@ def test_flight_log_has_the_documented_columns_dtypes_and_values(tmp_path):
     df = pd.read_csv(path)
     assert list(df.columns) == list(documented_columns())
     assert len(df) == len(telemetry)
-    text = ("mode", "phase")
+    text = ("mode", "phase", "failsafe")
     ints = ("armed", "step_index")
     for name in df.columns:
-        if name in text:
+        if name == "events":
+            assert df[name].isna().all()  # no events were given to this writer
+        elif name in text:
             assert pd.api.types.is_string_dtype(df[name]), name
         elif name in ints:
             assert df[name].dtype == np.int64, name

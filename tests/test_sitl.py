@@ -120,6 +120,10 @@ def test_logs_open_in_the_standard_tools(lockstep_flight):
     run = run_dirs(tmp)[-1]
     flight = pd.read_csv(run / "flight.csv")
     assert list(flight.columns) == list(FLIGHT_LOG_COLUMNS)
+    events = flight.events.dropna().tolist()
+    assert events[0] == "info: armed | info: mission 'circle-morph-flight' started | info: step 1/9: takeoff", events[:3]
+    assert flight.loc[flight.events == "info: landed", "mode"].tolist() == ["disarmed"]
+    assert (flight.failsafe == "none").all() and (flight.battery_v.iloc[1:] > 11.0).all()  # the first tick precedes any report
     assert len(flight) == pytest.approx(36.0 * 400, rel=0.01)
     assert flight.time_s.is_monotonic_increasing
     dump = subprocess.run([sys.executable, str(BIN / "mavlogdump.py"), "--types", "ODOMETRY", str(run / "mavlink.tlog")],

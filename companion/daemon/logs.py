@@ -34,11 +34,12 @@ FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
     "time_s", "mode", "armed", "step_index", "phase",
     "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s",
     "sp_x_m", "sp_y_m", "sp_z_m", "sp_vx_m_s", "sp_vy_m_s", "sp_vz_m_s",
-    "fold_deg", "fold_cmd_deg", "mocap_age_s", "imu_age_s",
+    "fold_deg", "fold_cmd_deg", "mocap_age_s", "imu_age_s", "serial_age_s", "ground_link_age_s", "battery_v",
     "mass_est_kg", "fd_x_n", "fd_y_n", "fd_z_n", "td_x_nm", "td_y_nm", "td_z_nm",
     "rotor0_rad_s", "rotor1_rad_s", "rotor2_rad_s", "rotor3_rad_s",
     "thrust0_n", "thrust1_n", "thrust2_n", "thrust3_n", "saturated",
     "true_x_m", "true_y_m", "true_z_m", "true_fold_deg",
+    "failsafe", "events",
 )
 
 _STAMP = struct.Struct(">Q")
@@ -129,12 +130,12 @@ def _plain(text: str) -> str:
 
 
 _F = "%#.9g"  # alternate form: always a decimal point, so readers see floats even for 0 or 35
-_ROW = ("%.6f,%s,%d,%d,%s," + ",".join([_F] * 23)).encode()  # time … imu_age_s
+_ROW = ("%.6f,%s,%d,%d,%s," + ",".join([_F] * 26)).encode()  # time … battery_v
 _CONTROL = ("," + ",".join([_F] * 15) + ",%d").encode()  # mass_est_kg … saturated
 _NO_CONTROL = b"," * 16
 _TRUTH = ("," + ",".join([_F] * 4)).encode()
 _NO_TRUTH = b",,,,"
-_TEMPLATES = {(c, t): _ROW + (_CONTROL if c else _NO_CONTROL) + (_TRUTH if t else _NO_TRUTH) + b"\n"
+_TEMPLATES = {(c, t): _ROW + (_CONTROL if c else _NO_CONTROL) + (_TRUTH if t else _NO_TRUTH) + b",%s,%s\n"
               for c in (True, False) for t in (True, False)}
 
 
@@ -161,18 +162,23 @@ class FlightLogWriter(_LogFile):
             value = names[text] = _plain(text).encode()
         return value
 
-    def write(self, telemetry: Telemetry, truth: tuple[float, float, float, float] | None = None) -> None:
-        """Log one tick. `truth` (simulation only): the true (x_m, y_m, z_m, fold_rad) of the centre frame."""
+    def write(self, telemetry: Telemetry, truth: tuple[float, float, float, float] | None = None,
+              events: tuple = ()) -> None:
+        """Log one tick. `truth` (simulation only): the true (x_m, y_m, z_m, fold_rad) of the centre frame;
+        `events`: the tick's `companion.messages.Event`s (the `events` column: "severity: text", " | " between)."""
         t, est, c = telemetry, telemetry.estimate, telemetry.control
         values = ((t.time_s, self._name(t.mode), t.armed, t.step_index, self._name(t.phase))
                   + est.position_w_m + est.velocity_w_m_s + est.attitude_wxyz + est.rate_b_rad_s
                   + t.setpoint_w_m + t.setpoint_velocity_w_m_s
-                  + (t.fold_rad * _DEG, t.fold_command_rad * _DEG, t.mocap_age_s, t.imu_age_s))
+                  + (t.fold_rad * _DEG, t.fold_command_rad * _DEG, t.mocap_age_s, t.imu_age_s,
+                     t.serial_age_s, t.ground_link_age_s, t.battery_v))
         if c is not None:
             values += ((c.mass_estimate_kg,) + c.force_disturbance_w_n + c.torque_disturbance_b_nm
                        + c.rotor_speed_rad_s + c.rotor_thrust_n + (c.saturated,))
         if truth is not None:
             values += (truth[0], truth[1], truth[2], truth[3] * _DEG)
+        text = _plain(" | ".join(f"{e.severity}: {e.text}" for e in events)).encode() if events else b""
+        values += (self._name(t.failsafe), text)
         self._append(t.time_s, _TEMPLATES[c is not None, truth is not None] % values)
 
 

@@ -115,6 +115,11 @@ class Daemon:
 
     def _open_shells(self) -> None:
         """Open the MAVLink and Zenoh shells the configuration enables (each opens its own sockets)."""
+        if self.config.mavlink.enabled:  # issue 5: companion/daemon/mavlink_shell.py, deploy/MAVLINK.md
+            # First: a bad signing key or parameter overlay stops the start (MavlinkShellError is an
+            # OSError, reported by main() as "cannot open a link: ...") before other shells open.
+            from companion.daemon.mavlink_shell import MavlinkShell
+            self.shells.append(MavlinkShell(self, self.config.mavlink))
         if self.config.zenoh.enabled:  # issue 6: companion/daemon/zenoh_shell.py, deploy/ZENOH.md
             from companion.daemon.zenoh_shell import ZenohShell
             self.shells.append(ZenohShell.for_daemon(self))
@@ -208,7 +213,7 @@ class Daemon:
             self.serial.write(frame)
         except Exception as exc:  # a vanished port must not kill the loop: the Arduino's watchdog is the last line
             self.log(f"serial write failed: {exc}")
-        self.flight_log.write(out.telemetry)
+        self.flight_log.write(out.telemetry, None, out.events)
         for event in out.events:
             self.log(f"{event.severity}: {event.text}")
         for shell in self.shells:
