@@ -158,6 +158,11 @@ def _numbers(obj) -> list[float]:
     return out
 
 
+# The failsafe table is evaluated at 100 Hz (PX4's commander runs at about that rate): a
+# trigger is seen within its delay + 10 ms. A NaN is also acted on at the very tick it appears
+# (the motor command is zeroed at once and the table runs).
+SAFETY_PERIOD_S = 0.01
+
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
                       Action.DESCEND: "critical", Action.TERMINATE: "emergency"}
 
@@ -204,6 +209,7 @@ class FlightCore:
         self._offboard_sp: Setpoint | None = None
         self._offboard_s = -math.inf
         self._failsafe = FailsafeState(Action.NONE, (), (), ())
+        self._next_safety_s = -math.inf
         self._descend_z = 0.0
         self._touchdown_since: float | None = None
         self._payload_peak_kg = 0.0
@@ -299,6 +305,10 @@ class FlightCore:
         if self._failsafe.active:
             reasons += tuple(f"failsafe active: {r}" for r in self._failsafe.active)
         return reasons
+
+    def notify(self, severity: str, text: str) -> None:
+        """Queue an event from the shell (a restart, a link problem) so every ground tool sees it."""
+        self._event(severity, text)
 
     def _event(self, severity: str, text: str) -> None:
         self._events.append(Event(self._now, severity, text))
@@ -558,20 +568,18 @@ class FlightCore:
         payload = self._payload_peak_kg - self.params.mass_kg
         payload = payload if payload > 0.03 else 0.0
         mass_now = self._mass_estimate
+        mode = self.mode
+        config = self.config
+        # Positional, in Health's field order: this runs at SAFETY_RATE_HZ.
         return Health(
-            time_s=now, armed=self.mode != DISARMED, in_air=self.mode not in (DISARMED, IDLE), mode=self.mode,
-            mocap_age_s=now - self._last_pose_s, mocap_jumps=self.estimator.jumps_in_a_row,
-            imu_age_s=now - self._last_imu_s, serial_age_s=links.serial_age_s,
-            watchdog_tripped=links.arduino_watchdog_tripped, estimator_converged=est.converged,
-            position_error_m=innovation, attitude_error_rad=est.last_attitude_innovation_rad,
-            speed_m_s=math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), tilt_rad=tilt,
-            position_w_m=est.position_w_m, geofence_min_w_m=self.config.geofence_min_w_m,
-            geofence_max_w_m=self.config.geofence_max_w_m, battery_v=links.battery_v,
-            ground_link_age_s=links.ground_link_age_s, ground_link_seen=links.ground_link_seen,
-            offboard=self.mode == OFFBOARD, offboard_age_s=now - self._offboard_s, fold_error_rad=fold_error,
-            payload_kg=payload, mass_drop_kg=max(0.0, self._payload_peak_kg - mass_now) if payload else 0.0,
-            saturated=self._saturated_since is not None, finite=self._finite,
-            autonomous=self.mode in (MISSION, TAKEOFF, LAND, DESCEND), settings_problems=self._settings_problems)
+            now, mode != DISARMED, mode not in (DISARMED, IDLE), mode,
+            now - self._last_pose_s, self.estimator.jumps_in_a_row, now - self._last_imu_s, links.serial_age_s,
+            links.arduino_watchdog_tripped, est.converged, innovation, est.last_attitude_innovation_rad,
+            math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), tilt, est.position_w_m, config.geofence_min_w_m,
+            config.geofence_max_w_m, links.battery_v, links.ground_link_age_s, links.ground_link_seen,
+            mode == OFFBOARD, now - self._offboard_s, fold_error, payload,
+            max(0.0, self._payload_peak_kg - mass_now) if payload else 0.0, self._saturated_since is not None,
+            self._finite, mode in (MISSION, TAKEOFF, LAND, DESCEND), self._settings_problems)
 
     def _react(self, now: float, state: FailsafeState, est: Estimate) -> None:
         """Fly the failsafe action that was just raised (never a lower one than is being flown)."""
@@ -632,8 +640,12 @@ class FlightCore:
         p, v, q = est.position_w_m, est.velocity_w_m_s, est.attitude_wxyz
         self._finite = math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + q[0] + q[1] + q[2] + q[3]) and self._finite_out
 
-        fs = self.failsafes.update(self._health_now(now), self.config.safety)
-        self._failsafe = fs
+        if now >= self._next_safety_s or not self._finite:
+            self._next_safety_s = now + SAFETY_PERIOD_S - 1e-9
+            fs = self._failsafe = self.failsafes.update(self._health_now(now), self.config.safety)
+        else:
+            fs = self._failsafe
+            fs = self._failsafe = FailsafeState(fs.action, fs.active, (), ()) if fs.raised or fs.cleared else fs
         if fs.raised or fs.cleared:
             for action, reason in fs.raised:
                 self._event(_FAILSAFE_SEVERITY[action], f"failsafe: {reason}: {action.label}")

@@ -376,6 +376,9 @@ class FailsafeState:
     cleared: tuple[str, ...]  # rules that cleared this tick
 
 
+_QUIET = FailsafeState(Action.NONE, (), (), ())
+
+
 class FailsafeMachine:
     """Table-driven: a rule is active once its trigger has held for its delay, and clears once the
     trigger has been gone for `clear_s`. Rules only run while armed; disarming resets them."""
@@ -385,19 +388,25 @@ class FailsafeMachine:
         self._since: list[float | None] = [None] * len(rules)  # trigger holding since
         self._gone: list[float | None] = [None] * len(rules)  # trigger gone since (while active)
         self._active: list[str | None] = [None] * len(rules)  # the reason, while active
+        self._config: SafetyConfig | None = None
+        self._any = False  # some rule is active
+        self._delays: list[float] = []
 
     def reset(self) -> None:
         n = len(self.rules)
         self._since, self._gone, self._active = [None] * n, [None] * n, [None] * n
+        self._any = False
 
     def update(self, h: Health, c: SafetyConfig) -> FailsafeState:
         if not h.armed:
-            if any(self._active):
-                self.reset()
-            return FailsafeState(Action.NONE, (), (), ())
+            self.reset()
+            return _QUIET
         now = h.time_s
         raised: list[tuple[Action, str]] = []
         cleared: list[str] = []
+        if c is not self._config:
+            self._config, self._delays = c, [rule.delay(c) for rule in self.rules]
+        delays = self._delays
         for i, rule in enumerate(self.rules):
             reason = rule.trigger(h, c)
             if reason is not None:
@@ -405,7 +414,7 @@ class FailsafeMachine:
                 if self._since[i] is None:
                     self._since[i] = now
                 if self._active[i] is None:
-                    if now - self._since[i] >= rule.delay(c) - 1e-9:
+                    if now - self._since[i] >= delays[i] - 1e-9:
                         self._active[i] = reason
                         raised.append((rule.action, reason))
                 else:
@@ -419,8 +428,11 @@ class FailsafeMachine:
                         cleared.append(rule.name)
                         self._active[i] = None
                         self._gone[i] = None
+        if not (raised or cleared or self._any):
+            return _QUIET
         order = sorted((rule.action, reason) for rule, reason in zip(self.rules, self._active) if reason is not None)
         order.reverse()
+        self._any = bool(order)
         action = order[0][0] if order else Action.NONE
         return FailsafeState(action, tuple(r for _, r in order), tuple(raised), tuple(cleared))
 

@@ -168,6 +168,8 @@ def test_kill_9_in_flight_the_arduino_watchdog_stops_the_motors_and_a_restart_st
     second = pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv")
     assert set(second["mode"]) == {"disarmed"}
     assert (second["armed"] == 0).all()
+    told = second.events.dropna().tolist()  # the reason reaches the ground tools as an event, and the log
+    assert told and told[0].startswith("warning: companion restart after an unclean stop"), told
     truth = pd.read_csv(sim.truth)
     killed_at = float(stops[0][0])
     assert truth[truth.time_s > killed_at + 0.05].armed.max() == 0  # never armed again

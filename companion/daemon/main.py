@@ -95,6 +95,8 @@ class Daemon:
         state_dir.mkdir(parents=True, exist_ok=True)
         self.state_file = state_dir / "companion.state"
         self.restart_reason = self._check_previous_run()
+        unclean = not self.restart_reason.startswith(("first start", "restart after a clean"))
+        core.notify("warning" if unclean else "info", f"companion {self.restart_reason}: disarmed")
         label = run_label(time.time(), config.vehicle_id)
         self.tlog, self.flight_log, self.run_dir = open_run_logs(state_dir, label, config.logs.flush_s)
         # tlog times are Unix time on the vehicle (real dates in mavlogdump and QGroundControl);
