@@ -636,6 +636,11 @@ class FlightCore:
                 estimator.correct(sample)
             else:
                 estimator.predict(sample)
+        if self.mode == DISARMED and estimator.jumps_in_a_row >= 100:
+            # On the ground the motion capture has moved for good (re-zeroed, the body redefined):
+            # start over from it rather than refuse to arm forever.
+            estimator.reset()
+            self._event("warning", "motion capture moved by more than the gate for 1 s: estimator restarted from it")
         est = estimator.estimate()
         p, v, q = est.position_w_m, est.velocity_w_m_s, est.attitude_wxyz
         self._finite = math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + q[0] + q[1] + q[2] + q[3]) and self._finite_out

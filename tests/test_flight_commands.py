@@ -215,3 +215,36 @@ def test_arming_is_refused_with_every_failing_check_and_accepted_when_all_pass()
     pilot.converge()
     assert core.arming_report(pilot.plant.time_s) == ()
     assert pilot.command(Arm()).accepted
+
+
+def test_a_mocap_jump_is_not_flown_to_and_on_the_ground_the_estimator_restarts_from_it():
+    from companion.messages import MocapPose
+    core = FlightCore(vm.VehicleParams())
+    events = []
+
+    def tick(k, offset):
+        now = k * 0.0025
+        mocap = (MocapPose(now, (offset, 0.0, 0.05), (1.0, 0.0, 0.0, 0.0)),) if k % 4 == 0 else ()
+        imu = (companion_imu(now),)
+        out = core.step(now, FlightInputs(mocap, imu, LINKS))
+        events.extend(e.text for e in out.events)
+        return out.telemetry
+
+    k = 0
+    while not tick(k, 0.0).estimate.converged:
+        k += 1
+    for _ in range(40):  # 10 poses 1 m away: rejected, the estimate stays
+        k += 1
+        t = tick(k, 1.0)
+    assert t.estimate.position_w_m[0] == pytest.approx(0.0, abs=0.01)
+    assert "motion capture jumping" in core.arming_report(t.time_s)[0]
+    for _ in range(400):  # it stays there: after 100 rejected poses the estimator restarts from it
+        k += 1
+        t = tick(k, 1.0)
+    assert any(e.startswith("motion capture moved") for e in events)
+    assert t.estimate.position_w_m[0] == pytest.approx(1.0, abs=0.01)
+
+
+def companion_imu(now):
+    from companion.messages import ImuSample
+    return ImuSample(now, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0))
