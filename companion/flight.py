@@ -162,6 +162,7 @@ def _numbers(obj) -> list[float]:
 # trigger is seen within its delay + 10 ms. A NaN is also acted on at the very tick it appears
 # (the motor command is zeroed at once and the table runs).
 SAFETY_PERIOD_S = 0.01
+TOUCHDOWN_CONFIRM_S = 0.1  # on the floor this long: motors off (deploy/SAFETY.md)
 
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
                       Action.DESCEND: "critical", Action.TERMINATE: "emergency"}
@@ -716,8 +717,11 @@ class FlightCore:
             rotors = control.rotor_speed_rad_s
             armed = True
             self._track_flight(now, control, est)
-            if self.mode == DESCEND:
-                self._blind_touchdown(now, control, est)
+            if (self.mode in (LAND, DESCEND) or (command is not None and command.step_kind == "land")) \
+                    and self._land_detect(now, control, est, setpoint):
+                self._disarm("info", "landed" if self.mode != DESCEND else "touched down (blind descent): disarmed")
+                rotors = (0.0, 0.0, 0.0, 0.0)
+                armed = False
         self._finite_out = math.isfinite(rotors[0] + rotors[1] + rotors[2] + rotors[3])
         if not self._finite_out:  # never send a NaN down the wire; the failsafe terminates next tick
             rotors = (0.0, 0.0, 0.0, 0.0)
@@ -754,18 +758,21 @@ class FlightCore:
         else:
             self._payload_peak_kg = 0.0
 
-    def _blind_touchdown(self, now: float, control: ControlOutput, est: Estimate) -> None:
-        """Touchdown without position: the collective thrust has fallen well below the weight for a while."""
-        thrust = sum(control.rotor_thrust_n)
-        low = thrust < 0.5 * control.mass_estimate_kg * 9.80665
-        near_floor = est.position_w_m[2] <= self.limits.landed_height_m + 0.03 and abs(est.velocity_w_m_s[2]) < 0.1
-        if low or near_floor:
+    def _land_detect(self, now: float, control: ControlOutput, est: Estimate, setpoint: Setpoint) -> bool:
+        """Touchdown, PX4-style: commanded down but no longer descending, or the thrust well below the
+        weight, while not moving vertically, for `TOUCHDOWN_CONFIRM_S`. Then the motors stop at once:
+        a controller left pushing against the floor winds up its integrators and can flip the vehicle."""
+        vz = est.velocity_w_m_s[2]
+        weight = self.params.mass_kg * 9.80665
+        stopped = vz > -0.1 and setpoint.velocity_w_m_s[2] < -0.2
+        light = sum(control.rotor_thrust_n) < 0.5 * weight and abs(vz) < 0.15
+        near_floor = self.mode == DESCEND or est.position_w_m[2] <= self.limits.landed_height_m + 0.15
+        if (stopped or light) and near_floor:
             if self._touchdown_since is None:
                 self._touchdown_since = now
-            if now - self._touchdown_since >= self.limits.land_detect_s:
-                self._disarm("warning", "touched down (blind descent): disarmed")
-        else:
-            self._touchdown_since = None
+            return now - self._touchdown_since >= TOUCHDOWN_CONFIRM_S
+        self._touchdown_since = None
+        return False
 
     def _to_cog(self, est: Estimate, setpoint: Setpoint) -> tuple[VehicleState, Setpoint]:
         """The centre-frame estimate and reference, brought to the CoG the controller regulates.

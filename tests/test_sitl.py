@@ -121,7 +121,8 @@ def test_logs_open_in_the_standard_tools(lockstep_flight):
     flight = pd.read_csv(run / "flight.csv")
     assert list(flight.columns) == list(FLIGHT_LOG_COLUMNS)
     events = flight.events.dropna().tolist()
-    assert events[0] == "info: armed | info: mission 'circle-morph-flight' started | info: step 1/9: takeoff", events[:3]
+    assert events[:2] == ["info: companion first start: disarmed",
+                          "info: armed | info: mission 'circle-morph-flight' started | info: step 1/9: takeoff"], events[:3]
     assert flight.loc[flight.events == "info: landed", "mode"].tolist() == ["disarmed"]
     assert (flight.failsafe == "none").all() and (flight.battery_v.iloc[1:] > 11.0).all()  # the first tick precedes any report
     assert len(flight) == pytest.approx(36.0 * 400, rel=0.01)
