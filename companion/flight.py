@@ -15,6 +15,7 @@ The core converts both ways with the model's r_CoG(α), so folding does not move
 from __future__ import annotations
 
 import functools
+from collections import deque
 import math
 from dataclasses import dataclass, field, fields, replace
 
@@ -59,6 +60,7 @@ class FlightConfig:
     fold_allowed: bool = True
     default_fold_rate_rad_s: float = math.radians(140.0)  # a morph without a rate: the whole fold in ~0.7 s
     fold_accel_rad_s2: float = math.radians(700.0)  # the fold command's acceleration limit
+    regulated_point_above_cog_m: float = 0.02  # see FlightCore._cog_c_z
     grasp_gap_m: float = 0.0175  # between the body's bottom and an object's top when the gripper closes
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
@@ -163,6 +165,8 @@ def _numbers(obj) -> list[float]:
 # (the motor command is zeroed at once and the table runs).
 SAFETY_PERIOD_S = 0.01
 TOUCHDOWN_CONFIRM_S = 0.1  # on the floor this long: motors off (deploy/SAFETY.md)
+FOLD_FEEDBACK_WINDOW_S = 0.2  # the servo feedback's latency window (10 Hz reports + transport)
+FOLD_FEEDBACK_TOL_RAD = math.radians(3.0)
 
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
                       Action.DESCEND: "critical", Action.TERMINATE: "emergency"}
@@ -211,6 +215,7 @@ class FlightCore:
         self._offboard_s = -math.inf
         self._failsafe = FailsafeState(Action.NONE, (), (), ())
         self._next_safety_s = -math.inf
+        self._fold_history: deque[tuple[float, float]] = deque()
         self._descend_z = 0.0
         self._touchdown_since: float | None = None
         self._payload_peak_kg = 0.0
@@ -520,12 +525,20 @@ class FlightCore:
         return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
     def _cog_c_z(self, fold: float) -> float:
+        """Height in {F_c} of the point the controller regulates: the model's CoG (eq. 2) raised by
+        `FlightConfig.regulated_point_above_cog_m`.
+
+        Regulating a point a distance d below the true CoG makes the position dynamics
+        non-minimum-phase (ẍ = g θ − d θ̈: a zero at √(g/d), 44 rad/s for d = 5 mm), and with this
+        attitude loop a CoG model 5 mm too high already diverged in hover. A point a little above
+        the modelled CoG keeps a CoG-height error of that size on the safe side.
+        """
         grid = self._fold_grid
         x = (fold - grid[0]) / (grid[-1] - grid[0]) * (len(grid) - 1)
         x = min(max(x, 0.0), len(grid) - 1.0)
         i = min(int(x), len(grid) - 2)
         f = x - i
-        return self._cog_z[i] + f * (self._cog_z[i + 1] - self._cog_z[i])
+        return self._cog_z[i] + f * (self._cog_z[i + 1] - self._cog_z[i]) + self.config.regulated_point_above_cog_m
 
     def _advance_fold(self, dt: float, target: float, rate: float | None) -> None:
         """Move the fold command smoothly toward `target`, and model the servo to estimate the fold.
@@ -651,7 +664,7 @@ class FlightCore:
             fs = self._failsafe = self.failsafes.update(self._health_now(now), self.config.safety)
         else:
             fs = self._failsafe
-            fs = self._failsafe = FailsafeState(fs.action, fs.active, (), ()) if fs.raised or fs.cleared else fs
+            fs = self._failsafe = FailsafeState(fs.action, fs.active, (), (), fs.names) if fs.raised or fs.cleared else fs
         if fs.raised or fs.cleared:
             for action, reason in fs.raised:
                 self._event(_FAILSAFE_SEVERITY[action], f"failsafe: {reason}: {action.label}")
@@ -700,6 +713,16 @@ class FlightCore:
             if mode == IDLE:
                 self._yaw_sp = self._yaw_now()
             setpoint = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
+        feedback = self._links.servo_feedback_rad
+        if feedback is not None and math.isfinite(feedback):
+            self._bound_fold_by_feedback(now, vm.fold_from_servo(self.params, feedback))
+        if feedback is not None and "fold_servo" in fs.names:
+            # The servo does not follow: believe its feedback, so the mixer and the CoG use the real
+            # geometry, and stop pushing it (it may be jammed on something).
+            fold_now = vm.fold_from_servo(self.params, feedback)
+            self._fold = self._fold_cmd = fold_target = self._fold_target = fold_now
+            self._fold_cmd_rate = self._fold_cmd_accel = 0.0
+            fold_rate = None
         moving_before = abs(self._fold_cmd - fold_target) > 1e-6
         self._advance_fold(dt, fold_target, fold_rate)
         if moving_before and abs(self._fold_cmd - fold_target) <= 1e-6:
@@ -757,6 +780,25 @@ class FlightCore:
             self._payload_peak_kg = max(self._payload_peak_kg, control.mass_estimate_kg)
         else:
             self._payload_peak_kg = 0.0
+
+    def _bound_fold_by_feedback(self, now: float, measured: float) -> None:
+        """Keep the servo model within reach of the servo's own feedback.
+
+        The board reports the servo angle at 10 Hz, so the feedback lags the model by up to
+        ~0.15 s while the arms move. The model may lead it by what it moved in that window
+        (+ FOLD_FEEDBACK_TOL_RAD), never more: a servo that stalls or slips cannot leave the
+        mixer and the CoG conversion on a geometry the airframe does not have (a 40° error
+        made the position loop oscillate through the CoG lever arm).
+        """
+        history = self._fold_history
+        if not history or now - history[-1][0] >= 0.02:
+            history.append((now, self._fold))
+            while history and now - history[0][0] > FOLD_FEEDBACK_WINDOW_S:
+                history.popleft()
+        lo = min(f for _, f in history)
+        hi = max(f for _, f in history)
+        tol = FOLD_FEEDBACK_TOL_RAD + (hi - lo)
+        self._fold = min(max(self._fold, measured - tol), measured + tol)
 
     def _land_detect(self, now: float, control: ControlOutput, est: Estimate, setpoint: Setpoint) -> bool:
         """Touchdown, PX4-style: commanded down but no longer descending, or the thrust well below the

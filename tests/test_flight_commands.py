@@ -248,3 +248,17 @@ def test_a_mocap_jump_is_not_flown_to_and_on_the_ground_the_estimator_restarts_f
 def companion_imu(now):
     from companion.messages import ImuSample
     return ImuSample(now, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("error_m", [-0.015, 0.0, 0.015])
+def test_hover_survives_a_cog_height_model_error_of_a_centimetre_and_a_half(error_m):
+    # The airframe's CoG is not where the model says: the regulated point stays above it
+    # (FlightConfig.regulated_point_above_cog_m), so the position loop stays minimum-phase.
+    pilot = Pilot()
+    pilot.plant = Plant(pilot.params, PlantConfig(seed=0, mismatch=dataclasses.replace(
+        PlantConfig().mismatch, cog_offset_c_m=(0.0, 0.0, error_m))), position_w_m=pilot.plant.centre_position())
+    pilot.sim = LockstepSim(pilot.plant, pilot._fly)
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(10.0)
+    assert math.dist(pilot.plant.centre_position(), (0.0, 0.0, 1.0)) < 0.03
