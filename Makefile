@@ -5,7 +5,11 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-fast demo bench clean
+.PHONY: setup test test-fast demo figures bench browser clean
+
+# The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
+CHROMIUM := /usr/bin/chromium
+SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 setup: $(STAMP)
 
@@ -15,13 +19,24 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@touch $(STAMP)
 
-test: $(STAMP)
+browser:
+	@test -x $(CHROMIUM) || { echo "installing Debian's chromium for the panel test"; \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get update -q && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q chromium; }
+
+test: $(STAMP) browser
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS)
 
+# The simulated vehicle in real time, the companion daemon and the panel (http://127.0.0.1:8080);
+# Ctrl-C stops all three. Fly the four experiments from the panel's mission chooser.
 demo: $(STAMP)
+	$(BIN)/mq-sim stack
+
+# The four experiments flown in-process, with their figures under artifacts/figures.
+figures: $(STAMP)
 	$(BIN)/mq-sim demo
 
 bench: $(STAMP)

@@ -530,7 +530,7 @@ class FlightCore:
 
         Regulating a point a distance d below the true CoG makes the position dynamics
         non-minimum-phase (ẍ = g θ − d θ̈: a zero at √(g/d), 44 rad/s for d = 5 mm), and with this
-        attitude loop a CoG model 5 mm too high already diverged in hover. A point a little above
+        attitude loop a CoG model 5 mm too low already diverged in hover. A point a little above
         the modelled CoG keeps a CoG-height error of that size on the safe side.
         """
         grid = self._fold_grid

@@ -374,6 +374,7 @@ class FailsafeState:
     active: tuple[str, ...]  # reasons of every active rule, highest action first
     raised: tuple[tuple[Action, str], ...]  # rules that became active this tick
     cleared: tuple[str, ...]  # rules that cleared this tick
+    names: tuple[str, ...] = ()  # names of the active rules
 
 
 _QUIET = FailsafeState(Action.NONE, (), (), ())
@@ -430,11 +431,13 @@ class FailsafeMachine:
                         self._gone[i] = None
         if not (raised or cleared or self._any):
             return _QUIET
-        order = sorted((rule.action, reason) for rule, reason in zip(self.rules, self._active) if reason is not None)
+        order = sorted((rule.action, reason, rule.name) for rule, reason in zip(self.rules, self._active)
+                       if reason is not None)
         order.reverse()
         self._any = bool(order)
         action = order[0][0] if order else Action.NONE
-        return FailsafeState(action, tuple(r for _, r in order), tuple(raised), tuple(cleared))
+        return FailsafeState(action, tuple(r for _, r, _ in order), tuple(raised), tuple(cleared),
+                             tuple(n for _, _, n in order))
 
 
 def rules_markdown() -> str:

@@ -3,8 +3,10 @@
     mq-sim model --fold-deg A [--json] [--params FILE]   the model at one fold angle
     mq-sim demo [--controller C] [--out DIR]             the model, then the four experiments and their figures
     mq-sim scenario NAME [--controller C] [--seed N] [--json] [--plot FILE.png]
-    mq-sim sitl --lockstep|--realtime [--world FILE]       the Arduino on a pty and the mocap on UDP
+    mq-sim sitl --lockstep|--realtime [--world FILE] [--faults FILE]   the Arduino on a pty and the mocap on UDP
+    mq-sim safety-report [--check] [--doc FILE]           fly every fault; write the measured table into deploy/SAFETY.md
     mq-sim plot LOG [--out FILE.png]                       the paper-style figure from a flight log
+    mq-sim stack [--world FILE] [--port 8080]              make demo: simulator, daemon and panel together
 """
 
 from __future__ import annotations
@@ -134,19 +136,23 @@ def cmd_scenario(args: argparse.Namespace) -> int:
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:
+    from sim_bridge.faults import check_sitl, load_faults
     from sim_bridge.sitl import Sitl, SitlConfig, open_pty
     from sim_bridge.worldfile import load_world
 
     params = _load_params(args.params)
     try:
         world = load_world(args.world)
+        check_sitl(world.faults, args.world)
+        faults = load_faults(args.faults) if args.faults else ()
+        check_sitl(faults, args.faults or "")
     except ConfigError as exc:
         print(f"mq-sim: {exc}", file=sys.stderr)
         return 2
     master, _slave, path = open_pty()
     config = SitlConfig(lockstep=args.lockstep, mocap_port=args.mocap_port, mocap_kind=args.mocap_kind,
                         loop_rate_hz=args.loop_rate_hz, duration_s=args.duration, seed=args.seed)
-    sitl = Sitl(params, world, config, master, truth_log=args.truth_log)
+    sitl = Sitl(params, world, config, master, truth_log=args.truth_log, faults=faults)
     print(f"serial: {path}", flush=True)
     try:
         sitl.run()
@@ -158,6 +164,18 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     if args.realtime:
         print(sitl.latency_summary(), flush=True)
     return 0
+
+
+def cmd_safety_report(args: argparse.Namespace) -> int:
+    from sim_bridge.safety_report import main as report_main
+
+    return report_main(args.doc, check=args.check, seed=args.seed, params=_load_params(args.params), as_json=args.json)
+
+
+def cmd_stack(args: argparse.Namespace) -> int:
+    from sim_bridge.stack import run
+
+    return run(args.world, args.missions, args.config, args.host, args.port)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -195,17 +213,31 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--lockstep", action="store_true", help="the daemon's clock follows the simulator (tests, CI)")
     mode.add_argument("--realtime", action="store_true", help="wall-clock pace (the demo)")
     sitl.add_argument("--world", default=str(SHIPPED_PARAMS.parent / "worlds" / "circle-morph.toml"))
-    sitl.add_argument("--mocap-port", type=int, default=14550, help="the daemon's mocap UDP port")
+    sitl.add_argument("--mocap-port", type=int, default=14560,
+                      help="the daemon's mocap UDP port (default 14560; 14550 is QGroundControl's)")
     sitl.add_argument("--mocap-kind", default="odometry", choices=("odometry", "att_pos_mocap", "vision_position_estimate"))
     sitl.add_argument("--loop-rate-hz", type=float, default=400.0, help="the daemon's loop rate (lockstep)")
     sitl.add_argument("--duration", type=float, default=60.0, help="simulated seconds")
     sitl.add_argument("--seed", type=int, default=0)
     sitl.add_argument("--truth-log", help="CSV of the true pose at 100 Hz")
+    sitl.add_argument("--faults", metavar="FILE", help="a fault schedule: [[faults]] tables (sim_bridge/faults.py)")
+    report = sub.add_parser("safety-report", help="fly every fault in lockstep and write the measured table into deploy/SAFETY.md")
+    report.add_argument("--doc", default=str(SHIPPED_PARAMS.parent / "SAFETY.md"), help="the document to update")
+    report.add_argument("--check", action="store_true", help="do not write: exit 1 if the document's table is stale")
+    report.add_argument("--seed", type=int, default=0)
+    report.add_argument("--json", action="store_true", help="print the measured rows as JSON too")
+    stack = sub.add_parser("stack", help="make demo: the simulated vehicle in real time, the daemon and the panel")
+    stack.add_argument("--world", help="world file (default deploy/worlds/demo.toml)")
+    stack.add_argument("--missions", help="the panel's mission folder (default deploy/demo/missions)")
+    stack.add_argument("--config", help="the daemon's config (default deploy/config/demo.toml)")
+    stack.add_argument("--host", default="127.0.0.1", help="the panel's address (default 127.0.0.1)")
+    stack.add_argument("--port", type=int, default=8080, help="the panel's port (default 8080)")
     plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv)")
     plot.add_argument("log", help="a flight.csv written by mq-companion")
     plot.add_argument("--out", default="flight.png", help="the PNG to write (default flight.png)")
     args = parser.parse_args(argv)
-    commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot}
+    commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot,
+                "safety-report": cmd_safety_report, "stack": cmd_stack}
     return commands[args.command](args)
 
 

@@ -13,18 +13,21 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from companion.messages import ActuatorCommand, ImuSample, MocapPose
+from companion.messages import ActuatorCommand, ImuSample, LinkStatus, MocapPose
+from sim_bridge.faults import FaultInjector
 from sim_bridge.plant import Plant, PlantTruth
 from sim_bridge.sensors import Imu, Mocap
 
 
 @dataclass(frozen=True, slots=True)
 class Observation:
-    """What reached the flight computer since the controller's last tick."""
+    """What reached the flight computer since the controller's last tick, and the links' state
+    (`links`: the default LinkStatus when the run has no `injector` playing the board)."""
 
     time_s: float
     mocap: tuple[MocapPose, ...]
     imu: tuple[ImuSample, ...]
+    links: LinkStatus = LinkStatus()
 
 
 Controller = Callable[[float, Observation], ActuatorCommand]
@@ -87,6 +90,7 @@ class LockstepSim:
     log_rate_hz: float = 100.0
     mocap: Mocap | None = None
     imu: Imu | None = None
+    injector: FaultInjector | None = None  # the board, the links and a fault schedule (sim_bridge/faults.py)
     _rows: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -112,19 +116,29 @@ class LockstepSim:
         rows = self._rows
         n_actions = len(schedule)
         poll_mocap, poll_imu, controller, step = self.mocap.poll, self.imu.poll, self.controller, plant.step
+        injector = self.injector
         for _ in range(steps):
             now = plant.time_s
             while next_action < n_actions and schedule[next_action].time_s <= now + 1e-12:
                 schedule[next_action].action.apply(self)
                 next_action += 1
-            poses = poll_mocap(plant)
+            if injector is not None:
+                injector.advance(now)
+                poses = injector.mocap(poll_mocap(plant))
+                samples = injector.imu(poll_imu(plant))
+            else:
+                poses = poll_mocap(plant)
+                samples = poll_imu(plant)
             if poses:
                 mocap_buf.extend(poses)
-            samples = poll_imu(plant)
             if samples:
                 imu_buf.extend(samples)
             if now + 1e-12 >= next_tick:
-                command = controller(now, Observation(now, tuple(mocap_buf), tuple(imu_buf)))
+                if injector is not None:
+                    command = controller(now, Observation(now, tuple(mocap_buf), tuple(imu_buf), injector.link_status(now)))
+                    injector.sent(now, command)
+                else:
+                    command = controller(now, Observation(now, tuple(mocap_buf), tuple(imu_buf)))
                 mocap_buf.clear()
                 imu_buf.clear()
                 next_tick += tick_period
@@ -133,7 +147,7 @@ class LockstepSim:
             if now + 1e-12 >= next_log:
                 rows.append(plant.truth())
                 next_log += log_period
-            step(command)
+            step(command if injector is None else injector.applied(now))
         rows.append(plant.truth())
         return self._trajectory()
 

@@ -158,6 +158,8 @@ class Plant:
         self._payload: PayloadSpec | None = None
         self._payload_c: tuple[float, float, float] = (0.0, 0.0, 0.0)  # payload centre in {F_c}
         self._released: dict[str, list[float]] = {}  # name → [x, y, z, vz] of dropped payloads
+        self._lost: set[str] = set()  # slipped out of the closed gripper: not taken again until it opens
+        self._lost_fold = 0.0
         self.contacts = ContactLog()
         self._next_payload_check = 0
         self._next_obstacle_check = 0
@@ -167,6 +169,11 @@ class Plant:
                                  np.array([math.cos(o.yaw_rad) for o in obstacles]),
                                  np.array([math.sin(o.yaw_rad) for o in obstacles]))
         self.touchdowns: list[tuple[float, float]] = []  # (time_s, downward speed m/s) at each touchdown
+        # Hardware faults (sim_bridge/faults.py sets them): a stalled fold servo holds its angle
+        # whatever it is commanded; a weak rotor (a damaged propeller) makes only this fraction
+        # of its thrust and of its drag torque at a given speed.
+        self.servo_stalled = False
+        self.rotor_thrust_scale: tuple[float, float, float, float] | None = None
         self.events: list[tuple[float, str]] = []
         half_yaw = 0.5 * yaw_rad
         self._q = [math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)]
@@ -302,7 +309,40 @@ class Plant:
             result[self._payload.name] = (float(centre[0]), float(centre[1]), float(centre[2] - self._payload.size_m[2] / 2.0))
         return result
 
+    @property
+    def servo_rad(self) -> float:
+        """The fold servo's true angle γ (what its potentiometer reads)."""
+        return self._servo
+
+    @property
+    def rotor_speeds_rad_s(self) -> tuple[float, float, float, float]:
+        return (self._omega[0], self._omega[1], self._omega[2], self._omega[3])
+
+    def rotor_shaft_power_w(self) -> float:
+        """Σ τ_i ω_i = k_m Σ ω_i³: the power the four rotors take from their motors (the battery's load)."""
+        w0, w1, w2, w3 = self._omega
+        weak = self.rotor_thrust_scale
+        if weak is None:
+            return self._km * (w0 * w0 * w0 + w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3)
+        return self._km * (weak[0] * w0 * w0 * w0 + weak[1] * w1 * w1 * w1 + weak[2] * w2 * w2 * w2 + weak[3] * w3 * w3 * w3)
+
     # --- what the simulator may be told from outside -----------------------------------
+
+    def drop_payload(self) -> bool:
+        """The held payload slips out of the gripper now (a fault); False if nothing is held.
+
+        The closed pads still surround where it was, so it is not taken again until the
+        gripper opens and closes on it anew.
+        """
+        if self._payload is None:
+            return False
+        name = self._payload.name
+        self._detach()
+        self._lost.add(name)
+        self._lost_fold = self._fold
+        self._next_payload_check = self.steps  # it falls from the next step on
+        self.events[-1] = (self.time_s, f"dropped {name}")
+        return True
 
     def set_state(self, position_w_m=None, velocity_w_m_s=None, attitude_wxyz=None, rate_b_rad_s=None) -> None:
         """Overwrite parts of the rigid-body state (CoG position), e.g. for physics tests."""
@@ -330,7 +370,7 @@ class Plant:
         # Fold servo: slew-limited toward the command; α follows γ (§II-B.1).
         target = min(max(command.fold_servo_rad, 0.0), self.params.servo.servo_max_rad)
         servo = self._servo
-        if servo != target:
+        if servo != target and not self.servo_stalled:
             delta = target - servo
             step = self._slew_step
             servo = target if -step <= delta <= step else servo + (step if delta > 0.0 else -step)
@@ -396,6 +436,9 @@ class Plant:
                 height = ground_z + r20 * rb[3 * i] + r21 * rb[3 * i + 1] + r22 * rb[3 * i + 2]
                 t *= aero.ground_effect_multirotor(height, self._rotor_radius, self._side_m, body_distance, ae.ground_body_coefficient)
             thrust[i] = t * ge_all
+        if self.rotor_thrust_scale is not None:
+            for i in range(4):
+                thrust[i] *= self.rotor_thrust_scale[i]
 
         # Body-frame wrench about the CoG.
         fx = fy = 0.0
@@ -403,7 +446,12 @@ class Plant:
         tx = rb[1] * thrust[0] + rb[4] * thrust[1] + rb[7] * thrust[2] + rb[10] * thrust[3]
         ty = -(rb[0] * thrust[0] + rb[3] * thrust[1] + rb[6] * thrust[2] + rb[9] * thrust[3])
         km = self._km
-        tz = km * (omega[0] * omega[0] - omega[1] * omega[1] + omega[2] * omega[2] - omega[3] * omega[3])
+        weak = self.rotor_thrust_scale
+        if weak is None:
+            tz = km * (omega[0] * omega[0] - omega[1] * omega[1] + omega[2] * omega[2] - omega[3] * omega[3])
+        else:  # a damaged propeller loses drag torque with its thrust
+            tz = km * (weak[0] * omega[0] * omega[0] - weak[1] * omega[1] * omega[1]
+                       + weak[2] * omega[2] * omega[2] - weak[3] * omega[3] * omega[3])
 
         # Air-relative velocity (world), with wind.
         vx, vy, vz = self._v
@@ -644,9 +692,14 @@ class Plant:
         self._next_payload_check = self.steps  # check again next step, unless everything is far
         if self._payload is None:
             skip, near = math.inf, False
+            if self._lost and self._fold < self._lost_fold - math.radians(10.0):
+                self._lost.clear()  # the gripper has opened: it can close on the object again
             for spec in self.world.payloads:
                 if spec.name in self._released and self._released[spec.name][2] > 0.0:
                     self._fall(spec)
+                    near = True
+                    continue
+                if spec.name in self._lost:
                     near = True
                     continue
                 base = self._released.get(spec.name, spec.position_w_m)

@@ -1,6 +1,6 @@
 """Software in the loop: the simulator plays the Arduino on a pseudo-terminal and the mocap on UDP.
 
-    mq-sim sitl --lockstep --world deploy/worlds/circle-morph.toml --mocap-port 14550
+    mq-sim sitl --lockstep --world deploy/worlds/circle-morph.toml --mocap-port 14560
 
 prints the pty path (`serial: /dev/pts/N`) for the daemon to open as it would open
 /dev/ttyUSB0, then flies the simulated airframe with whatever the daemon commands.
@@ -16,6 +16,13 @@ prints the pty path (`serial: /dev/pts/N`) for the daemon to open as it would op
 The daemon's tick rule in sensor-clock mode, which the simulator mirrors to know how many
 frames to wait for: the first tick is at the first IMU sample's time; every sample at time t
 runs every tick due by then (`while t ≥ next_tick: tick; next_tick += 1/rate`).
+
+Faults (`--faults FILE`, or `[[faults]]` in the world file; sim_bridge/faults.py) are injected
+here as the lab would see them: lost or offset mocap datagrams, IMU frames not sent or
+biased, the pty silent or its commands ignored, the simulated pack's voltage sagging in the
+Battery frames, the servo's feedback in the Status frames not following, a rotor weak, a wind
+step, the payload slipping. A cut uplink (or an IMU dropout) in lockstep stops the daemon's
+clock with it (it ticks on IMU samples): only the board's watchdog acts during it.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from companion.links import arduino as wire
 from companion.links.mavlink_mocap import MocapEncoder
 from companion.messages import ActuatorCommand
 from sim_bridge.config import PlantConfig
+from sim_bridge.faults import Fault, FaultInjector, check_sitl
 from sim_bridge.plant import Plant
 from sim_bridge.sensors import Imu, Mocap
 from sim_bridge.worldfile import WorldFile
@@ -42,7 +50,7 @@ from sim_bridge.worldfile import WorldFile
 class SitlConfig:
     lockstep: bool = True
     mocap_host: str = "127.0.0.1"
-    mocap_port: int = 14550
+    mocap_port: int = 14560  # deploy/config/sitl.toml mocap.listen_port; 14550 is QGroundControl's
     mocap_kind: str = "odometry"  # or "att_pos_mocap", "vision_position_estimate"
     loop_rate_hz: float = 400.0  # the daemon's loop rate (lockstep: how many frames to wait for)
     duration_s: float = 60.0
@@ -61,10 +69,17 @@ class SimulatedArduino:
         self.last_command: wire.ActuatorCommand | None = None
         self.last_command_s = -math.inf
         self.trips: list[tuple[float, float]] = []  # (time motors stopped, time of the last valid command)
-        self._tripped = False
+        self._tripped = True  # PROTOCOL.md: "The board is tripped until the first command arrives"
 
-    def receive(self, data: bytes, now_s: float) -> int:
-        """Take downlink bytes; returns how many actuator commands they held."""
+    def receive(self, data: bytes, now_s: float, deliver: bool = True) -> int:
+        """Take downlink bytes; returns how many actuator commands they held.
+
+        `deliver` False (a cut downlink): the bytes are read off the line and lost, so the
+        commands are counted (the lockstep still knows the daemon ticked) but never reach the
+        board, whose watchdog then trips."""
+        if not deliver:
+            lost = wire.Decoder(wire.Direction.DOWN)
+            return sum(isinstance(msg, wire.ActuatorCommand) for msg in lost.feed(data))
         count = 0
         for msg in self.decoder.feed(data):
             if isinstance(msg, wire.ActuatorCommand):
@@ -91,12 +106,17 @@ class SimulatedArduino:
                                 tuple(clip(a, 163.0) for a in accel), tuple(clip(g, 40.9) for g in gyro))  # type: ignore[arg-type]
         return self.encoder.encode(sample)
 
-    def status_frames(self, voltage_v: float) -> bytes:
+    def status_frames(self, voltage_v: float, current_a: float | None = None, servo_deg: float | None = None) -> bytes:
+        """Battery and Status, as the sketch sends them at 10 Hz (`servo_deg`: the servo
+        potentiometer's reading, None for a board without feedback)."""
         stats = self.decoder.stats
-        status = wire.Status(self.last_command is not None and self.last_command.armed, self._tripped,
+        status = wire.Status(self.last_command is not None and self.last_command.armed and not self._tripped,
+                             self._tripped,
                              min(stats.frames_ok, 0xFFFF), min(stats.bad_crc + stats.truncated, 0xFFFF),
-                             min(stats.seq_gaps, 0xFFFF), min(stats.malformed + stats.unknown_id, 0xFFFF), None)
-        return self.encoder.encode(wire.Battery(voltage_v, None)) + self.encoder.encode(status)
+                             min(stats.seq_gaps, 0xFFFF), min(stats.malformed + stats.unknown_id, 0xFFFF), servo_deg)
+        current = None if current_a is None else min(max(current_a, -327.0), 327.0)
+        return (self.encoder.encode(wire.Battery(min(max(voltage_v, 0.0), 65.0), current))
+                + self.encoder.encode(status))
 
 
 def open_pty() -> tuple[int, int, str]:
@@ -115,7 +135,7 @@ class Sitl:
     """One simulated vehicle served over a pty and UDP."""
 
     def __init__(self, params: vm.VehicleParams, world: WorldFile, config: SitlConfig, master_fd: int,
-                 truth_log: str | None = None) -> None:
+                 truth_log: str | None = None, faults: tuple[Fault, ...] = ()) -> None:
         self.params, self.world, self.config = params, world, config
         plant_config = PlantConfig(seed=config.seed, mismatch=world.mismatch)
         self.plant = Plant(params, plant_config, world.world(), position_w_m=world.ground_position_m(),
@@ -123,6 +143,10 @@ class Sitl:
         self.mocap = Mocap(plant_config.mocap, self.plant.noise("mocap"))
         self.imu = Imu(plant_config.imu, self.plant.noise("imu"))
         self.arduino = SimulatedArduino(params)
+        faults = tuple(world.faults) + tuple(faults)
+        check_sitl(faults)
+        # The battery, the plant's faults and the sensors' faults; the wire's faults are here.
+        self.injector = FaultInjector(faults, self.plant)
         self.encoder = MocapEncoder()
         self.master = master_fd
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -134,6 +158,7 @@ class Sitl:
         if self._truth:
             self._truth.write("time_s,x_m,y_m,z_m,fold_deg,armed,on_ground\n")
         self.uplink_bytes_dropped = 0
+        self._fault_log: list[tuple[float, str]] = []
         self.latencies_s: list[float] = []
         self._imu_written: list[float] = []
         os.set_blocking(master_fd, False)
@@ -161,7 +186,7 @@ class Sitl:
                 continue
             view = view[written:]
 
-    def _read_commands(self, wait_for: int, now_s: float, last_out: bytes = b"") -> None:
+    def _read_commands(self, wait_for: int, now_s: float, last_out: bytes = b"", deliver: bool = True) -> None:
         """Read downlink bytes; in lockstep block until `wait_for` commands have come.
 
         Until the daemon has said anything, the last uplink bytes are sent again every
@@ -190,7 +215,7 @@ class Sitl:
                 if got < wait_for:
                     raise TimeoutError("the daemon closed the serial port")
                 return
-            commands = self.arduino.receive(data, now_s)
+            commands = self.arduino.receive(data, now_s, deliver)
             if commands and self._imu_written:
                 arrived = time.monotonic()
                 self.latencies_s.extend(arrived - w for w in self._imu_written)
@@ -199,7 +224,7 @@ class Sitl:
             if got >= wait_for and not select.select([self.master], [], [], 0.0)[0]:
                 return
 
-    def _wait_reading(self, until_wall_s: float, now_s: float) -> None:
+    def _wait_reading(self, until_wall_s: float, now_s: float, deliver: bool = True) -> None:
         """Real time: pass the time until `until_wall_s` reading actuator frames as they arrive,
         so each is taken (and timed) when it comes, not when the simulator next looks."""
         while True:
@@ -207,7 +232,7 @@ class Sitl:
             if left <= 0.0:
                 return
             if select.select([self.master], [], [], left)[0]:
-                self._read_commands(0, now_s)
+                self._read_commands(0, now_s, deliver=deliver)
 
     def latency_summary(self) -> str:
         """Sensor in to actuator frame out, as the simulator sees it (real time only)."""
@@ -223,11 +248,20 @@ class Sitl:
         dt = plant.dt_s
         steps = int(round(cfg.duration_s / dt))
         wall0 = time.monotonic()
-        voltage = 12.4
+        injector = self.injector
+        battery = injector.battery
         for _ in range(steps):
             now = plant.time_s
-            self._send_mocap(self.mocap.poll(plant))
-            samples = self.imu.poll(plant)
+            injector.advance(now)
+            while len(injector.log) > len(self._fault_log):
+                t_fault, text = injector.log[len(self._fault_log)]
+                self._fault_log.append((t_fault, text))
+                print(f"fault: {text} (at {t_fault:.4f} s)", flush=True)
+            self._send_mocap(injector.mocap(self.mocap.poll(plant)))
+            samples = injector.imu(self.imu.poll(plant), wire=True)
+            up_cut, down_cut = injector.uplink_cut(now), injector.downlink_cut(now)
+            if up_cut:
+                samples = []  # the cable is off: nothing reaches the daemon, and it waits for nothing
             expected = 0
             out = b""
             for sample in samples:
@@ -238,20 +272,24 @@ class Sitl:
                     expected += 1
                     self._next_tick += self._period
             if now >= self._next_status:
-                out += self.arduino.status_frames(voltage)
+                status = self.arduino.status_frames(battery.voltage_v, battery.current_a, math.degrees(plant.servo_rad))
+                if not up_cut:
+                    out += status
                 self._next_status += 0.1
             if out:
                 if samples and not cfg.lockstep:
                     # Real time: an IMU frame leaves when its sample is taken, not early in a batch.
-                    self._wait_reading(wall0 + now, now)
+                    self._wait_reading(wall0 + now, now, not down_cut)
                 self._write(out)
                 if samples and not cfg.lockstep and self.arduino.last_command is not None:
                     self._imu_written.append(time.monotonic())  # once the daemon is talking
             if cfg.lockstep:
                 if expected:
-                    self._read_commands(expected, now, out)
+                    self._read_commands(expected, now, out, deliver=not down_cut)
+                elif down_cut or up_cut:
+                    self._read_commands(0, now, deliver=False)  # drain the line: what the daemon sends is lost
             else:
-                self._read_commands(0, now)
+                self._read_commands(0, now, deliver=not down_cut)
             trips = len(self.arduino.trips)
             command = self.arduino.command(now)
             if len(self.arduino.trips) > trips:

@@ -8,6 +8,8 @@
     name = "wall"; gap_centre_m = [1, 0, 1]; gap_width_m = 0.43; normal_deg = 0; thickness_m = 0.05
     [mismatch]                # the real airframe is not the nominal model (sim_bridge/config.py)
     thrust_scale = 0.97; cog_offset_c_m = [0.004, -0.003, 0.0]
+    [[faults]]                # failures to inject (sim_bridge/faults.py)
+    kind = "mocap_dropout"; at_s = 8.0; duration_s = 1.0
 
 Unknown or mistyped keys are rejected with file, line and key (companion/config_file.py).
 """
@@ -15,10 +17,12 @@ Unknown or mistyped keys are rejected with file, line and key (companion/config_
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
-from companion.config_file import ConfigError, bind, load_toml_file
+from companion.config_file import ConfigError, TomlDocument, bind, parse_toml
 from sim_bridge.config import Mismatch
+from sim_bridge.faults import Fault, faults_from_doc
 from sim_bridge.world import PayloadSpec, World, wall_with_gap
 
 Vec3 = tuple[float, float, float]
@@ -50,6 +54,7 @@ class WorldFile:
     payload: tuple[PayloadEntry, ...] = ()
     wall: tuple[WallEntry, ...] = ()
     mismatch: Mismatch = Mismatch()  # how the flying airframe differs from the nominal model
+    faults: tuple[Fault, ...] = ()  # failures to inject, [[faults]] tables (sim_bridge/faults.py)
 
     def ground_position_m(self) -> Vec3:
         """Where the vehicle waits on the floor: under its start point, or beside it (0.6 m
@@ -71,8 +76,19 @@ class WorldFile:
 
 def load_world(path: str) -> WorldFile:
     """Load a world file; errors carry file, line and key."""
-    doc = load_toml_file(path)
-    world = bind(WorldFile, doc.data, doc)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), 0, "", f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    return parse_world(text, str(path))
+
+
+def parse_world(text: str, file: str) -> WorldFile:
+    """A world file's text; errors carry file, line and key."""
+    doc = parse_toml(text, file)
+    faults = faults_from_doc(doc, text) if "faults" in doc.data else ()
+    data = {k: v for k, v in doc.data.items() if k != "faults"}
+    world = replace(bind(WorldFile, data, TomlDocument(doc.file, data, doc.lines)), faults=faults)
     for k, p in enumerate(world.payload):
         if p.mass_kg <= 0.0 or min(p.size_m) <= 0.0:
             raise doc.error("payload", f"payload[{k}] '{p.name}' needs a positive mass and size")
@@ -81,4 +97,4 @@ def load_world(path: str) -> WorldFile:
     return world
 
 
-__all__ = ["ConfigError", "WorldFile", "load_world"]
+__all__ = ["ConfigError", "WorldFile", "load_world", "parse_world"]

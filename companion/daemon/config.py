@@ -54,14 +54,20 @@ class MavlinkLinkConfig:
 
     name: str = "gcs"
     url: str = "udpout:127.0.0.1:14550"  # udpout:HOST:PORT sends first (QGroundControl listens on 14550); udpin:HOST:PORT waits for a peer
-    signing_key_file: str = ""  # the link's signing key (deploy/MAVLINK.md); empty: unsigned
+    signing_key_file: str = ""  # the link's signing key (deploy/MAVLINK.md); empty: unsigned. Unreadable: the daemon does not start
+    signing_link_id: int = -1  # the link id in our signatures (0-255); -1: the link's place in [[mavlink.links]]
 
 
 @dataclass(frozen=True, slots=True)
 class MavlinkConfig:
     enabled: bool = True
-    system_id: int = 1
+    system_id: int = 1  # MAVLink system id of this vehicle (the component is always 1, the autopilot)
     links: tuple[MavlinkLinkConfig, ...] = (MavlinkLinkConfig(),)
+    params_file: str = ""  # parameters set over MAVLink (TOML overlay); empty: <logs.directory>/../params.toml
+    geodetic_origin: bool = False  # true: the world origin is at origin_lat_deg/origin_lon_deg/origin_alt_m (GLOBAL_POSITION_INT, HOME_POSITION)
+    origin_lat_deg: float = 0.0
+    origin_lon_deg: float = 0.0
+    origin_alt_m: float = 0.0  # AMSL of world z = 0 (the lab floor)
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +76,7 @@ class ZenohConfig:
     prefix: str = "morphquad"  # key space: <prefix>/<vehicle_id>/... (deploy/ZENOH.md)
     config_file: str = ""  # a Zenoh JSON5 configuration (deploy/zenoh/); empty: peer mode, scouting off, on `listen`
     telemetry_hz: float = 50.0  # >= 50 Hz (issue 6)
+    mode: str = "peer"  # without config_file: "peer" (ground stations connect to `listen`) or "client" (of a router)
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)  # without config_file: where ground stations connect
     connect: tuple[str, ...] = ()  # without config_file: peers or a router to connect to
 
@@ -110,6 +117,7 @@ def _check(doc: TomlDocument, config: DaemonConfig) -> None:
         ("flight.controller", config.flight.controller in CONTROLLER_NAMES,
          f"must be one of {', '.join(CONTROLLER_NAMES)}, got {config.flight.controller!r}"),
         ("vehicle_id", config.vehicle_id.replace("-", "").replace("_", "").isalnum(), "letters, digits, - and _ only (it is a Zenoh key)"),
+        ("zenoh.mode", config.zenoh.mode in ("peer", "client"), f"must be \"peer\" or \"client\", got {config.zenoh.mode!r}"),
         ("zenoh.telemetry_hz", 50.0 <= config.zenoh.telemetry_hz <= 400.0, f"must be within 50–400 Hz, got {config.zenoh.telemetry_hz}"),
         ("zenoh.prefix", all(c and c.replace("-", "").replace("_", "").isalnum() for c in config.zenoh.prefix.split("/")),
          "chunks of letters, digits, - and _ separated by / (it is a Zenoh key)"),

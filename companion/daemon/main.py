@@ -124,7 +124,10 @@ class Daemon:
             self.shells.append(MavlinkShell(self, self.config.mavlink))
         if self.config.zenoh.enabled:  # issue 6: companion/daemon/zenoh_shell.py, deploy/ZENOH.md
             from companion.daemon.zenoh_shell import ZenohShell
-            self.shells.append(ZenohShell.for_daemon(self))
+            try:
+                self.shells.append(ZenohShell.for_daemon(self))
+            except OSError as exc:  # as PX4 with a taken MAVLink port: say so loudly, fly on the other links
+                self.log(f"error: {exc}; the Zenoh ground link is off")
 
     # --- bookkeeping ------------------------------------------------------------------------
 
