@@ -670,6 +670,11 @@ class FlightCore:
                 self._event(_FAILSAFE_SEVERITY[action], f"failsafe: {reason}: {action.label}")
             for name in fs.cleared:
                 self._event("notice", f"failsafe cleared: {name}")
+            if any(reason.startswith("estimator diverged") for _, reason in fs.raised) \
+                    and now - self._last_pose_s <= self.config.safety.mocap_timeout_s:
+                # PX4's EKF resets a state whose innovations fail: restart from the next pose.
+                estimator.reset()
+                self._event("warning", "estimator restarted from the motion capture")
             if fs.raised:
                 self._react(now, fs, est)
 

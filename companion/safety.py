@@ -250,6 +250,10 @@ def _serial_lost(h: Health, c: SafetyConfig) -> str | None:
     return None
 
 
+def _watchdog(h: Health, c: SafetyConfig) -> str | None:
+    return "the Arduino's motor watchdog stopped the motors: our commands are not reaching it" if h.watchdog_tripped else None
+
+
 def _ground_lost(h: Health, c: SafetyConfig) -> str | None:
     if h.ground_link_seen and h.ground_link_age_s > c.ground_link_timeout_s:
         return f"ground link lost ({h.ground_link_age_s:.1f} s)"
@@ -335,6 +339,9 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
     FailsafeRule("serial_lost", Action.TERMINATE, lambda c: 0.0, _serial_lost,
                  "no valid frame from the Arduino for serial_timeout_s (its watchdog stops the motors at 75 ms anyway)",
                  "0", "never in flight: motors are off"),
+    FailsafeRule("arduino_watchdog", Action.TERMINATE, lambda c: 0.0, _watchdog,
+                 "the Arduino reports its 75 ms motor watchdog tripped (commands lost on the way down)", "0",
+                 "never in flight: we disarm too, so the board cannot restart the motors when the link returns"),
     FailsafeRule("ground_link_lost", Action.LAND, lambda c: 0.0, _ground_lost_attended,
                  "no MAVLink or Zenoh message from any ground station for ground_link_timeout_s, after one has spoken,"
                  " outside a mission", "0", _CLEARS),
@@ -352,9 +359,10 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
                  "voltage below battery_low_v", "battery_delay_s", _CLEARS),
     FailsafeRule("battery_critical", Action.LAND, lambda c: c.battery_delay_s, _battery_critical,
                  "voltage below battery_critical_v", "battery_delay_s", _CLEARS),
-    FailsafeRule("estimator_diverged", Action.DESCEND, lambda c: c.estimator_delay_s, _estimator,
+    FailsafeRule("estimator_diverged", Action.LAND, lambda c: c.estimator_delay_s, _estimator,
                  "innovation beyond estimator_position_error_m or estimator_attitude_error_rad, or speed beyond"
-                 " estimator_max_speed_m_s", "estimator_delay_s", _CLEARS),
+                 " estimator_max_speed_m_s; the estimator restarts from the motion capture when it is fresh"
+                 " (else the mocap rules descend)", "estimator_delay_s", _CLEARS),
     FailsafeRule("not_finite", Action.TERMINATE, lambda c: 0.0, _not_finite,
                  "NaN or infinity in the estimate, the controller or the motor commands", "0", "never in flight"),
     FailsafeRule("fold_servo", Action.HOLD, lambda c: c.fold_delay_s, _fold,

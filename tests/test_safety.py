@@ -80,6 +80,7 @@ def run(machine: FailsafeMachine, start: float, duration: float, dt: float = 0.0
     ("mocap_jump", {"mocap_jumps": 5}),
     ("imu_lost", {"imu_age_s": 0.06}),
     ("serial_lost", {"serial_age_s": 0.2}),
+    ("arduino_watchdog", {"watchdog_tripped": True}),
     ("ground_link_lost", {"ground_link_seen": True, "ground_link_age_s": 6.0}),
     ("ground_link_lost_in_mission", {"ground_link_seen": True, "ground_link_age_s": 6.0, "autonomous": True}),
     ("offboard_lost", {"offboard": True, "offboard_age_s": 0.6}),
@@ -117,6 +118,16 @@ def test_battery_critical_lands_and_outranks_battery_low():
     assert state.action == Action.LAND
     assert state.active[0].startswith("battery critical")  # highest action first
     assert any(r.startswith("battery low") for r in state.active)
+
+
+def test_every_rule_has_a_case_above():
+    import inspect
+    source = inspect.getsource(test_each_failsafe_raises_its_action_after_its_delay_and_clears)
+    cases = inspect.getsource(inspect.getmodule(test_every_rule_has_a_case_above))
+    assert source
+    for rule in safety.FAILSAFE_RULES:
+        if rule.name not in ("battery_critical",):  # flown in its own test below
+            assert f'("{rule.name}", {{' in cases, rule.name
 
 
 def test_the_highest_action_wins_and_a_trigger_that_flickers_does_not_raise():
