@@ -312,6 +312,17 @@ class FlightCore:
             reasons += tuple(f"failsafe active: {r}" for r in self._failsafe.active)
         return reasons
 
+    def reboot(self, now: float, why: str) -> CommandResult:
+        """Start the core afresh from its current settings (new estimator, controller and failsafe
+        state), keeping the object every shell refers to. Disarmed only."""
+        if self.mode != DISARMED:
+            return refused("armed: disarm first")
+        settings = self.settings
+        FlightCore.__init__(self, settings.vehicle, settings.gains, settings.flight)
+        self._now = now
+        self._event("notice", f"flight core restarted: {why}")
+        return ACCEPTED
+
     def notify(self, severity: str, text: str) -> None:
         """Queue an event from the shell (a restart, a link problem) so every ground tool sees it."""
         self._event(severity, text)

@@ -127,7 +127,8 @@ def test_logs_open_in_the_standard_tools(lockstep_flight):
     assert (flight.failsafe == "none").all() and (flight.battery_v.iloc[1:] > 11.0).all()  # the first tick precedes any report
     assert len(flight) == pytest.approx(36.0 * 400, rel=0.01)
     assert flight.time_s.is_monotonic_increasing
-    dump = subprocess.run([sys.executable, str(BIN / "mavlogdump.py"), "--types", "ODOMETRY", str(run / "mavlink.tlog")],
+    dump = subprocess.run([sys.executable, str(BIN / "mavlogdump.py"), "--types", "ODOMETRY",
+                           "--source-component", "197", str(run / "mavlink.tlog")],
                           capture_output=True, text=True, check=True, env={**os.environ, "TZ": "UTC"})
     odometry = [line for line in dump.stdout.splitlines() if "ODOMETRY" in line]
     assert len(odometry) == pytest.approx(36.0 * 100, rel=0.02)  # every mocap frame that came in
