@@ -125,6 +125,9 @@ def load_toml_file(path: str | Path) -> TomlDocument:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(str(path), 0, "", f"cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        line = path.read_bytes()[:exc.start].count(b"\n") + 1
+        raise ConfigError(str(path), line, "", f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})") from None
     return parse_toml(text, str(path))
 
 

@@ -105,6 +105,7 @@ class Telemetry:
     mission_id: str = ""  # the id the ground station gave it
     step_count: int = 0  # steps in that mission
     rotor_speed_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # commanded
+    failsafe_rules: tuple[str, ...] = ()  # names of the active failsafe rules (companion/safety.py FAILSAFE_RULES)
 
 
 @dataclass(frozen=True, slots=True)
@@ -234,8 +235,14 @@ class FlightCore:
         self._fold_grid = np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71)
         self._cog_z = _cog_heights(params)
         self._slew = vm.fold_rate_max_rad_s(params)
+        # Missions must keep the geofence failsafe's margin from the walls and the ceiling (the
+        # floor is no wall): the flyable volume is the fence less `safety.geofence_margin_m`.
+        m = config.safety.geofence_margin_m
+        lo, hi = config.geofence_min_w_m, config.geofence_max_w_m
+        self.flyable_min_w_m: Vec3 = (lo[0] + m, lo[1] + m, lo[2])
+        self.flyable_max_w_m: Vec3 = (hi[0] - m, hi[1] - m, hi[2] - m)
         self.envelope = Envelope(
-            geofence_min_w_m=config.geofence_min_w_m, geofence_max_w_m=config.geofence_max_w_m,
+            geofence_min_w_m=self.flyable_min_w_m, geofence_max_w_m=self.flyable_max_w_m,
             max_speed_m_s=config.max_speed_m_s, max_accel_m_s2=config.max_accel_m_s2,
             max_vertical_speed_m_s=config.max_vertical_speed_m_s,
             fold_min_rad=frame.fold_min_rad, fold_max_rad=frame.fold_max_rad,
@@ -359,9 +366,10 @@ class FlightCore:
             values = cmd.position_w_m + cmd.velocity_w_m_s + ((cmd.yaw_rad,) if cmd.yaw_rad is not None else ())
             if not all(math.isfinite(v) for v in values):
                 return refused("offboard setpoint not finite")
-            outside = geofence_excess_m(cmd.position_w_m, self.config.geofence_min_w_m, self.config.geofence_max_w_m, 0.0)
+            outside = geofence_excess_m(cmd.position_w_m, self.flyable_min_w_m, self.flyable_max_w_m, 0.0)
             if outside > 0.0:
-                return refused(f"offboard setpoint outside the geofence by {outside:.2f} m")
+                return refused(f"offboard setpoint {outside:.2f} m outside the flyable volume (the geofence less "
+                               f"{self.config.safety.geofence_margin_m:g} m)")
             yaw = self._yaw_sp if cmd.yaw_rad is None else cmd.yaw_rad
             self._offboard_sp = Setpoint(cmd.position_w_m, cmd.velocity_w_m_s, yaw_rad=yaw)
             self._offboard_s = now
@@ -580,6 +588,10 @@ class FlightCore:
         slew = self._slew * dt
         self._fold += max(-slew, min(slew, self._fold_cmd - self._fold))
 
+    def health(self, now: float) -> Health:
+        """What the arming checks and failsafes see now (companion/safety.py Health)."""
+        return self._health_now(now)
+
     def _health_now(self, now: float) -> Health:
         est = self.estimator.estimate()
         links = self._links
@@ -604,7 +616,7 @@ class FlightCore:
             config.geofence_max_w_m, links.battery_v, links.ground_link_age_s, links.ground_link_seen,
             mode == OFFBOARD, now - self._offboard_s, fold_error, payload,
             max(0.0, self._payload_peak_kg - mass_now) if payload else 0.0, self._saturated_since is not None,
-            self._finite, mode in (MISSION, TAKEOFF, LAND, DESCEND), self._settings_problems)
+            self._finite, mode in (MISSION, TAKEOFF, LAND, DESCEND), self._settings_problems, v)
 
     def _react(self, now: float, state: FailsafeState, est: Estimate) -> None:
         """Fly the failsafe action that was just raised (never a lower one than is being flown)."""
@@ -780,7 +792,7 @@ class FlightCore:
             self.mode in (DISARMED, IDLE), fs.action.label, fs.active, links.battery_v,
             _battery_remaining(links.battery_v), links.serial_age_s, links.ground_link_age_s,
             mission.name if mission is not None else "", self._mission_id if mission is not None else "",
-            len(mission.steps) if mission is not None else 0, rotors)
+            len(mission.steps) if mission is not None else 0, rotors, fs.names)
         events, self._events = tuple(self._events), []
         return FlightOutputs(actuators, telemetry, events)
 

@@ -49,19 +49,20 @@ class SafetyConfig:
     serial_timeout_s: float = 0.1  # no valid frame from the Arduino (its own watchdog trips at 75 ms)
     ground_link_timeout_s: float = 5.0  # after a ground station has once spoken
     offboard_timeout_s: float = 0.5  # PX4's COM_OF_LOSS_T default is 1 s; our loop is in a small room
-    geofence_margin_m: float = 0.1  # a breach is this far beyond the fence; the hold point is this far inside
+    geofence_margin_m: float = 0.2  # hold when the stopping point comes this close to the walls or ceiling; the hold point is this far inside
+    geofence_brake_accel_m_s2: float = 3.0  # the deceleration the stopping point assumes (FlightConfig.max_accel_m_s2)
     geofence_hard_margin_m: float = 0.5  # this far beyond, the vehicle is flying away: motors off (the lab's net)
     battery_arm_v: float = 11.1  # 3.7 V/cell on a 3S pack
     battery_low_v: float = 10.8  # 3.6 V/cell: warn
     battery_critical_v: float = 10.5  # 3.5 V/cell: land
     battery_delay_s: float = 2.0  # voltage sags under load: it must stay low this long
     estimator_position_error_m: float = 0.1  # innovation that, held for estimator_delay_s, means divergence
-    estimator_attitude_error_rad: float = 0.35  # 20°
+    estimator_attitude_error_rad: float = 0.26  # 15°
     estimator_max_speed_m_s: float = 6.0  # beyond this the estimate is not believable in a lab
-    estimator_delay_s: float = 0.3
+    estimator_delay_s: float = 0.15
     fold_error_rad: float = 0.17  # 10° between the servo's feedback and the command
     fold_delay_s: float = 0.5  # longer than a full fold at the servo's top speed
-    payload_drop_fraction: float = 0.5  # mass estimate fell by this fraction of the carried mass
+    payload_drop_fraction: float = 0.35  # mass estimate fell by this fraction of the carried mass
     payload_delay_s: float = 0.5
     saturation_delay_s: float = 1.5  # the mixer saturated continuously this long
     clear_s: float = 1.0  # a trigger must be gone this long before its failsafe clears
@@ -104,6 +105,7 @@ class Health:
     finite: bool  # no NaN or inf anywhere in the loop's state and outputs
     autonomous: bool  # a mission or a landing is running (ground-link loss does not interrupt it)
     settings_problems: tuple[str, ...] = ()
+    velocity_w_m_s: Vec3 = (0.0, 0.0, 0.0)
 
 
 # --------------------------------------------------------------------------- arming checks
@@ -274,9 +276,22 @@ def _offboard_lost(h: Health, c: SafetyConfig) -> str | None:
     return None
 
 
+def stopping_point_w_m(p: Vec3, v: Vec3, brake_m_s2: float) -> Vec3:
+    """Where the vehicle would stop braking at `brake_m_s2` from velocity `v` (per axis)."""
+    return tuple(p[k] + v[k] * abs(v[k]) / (2.0 * brake_m_s2) for k in range(3))  # type: ignore[return-value]
+
+
 def _geofence(h: Health, c: SafetyConfig) -> str | None:
-    excess = geofence_excess_m(h.position_w_m, h.geofence_min_w_m, h.geofence_max_w_m, c.geofence_margin_m)
-    return f"geofence breached by {excess:.2f} m" if excess > 0.0 else None
+    # PX4's GF_PREDICT: the stopping point, not the position, must stay inside the fence less
+    # its margin, so the hold starts early enough to stop inside. The floor is the lower z
+    # bound and is not a wall: standing on it is no breach.
+    stop = stopping_point_w_m(h.position_w_m, h.velocity_w_m_s, c.geofence_brake_accel_m_s2)
+    lo, hi, m = h.geofence_min_w_m, h.geofence_max_w_m, c.geofence_margin_m
+    excess = max(lo[0] + m - stop[0], stop[0] - (hi[0] - m), lo[1] + m - stop[1], stop[1] - (hi[1] - m),
+                 stop[2] - (hi[2] - m), lo[2] - h.position_w_m[2])
+    if excess > 0.0:
+        return f"geofence: the stopping point is {m - excess:+.2f} m from the fence (margin {m:.2f} m)"
+    return None
 
 
 def _geofence_hard(h: Health, c: SafetyConfig) -> str | None:
@@ -350,7 +365,8 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
     FailsafeRule("offboard_lost", Action.HOLD, lambda c: 0.0, _offboard_lost,
                  "in offboard mode, no setpoint for offboard_timeout_s", "0", _CLEARS),
     FailsafeRule("geofence", Action.HOLD, lambda c: 0.0, _geofence,
-                 "estimate beyond the geofence by geofence_margin_m", "0",
+                 "the stopping point (braking at geofence_brake_accel_m_s2) within geofence_margin_m of a wall or"
+                 " the ceiling, or below the floor", "0",
                  "back inside; the hold point is geofence_margin_m inside the fence"),
     FailsafeRule("geofence_hard", Action.TERMINATE, lambda c: 0.0, _geofence_hard,
                  "estimate beyond the geofence by geofence_hard_margin_m: a fly-away that HOLD did not stop", "0",

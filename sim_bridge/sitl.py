@@ -296,7 +296,11 @@ class Sitl:
                 stopped, last = self.arduino.trips[-1]
                 print(f"watchdog: motors stopped at {stopped:.4f} s, {stopped - last:.4f} s after the last valid command",
                       flush=True)
+            touchdowns = len(plant.touchdowns)
             plant.step(command)
+            if len(plant.touchdowns) > touchdowns:
+                at, speed = plant.touchdowns[-1]
+                print(f"touchdown: at {at:.4f} s, {speed:.3f} m/s down", flush=True)
             if self._truth and plant.steps % 10 == 0:
                 if plant.steps % 1000 == 0:
                     self._truth.flush()

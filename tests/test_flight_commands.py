@@ -88,7 +88,7 @@ def test_refused_commands_say_why_and_change_nothing():
     assert not result.accepted and "geofence" in result.reason
     for cmd, words in ((Disarm(), "in flight: land first, or kill"), (Arm(), "already armed"),
                        (Takeoff(1.5), "already flying"), (SetFold(math.radians(90.0)), "within 0–70°"),
-                       (OffboardSetpoint(0.0, (0.0, 9.0, 1.0)), "outside the geofence")):
+                       (OffboardSetpoint(0.0, (0.0, 9.0, 1.0)), "outside the flyable volume")):
         result = pilot.command(cmd)
         assert not result.accepted and words in result.reason, (cmd, result)
     assert pilot.core.mode == "hold"

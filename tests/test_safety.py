@@ -84,7 +84,7 @@ def run(machine: FailsafeMachine, start: float, duration: float, dt: float = 0.0
     ("ground_link_lost", {"ground_link_seen": True, "ground_link_age_s": 6.0}),
     ("ground_link_lost_in_mission", {"ground_link_seen": True, "ground_link_age_s": 6.0, "autonomous": True}),
     ("offboard_lost", {"offboard": True, "offboard_age_s": 0.6}),
-    ("geofence", {"position_w_m": (3.2, 0.0, 1.0)}),
+    ("geofence", {"position_w_m": (2.7, 0.0, 1.0), "velocity_w_m_s": (1.5, 0.0, 0.0)}),
     ("geofence_hard", {"position_w_m": (0.0, 0.0, 3.1)}),
     ("battery_low", {"battery_v": 10.7}),
     ("estimator_diverged", {"position_error_m": 0.2}),

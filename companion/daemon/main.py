@@ -368,18 +368,26 @@ class Daemon:
                 self.log("serial port closed: the simulator stopped")
                 return
             for msg in self.uplink.feed(data):
-                self._take_uplink((msg,), 0.0)  # on the sensor clock the arrival time is unused
                 if not isinstance(msg, wire.ImuSample):
+                    self._take_uplink((msg,), 0.0)  # on the sensor clock the arrival time is unused
                     continue
-                t = self._pending_imu[-1].time_s
+                t = self.imu_clock.seconds(msg.time_us)
                 if next_tick is None:
                     next_tick = t
-                while t + 1e-9 >= next_tick:
+                # Ticks that fell due before this sample (the uplink was silent) run at their own
+                # times without it, as they would have on the vehicle: the input ages grow through
+                # the gap and the failsafes see it. Then the sample's own tick.
+                while next_tick < t - 1e-9:
+                    self._drain_udp(next_tick)
+                    self.tick(next_tick)
+                    next_tick += self.period
+                self._take_uplink((msg,), 0.0)
+                if t + 1e-9 >= next_tick:
                     self._drain_udp(t)
                     self.tick(t)
                     next_tick += self.period
-                    if self.notifier.enabled:
-                        self.notifier.watchdog()
+                if self.notifier.enabled:
+                    self.notifier.watchdog()
 
     def shutdown(self) -> None:
         """Disarm, stop the motors, close the logs (SIGTERM, SIGINT, or the end of the run)."""
@@ -450,8 +458,12 @@ def main(argv: list[str] | None = None) -> int:
         daemon = Daemon(config, params, core, mission, args.autostart, args.serial_port, args.mocap_port)
     except OSError as exc:
         return _fail(f"cannot open a link: {exc}")
+    except ConfigError as exc:  # the parameter overlay or a signing key
+        return _fail(str(exc))
     except Exception as exc:  # pyserial raises its own SerialException
-        return _fail(f"cannot open the serial port: {exc}")
+        if type(exc).__name__ == "SerialException":
+            return _fail(f"cannot open the serial port: {exc}")
+        return _fail(f"cannot start: {type(exc).__name__}: {exc}")
     if args.check:
         daemon.log(f"configuration {args.config} ok; serial {daemon.serial.port} open; mocap UDP bound")
         daemon.shutdown()
