@@ -1,0 +1,139 @@
+"""Processes for the Zenoh tests: the simulator, the daemon, a router, lab certificates.
+
+Small copies of tests/test_sitl.py's helpers, plus a ``[zenoh]`` section per daemon so that
+parallel runs never share a port.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tty
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+DEPLOY = ROOT / "deploy"
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def daemon_config(tmp: Path, name: str, clock: str = "sensor", vehicle_id: str = "sim1", zenoh: str = "") -> Path:
+    """deploy/config/sitl.toml with absolute paths, logs in ``tmp``, and ``zenoh`` as its [zenoh] keys."""
+    text = (DEPLOY / "config" / "sitl.toml").read_text()
+    text = text.replace('vehicle_file = "../vehicle.toml"', f'vehicle_file = "{DEPLOY / "vehicle.toml"}"')
+    text = text.replace('gains_file = "../gains.toml"', f'gains_file = "{DEPLOY / "gains.toml"}"')
+    text = re.sub(r'directory = "[^"]*"', f'directory = "{tmp / ("logs-" + name)}"', text)
+    text = text.replace('clock = "sensor"', f'clock = "{clock}"')
+    text = re.sub(r'^vehicle_id = "[^"]*"', f'vehicle_id = "{vehicle_id}"', text, flags=re.M)
+    if "[zenoh]" in text:
+        text = text.replace("[zenoh]", "[zenoh]\n" + zenoh, 1)
+    else:
+        text += "\n[zenoh]\n" + zenoh + "\n"
+    path = tmp / f"companion-{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def zenoh_peer(port: int) -> str:
+    """[zenoh] keys: the embedded peer listening on ``port``."""
+    return f'listen = ["tcp/127.0.0.1:{port}"]\n'
+
+
+class Sim:
+    """`mq-sim sitl` as a child process; its first line is the pty path."""
+
+    def __init__(self, tmp: Path, world: str, duration_s: float, mode: str = "lockstep", name: str = "sim") -> None:
+        self.mocap_port = free_port(socket.SOCK_DGRAM)
+        self.truth = tmp / f"truth-{name}.csv"
+        self.proc = subprocess.Popen(
+            [str(BIN / "mq-sim"), "sitl", f"--{mode}", "--world", str(DEPLOY / "worlds" / f"{world}.toml"),
+             "--duration", str(duration_s), "--mocap-port", str(self.mocap_port), "--truth-log", str(self.truth)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        line = self.proc.stdout.readline()
+        assert line.startswith("serial: "), line + self.proc.stderr.read()
+        self.pty = line.split(": ", 1)[1].strip()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.communicate(timeout=20)
+
+
+class BarePty:
+    """A pseudo-terminal nobody drives: the daemon runs, ticks on its clock, and stays disarmed."""
+
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        tty.setraw(self.slave)
+        self.pty = os.ttyname(self.slave)
+        self.mocap_port = free_port(socket.SOCK_DGRAM)
+
+    def stop(self) -> None:
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def start_daemon(config: Path, link, *extra: str) -> subprocess.Popen:
+    """`mq-companion` on ``link``'s pty (a Sim or a BarePty); returns once it says it is up."""
+    proc = subprocess.Popen(
+        [str(BIN / "mq-companion"), "--config", str(config), "--serial-port", link.pty, "--mocap-port",
+         str(link.mocap_port), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    lines = []
+    while True:
+        line = proc.stderr.readline()
+        lines.append(line)
+        if not line or "mq-companion: up" in line:
+            break
+    assert "mq-companion: up" in lines[-1], "".join(lines) + (proc.stderr.read() if proc.poll() is not None else "")
+    proc.startup = "".join(lines)  # type: ignore[attr-defined]
+    return proc
+
+
+def stop_daemon(proc: subprocess.Popen, timeout: float = 20.0) -> str:
+    """SIGTERM, then its whole stderr (what it printed from start to stop)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return getattr(proc, "startup", "") + err
+
+
+def mq_gcs(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([str(BIN / "mq-gcs"), *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+
+
+def make_certs(out: Path, vehicles: tuple[str, ...] = ("sim1",)) -> Path:
+    subprocess.run(["bash", str(DEPLOY / "zenoh" / "make-certs.sh"), str(out), "localhost", *vehicles],
+                   check=True, capture_output=True, text=True)
+    return out
+
+
+def lab_config(name: str, out_dir: Path, certs: Path, port: int, identity: str | None = None) -> Path:
+    """deploy/zenoh/<name>.json5 with the certificates in ``certs``, on localhost:``port``;
+    ``identity`` swaps the certificate (e.g. "observer" in groundstation.json5)."""
+    text = (DEPLOY / "zenoh" / f"{name}.json5").read_text()
+    text = text.replace("/etc/morphquad/zenoh/", f"{certs}/")
+    text = text.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}").replace("tls/router.lab:7447", f"tls/localhost:{port}")
+    if identity is not None:
+        for own in ("groundstation", "vehicle"):
+            text = text.replace(f"{certs}/{own}.pem", f"{certs}/{identity}.pem")
+            text = text.replace(f"{certs}/{own}-key.pem", f"{certs}/{identity}-key.pem")
+    path = out_dir / f"{name}-{identity or 'own'}.json5"
+    path.write_text(text)
+    return path
