@@ -60,6 +60,7 @@ class FlightConfig:
     fold_allowed: bool = True
     default_fold_rate_rad_s: float = math.radians(140.0)  # a morph without a rate: the whole fold in ~0.7 s
     fold_accel_rad_s2: float = math.radians(700.0)  # the fold command's acceleration limit
+    max_yaw_rate_rad_s: float = math.radians(60.0)  # a heading step (a gap's normal) is turned into a ramp
     regulated_point_above_cog_m: float = 0.02  # see FlightCore._cog_c_z
     grasp_gap_m: float = 0.0175  # between the body's bottom and an object's top when the gripper closes
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -216,6 +217,7 @@ class FlightCore:
         self._offboard_s = -math.inf
         self._failsafe = FailsafeState(Action.NONE, (), (), ())
         self._next_safety_s = -math.inf
+        self._yaw_cmd = 0.0
         self._fold_history: deque[tuple[float, float]] = deque()
         self._descend_z = 0.0
         self._touchdown_since: float | None = None
@@ -741,6 +743,10 @@ class FlightCore:
             if mode == IDLE:
                 self._yaw_sp = self._yaw_now()
             setpoint = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
+        if self.mode in (DISARMED, IDLE):
+            self._yaw_cmd = self._yaw_now()
+        else:
+            setpoint = self._limit_yaw(dt, setpoint)
         feedback = self._links.servo_feedback_rad
         if feedback is not None and math.isfinite(feedback):
             self._bound_fold_by_feedback(now, vm.fold_from_servo(self.params, feedback))
@@ -808,6 +814,18 @@ class FlightCore:
             self._payload_peak_kg = max(self._payload_peak_kg, control.mass_estimate_kg)
         else:
             self._payload_peak_kg = 0.0
+
+    def _limit_yaw(self, dt: float, setpoint: Setpoint) -> Setpoint:
+        """The heading reference turns toward the setpoint's at `max_yaw_rate_rad_s` at most: a
+        mission may ask for a new heading in one step (a gap's normal), the vehicle must not."""
+        error = math.remainder(setpoint.yaw_rad - self._yaw_cmd, math.tau)
+        step = self.config.max_yaw_rate_rad_s * dt
+        if abs(error) <= step:
+            self._yaw_cmd = setpoint.yaw_rad
+            return setpoint
+        self._yaw_cmd = math.remainder(self._yaw_cmd + math.copysign(step, error), math.tau)
+        return replace(setpoint, yaw_rad=self._yaw_cmd,
+                       yaw_rate_rad_s=math.copysign(self.config.max_yaw_rate_rad_s, error))
 
     def _bound_fold_by_feedback(self, now: float, measured: float) -> None:
         """Keep the servo model within reach of the servo's own feedback.

@@ -147,6 +147,7 @@ _TABLE: dict[str, _Def] = {
     "flight.fold_allowed": _d("MQ_FOLD_EN", "", 0, 1, "1: the arms may fold; 0: always stretched"),
     "flight.default_fold_rate_rad_s": _d("MQ_FOLD_RATE", "deg/s", 1, 1000, "fold rate when none is given"),
     "flight.fold_accel_rad_s2": _d("MQ_FOLD_ACC", "deg/s^2", 1, 20000, "fold command acceleration limit"),
+    "flight.max_yaw_rate_rad_s": _d("MQ_YAW_RATE_MAX", "deg/s", 5, 360, "the heading setpoint turns at most this fast"),
     "flight.grasp_gap_m": _d("MQ_GRASP_GAP", "m", 0, 0.2, "gap below the body when the gripper closes"),
     "flight.regulated_point_above_cog_m": _d("MQ_REG_ABOVE_COG", "m", -0.2, 0.2, "the point the controller regulates, above the CoG"),
     # --- estimator (companion/estimation.py EstimatorConfig) ---

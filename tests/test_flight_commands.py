@@ -262,3 +262,20 @@ def test_hover_survives_a_cog_height_model_error_of_a_centimetre_and_a_half(erro
     assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
     pilot.fly(10.0)
     assert math.dist(pilot.plant.centre_position(), (0.0, 0.0, 1.0)) < 0.03
+
+
+def test_a_heading_step_is_turned_at_the_yaw_rate_limit():
+    pilot = Pilot()
+    pilot.converge()
+    mission = Mission("about-turn", (TakeoffStep(1.0), Goto((0.0, 0.0, 1.0), yaw_rad=math.pi), Hover(1.0)))
+    assert pilot.command(Arm()).accepted and pilot.command(StartMission(mission)).accepted
+    pilot.fly(15.0, until=lambda: pilot.core.mode == "hold")
+    assert "mission 'about-turn' complete" in pilot.events
+    traj = pilot.fly(4.0)  # the hold keeps turning to the mission's last heading
+    yaw_rate = traj.rate_b_rad_s[:, 2]
+    limit = pilot.core.config.max_yaw_rate_rad_s
+    assert max(abs(yaw_rate)) < 1.3 * limit  # a ramp, not a step (a step spun it at several rad/s)
+    assert max(abs(yaw_rate)) > 0.7 * limit
+    w, x, y, z = pilot.plant.attitude_wxyz
+    assert abs(math.remainder(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) - math.pi, math.tau)) < 0.05
+    assert math.dist(pilot.plant.centre_position(), (0.0, 0.0, 1.0)) < 0.05
