@@ -15,6 +15,7 @@
 #   /etc/morphquad/companion.toml          from deploy/config/lab.toml
 #   /etc/morphquad/vehicle.toml            from deploy/vehicle.toml
 #   /etc/morphquad/gains.toml              from deploy/gains.toml
+#   /etc/morphquad/zenoh/vehicle.json5     from deploy/zenoh/vehicle.json5 (certificates: deploy/ZENOH.md)
 #   /etc/systemd/system/mq-companion.service
 #   /var/lib/morphquad, /var/log/morphquad   owned by morphquad (systemd also makes them at
 #                                          each start: StateDirectory=, LogsDirectory=)
@@ -271,6 +272,8 @@ install_config() {
 
 install_configs() {
     step "configuration in $etc"
+    local owner_dir=()
+    [ "$staging" = 0 ] && owner_dir=(-o root -g "$USER_NAME")
     if [ ! -d "$etc" ]; then
         if [ "$staging" = 0 ]; then
             run install -d -m 0750 -o root -g "$USER_NAME" "$etc"
@@ -282,6 +285,9 @@ install_configs() {
     install_config "$src/deploy/config/lab.toml" companion.toml
     install_config "$src/deploy/vehicle.toml" vehicle.toml
     install_config "$src/deploy/gains.toml" gains.toml
+    [ -d "$etc/zenoh" ] || run install -d -m 0750 "${owner_dir[@]}" "$etc/zenoh"
+    [ -d "$shipped/zenoh" ] || run install -d -m 0755 "$shipped/zenoh"
+    install_config "$src/deploy/zenoh/vehicle.json5" zenoh/vehicle.json5
 }
 
 install_unit() {
