@@ -169,14 +169,21 @@ class Fleet:
             for f in listeners:
                 _call(f, vid, alive)
 
-    def _on_telemetry(self, sample) -> None:
+    def _decode(self, sample, decode):
+        """(vehicle id, message) of a sample, or None for a malformed payload (counted)."""
         try:
-            msg = zc.decode_telemetry(bytes(sample.payload.to_bytes()))
+            msg = decode(bytes(sample.payload.to_bytes()))
         except zc.PayloadError:
             with self._lock:
                 self.stats.malformed += 1
+            return None
+        return zc.vehicle_of_key(str(sample.key_expr), self.config.prefix) or msg.vehicle_id, msg
+
+    def _on_telemetry(self, sample) -> None:
+        decoded = self._decode(sample, zc.decode_telemetry)
+        if decoded is None:
             return
-        vid = zc.vehicle_of_key(str(sample.key_expr), self.config.prefix) or msg.vehicle_id
+        vid, msg = decoded
         with self._lock:
             v = self._vehicle(vid)
             v.telemetry, v.seen_s = msg, time.monotonic()
@@ -185,13 +192,10 @@ class Fleet:
             self.stats.telemetry += 1
 
     def _on_event(self, sample) -> None:
-        try:
-            msg = zc.decode_event(bytes(sample.payload.to_bytes()))
-        except zc.PayloadError:
-            with self._lock:
-                self.stats.malformed += 1
+        decoded = self._decode(sample, zc.decode_event)
+        if decoded is None:
             return
-        vid = zc.vehicle_of_key(str(sample.key_expr), self.config.prefix) or msg.vehicle_id
+        vid, msg = decoded
         with self._lock:
             self._vehicle(vid).events.append(msg)
             self.stats.events += 1

@@ -197,11 +197,10 @@ class GeofencePush(Fault):
 
 
 @dataclass(frozen=True, slots=True)
-class BatteryLow(Fault):
-    """The pack's voltage sags by `sag_v` (a weak cell): below the low threshold, above critical."""
+class _BatterySag(Fault):
+    """The pack's voltage sags by `sag_v`."""
 
-    sag_v: float = 1.4
-    KIND: ClassVar[str] = "battery_low"
+    sag_v: float = 0.0
 
     def problems(self) -> list[tuple[str, str]]:
         out = Fault.problems(self)
@@ -211,17 +210,19 @@ class BatteryLow(Fault):
 
 
 @dataclass(frozen=True, slots=True)
-class BatteryCritical(Fault):
+class BatteryLow(_BatterySag):
+    """The pack's voltage sags by `sag_v` (a weak cell): below the low threshold, above critical."""
+
+    sag_v: float = 1.4
+    KIND: ClassVar[str] = "battery_low"
+
+
+@dataclass(frozen=True, slots=True)
+class BatteryCritical(_BatterySag):
     """The pack's voltage sags by `sag_v` (a failing cell): below the critical threshold."""
 
     sag_v: float = 2.4
     KIND: ClassVar[str] = "battery_critical"
-
-    def problems(self) -> list[tuple[str, str]]:
-        out = Fault.problems(self)
-        if not self.sag_v >= 0.0:
-            out.append(("sag_v", f"must not be negative, got {self.sag_v}"))
-        return out
 
 
 @dataclass(frozen=True, slots=True)
