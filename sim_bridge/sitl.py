@@ -39,6 +39,7 @@ from companion import vehicle as vm
 from companion.links import arduino as wire
 from companion.links.mavlink_mocap import MocapEncoder
 from companion.messages import ActuatorCommand
+from sim_bridge.battery import Battery
 from sim_bridge.config import PlantConfig
 from sim_bridge.faults import Fault, FaultInjector, check_sitl
 from sim_bridge.plant import Plant
@@ -146,7 +147,7 @@ class Sitl:
         faults = tuple(world.faults) + tuple(faults)
         check_sitl(faults)
         # The battery, the plant's faults and the sensors' faults; the wire's faults are here.
-        self.injector = FaultInjector(faults, self.plant)
+        self.injector = FaultInjector(faults, self.plant, Battery(world.battery))
         self.encoder = MocapEncoder()
         self.master = master_fd
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -156,7 +157,7 @@ class Sitl:
         self._next_status = 0.0
         self._truth = open(truth_log, "w", encoding="utf-8") if truth_log else None
         if self._truth:
-            self._truth.write("time_s,x_m,y_m,z_m,fold_deg,armed,on_ground\n")
+            self._truth.write("time_s,x_m,y_m,z_m,fold_deg,armed,on_ground,qw,qx,qy,qz,battery_v\n")
         self.uplink_bytes_dropped = 0
         self._fault_log: list[tuple[float, str]] = []
         self.latencies_s: list[float] = []
@@ -305,8 +306,10 @@ class Sitl:
                 if plant.steps % 1000 == 0:
                     self._truth.flush()
                 x, y, z = plant.centre_position()
+                qw, qx, qy, qz = plant.attitude_wxyz
                 self._truth.write(f"{plant.time_s:.4f},{x:.6f},{y:.6f},{z:.6f},{math.degrees(plant.fold_rad):.3f},"
-                                  f"{int(command.armed)},{int(plant.on_ground)}\n")
+                                  f"{int(command.armed)},{int(plant.on_ground)},{qw:.6f},{qx:.6f},{qy:.6f},{qz:.6f},"
+                                  f"{self.injector.battery.voltage_v:.3f}\n")
         self.close()
 
     def close(self) -> None:

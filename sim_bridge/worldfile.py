@@ -10,6 +10,8 @@
     thrust_scale = 0.97; cog_offset_c_m = [0.004, -0.003, 0.0]
     [[faults]]                # failures to inject (sim_bridge/faults.py)
     kind = "mocap_dropout"; at_s = 8.0; duration_s = 1.0
+    [battery]                 # the flight pack (sim_bridge/battery.py BatteryConfig)
+    capacity_ah = 1.3; initial_charge = 1.0
 
 Unknown or mistyped keys are rejected with file, line and key (companion/config_file.py).
 """
@@ -22,6 +24,7 @@ from pathlib import Path
 
 from companion.config_file import ConfigError, TomlDocument, bind, parse_toml
 from sim_bridge.config import Mismatch
+from sim_bridge.battery import Battery, BatteryConfig
 from sim_bridge.faults import Fault, faults_from_doc
 from sim_bridge.world import PayloadSpec, World, wall_with_gap
 
@@ -55,6 +58,7 @@ class WorldFile:
     wall: tuple[WallEntry, ...] = ()
     mismatch: Mismatch = Mismatch()  # how the flying airframe differs from the nominal model
     faults: tuple[Fault, ...] = ()  # failures to inject, [[faults]] tables (sim_bridge/faults.py)
+    battery: BatteryConfig = BatteryConfig()  # the flight pack (sim_bridge/battery.py)
 
     def ground_position_m(self) -> Vec3:
         """Where the vehicle waits on the floor: under its start point, or beside it (0.6 m
@@ -94,6 +98,10 @@ def parse_world(text: str, file: str) -> WorldFile:
             raise doc.error("payload", f"payload[{k}] '{p.name}' needs a positive mass and size")
     if world.duration_s <= 0.0:
         raise doc.error("duration_s", f"must be positive, got {world.duration_s}")
+    try:
+        Battery(world.battery)
+    except ValueError as exc:
+        raise doc.error("battery", str(exc)) from None
     return world
 
 

@@ -273,11 +273,17 @@ def test_mavsdk_flies_and_tunes_while_mavutil_fetches_the_parameters(sitl) -> No
     assert (pv.position.north_m, pv.position.east_m, pv.position.down_m) == pytest.approx(
         (truth.y_m.mean(), truth.x_m.mean(), -truth.z_m.mean()), abs=0.02)
     assert truth.armed.max() == 0 and report["armed0"] is False and report["mode0"] == FlightMode.READY
-    assert abs(euler.roll_deg) < 2.0 and abs(euler.pitch_deg) < 2.0
-    assert euler.yaw_deg == pytest.approx(90.0, abs=3.0)  # the world faces east (ENU yaw 0): NED yaw 90°
+    # Attitude against the simulator's truth, through the ENU/FLU → NED/FRD conversion (MAVROS's):
+    # roll_NED = roll_ENU, pitch_NED = −pitch_ENU, yaw_NED = 90° − yaw_ENU.
+    qw, qx, qy, qz = (truth[c].mean() for c in ("qw", "qx", "qy", "qz"))
+    roll = math.degrees(math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy)))
+    pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (qw * qy - qz * qx)))))
+    yaw = math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
+    assert euler.roll_deg == pytest.approx(roll, abs=1.0) and euler.pitch_deg == pytest.approx(-pitch, abs=1.0)
+    assert math.remainder(euler.yaw_deg - (90.0 - yaw), 360.0) == pytest.approx(0.0, abs=2.0)
     # the simulated pack (a 3S LiPo model) as the Arduino reports it, and the core's charge estimate from it
-    # (the truth log has no voltage column; companion/flight.py: linear from 10.5 V empty to 12.6 V full)
-    assert 11.1 < battery.voltage_v < 12.7
+    # (companion/flight.py: linear from 10.5 V empty to 12.6 V full)
+    assert battery.voltage_v == pytest.approx(truth.battery_v.mean(), abs=0.05)
     assert battery.remaining_percent == pytest.approx(min(100.0, (battery.voltage_v - 10.5) / 2.1 * 100.0), abs=1.0)
 
     names = set(s.name for s in registry.specs)
