@@ -58,6 +58,7 @@ from companion.messages import ActuatorCommand, ImuSample, LinkStatus, MocapPose
 Vec3 = tuple[float, float, float]
 _NAN = float("nan")
 _STOPPED = ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False)
+BATTERY_PERIOD_S = 0.01
 
 
 # --- the faults ------------------------------------------------------------------------
@@ -408,6 +409,7 @@ class FaultInjector:
         self._ground_s = -math.inf
         self._next_heartbeat = 0.0
         self._last_advance: float | None = None
+        self._battery_dt = 0.0  # drawn from the pack since its last step
 
     # -- the schedule --
 
@@ -452,7 +454,12 @@ class FaultInjector:
                 self._running.remove(fault)
                 self._end(fault, now)
         if dt > 0.0:
-            self.battery.step(dt, self.plant.rotor_shaft_power_w())
+            # The pack is drawn at 100 Hz with the power of the moment (its state changes over
+            # minutes; a plant step's worth costs as much as the rest of the injector).
+            self._battery_dt += dt
+            if self._battery_dt >= BATTERY_PERIOD_S - 1e-12:
+                self.battery.step(self._battery_dt, self.plant.rotor_shaft_power_w())
+                self._battery_dt = 0.0
         if now + 1e-12 >= self._next_status:
             self._next_status += self._status_period
             if not self.uplink_cut(now):
