@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from companion import vehicle as vm
-from companion.control.controller import make_controller
+from companion.control.controller import Controller, make_controller
 from companion.control.gains import ControlGains
 from companion.control.types import ControlOutput, Setpoint, VehicleState
 from companion.estimation import Estimate, Estimator, EstimatorConfig
@@ -229,10 +229,12 @@ class FlightCore:
         self._mass_estimate = params.mass_kg
         self._finite_out = True
 
-    def _build(self, params: vm.VehicleParams, gains: ControlGains, config: FlightConfig) -> None:
-        """Everything derived from the settings (at start, and when a parameter changes)."""
+    def _build(self, params: vm.VehicleParams, gains: ControlGains, config: FlightConfig,
+               controller: Controller | None = None) -> None:
+        """Everything derived from the settings (at start, and when a parameter changes);
+        `controller`: keep this one (and its adaptive state) instead of building a new one."""
         self.params, self.gains, self.config = params, gains, config
-        self.controller = make_controller(config.controller, params, gains)
+        self.controller = controller if controller is not None else make_controller(config.controller, params, gains)
         frame = params.frame
         self._fold_grid = np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71)
         self._cog_z = _cog_heights(params)
@@ -304,9 +306,7 @@ class FlightCore:
 
     def _build_limits(self, config: FlightConfig) -> None:
         if config != self.config:
-            controller, gains = self.controller, self.gains
-            self._build(self.params, gains, config)
-            self.controller = controller  # keep the flying controller and its adaptive state
+            self._build(self.params, self.gains, config, self.controller)
 
     # --- commands ------------------------------------------------------------------------
 
@@ -316,7 +316,7 @@ class FlightCore:
 
     def arming_report(self, now: float) -> tuple[str, ...]:
         """Every failing arming check's reason (companion/safety.py); empty: ready to arm."""
-        reasons = arming_checks(self._health_now(now), self.config.safety)
+        reasons = arming_checks(self.health(now), self.config.safety)
         if self._failsafe.active:
             reasons += tuple(f"failsafe active: {r}" for r in self._failsafe.active)
         return reasons
@@ -518,9 +518,13 @@ class FlightCore:
         self._run(now, Mission("land", (StepLand(speed_m_s=speed),)), LAND)
         self._event("info", "landing")
 
-    def _hold(self, now: float, text: str) -> None:
+    def _remember_pause(self) -> None:
+        """Leaving a running mission (hold, or a failsafe): remember its step for Resume."""
         if self.mode == MISSION and self._executor is not None and self._mission is not None:
             self._paused_step = self._step_offset + max(self._executor_index, 0)
+
+    def _hold(self, now: float, text: str) -> None:
+        self._remember_pause()
         self._executor = None
         self.mode = HOLD
         self._event("info", text)
@@ -592,9 +596,6 @@ class FlightCore:
 
     def health(self, now: float) -> Health:
         """What the arming checks and failsafes see now (companion/safety.py Health)."""
-        return self._health_now(now)
-
-    def _health_now(self, now: float) -> Health:
         est = self.estimator.estimate()
         links = self._links
         qw, qx, qy, qz = est.attitude_wxyz
@@ -636,7 +637,7 @@ class FlightCore:
             return
         if action == Action.DESCEND:
             if self.mode != DESCEND:
-                self._pause_for_failsafe()
+                self._remember_pause()
                 self._executor = None
                 self.mode = DESCEND
                 self._descend_z = est.position_w_m[2]
@@ -644,20 +645,15 @@ class FlightCore:
             return
         if action == Action.LAND:
             if self.mode not in (LAND, DESCEND):
-                self._pause_for_failsafe()
+                self._remember_pause()
                 self._land(now)
             return
         if self.mode not in (HOLD, LAND, DESCEND):  # HOLD
-            self._pause_for_failsafe()
             self._hold(now, "failsafe: holding")
-        if any(r.startswith("geofence") for r in state.active):
+        if "geofence" in state.names:
             lo, hi, m = self.config.geofence_min_w_m, self.config.geofence_max_w_m, self.config.safety.geofence_margin_m
             p = est.position_w_m
             self._hold_w_m = tuple(min(max(p[k], lo[k] + m), hi[k] - m) for k in range(3))  # type: ignore[assignment]
-
-    def _pause_for_failsafe(self) -> None:
-        if self.mode == MISSION and self._executor is not None and self._mission is not None:
-            self._paused_step = self._step_offset + max(self._executor_index, 0)
 
     def step(self, now: float, inputs: FlightInputs) -> FlightOutputs:
         dt = 0.0 if self._last_now is None else max(0.0, min(now - self._last_now, 0.1))
@@ -686,7 +682,7 @@ class FlightCore:
 
         if now >= self._next_safety_s or not self._finite:
             self._next_safety_s = now + SAFETY_PERIOD_S - 1e-9
-            fs = self._failsafe = self.failsafes.update(self._health_now(now), self.config.safety)
+            fs = self._failsafe = self.failsafes.update(self.health(now), self.config.safety)
         else:
             fs = self._failsafe
             fs = self._failsafe = FailsafeState(fs.action, fs.active, (), (), fs.names) if fs.raised or fs.cleared else fs
@@ -695,8 +691,7 @@ class FlightCore:
                 self._event(_FAILSAFE_SEVERITY[action], f"failsafe: {reason}: {action.label}")
             for name in fs.cleared:
                 self._event("notice", f"failsafe cleared: {name}")
-            if any(reason.startswith("estimator diverged") for _, reason in fs.raised) \
-                    and now - self._last_pose_s <= self.config.safety.mocap_timeout_s:
+            if "estimator_diverged" in fs.raised_names and now - self._last_pose_s <= self.config.safety.mocap_timeout_s:
                 # PX4's EKF resets a state whose innovations fail: restart from the next pose.
                 estimator.reset()
                 self._event("warning", "estimator restarted from the motion capture")

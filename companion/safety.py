@@ -399,6 +399,7 @@ class FailsafeState:
     raised: tuple[tuple[Action, str], ...]  # rules that became active this tick
     cleared: tuple[str, ...]  # rules that cleared this tick
     names: tuple[str, ...] = ()  # names of the active rules
+    raised_names: tuple[str, ...] = ()  # names of the rules in `raised`
 
 
 _QUIET = FailsafeState(Action.NONE, (), (), ())
@@ -428,6 +429,7 @@ class FailsafeMachine:
             return _QUIET
         now = h.time_s
         raised: list[tuple[Action, str]] = []
+        raised_names: list[str] = []
         cleared: list[str] = []
         if c is not self._config:
             self._config, self._delays = c, [rule.delay(c) for rule in self.rules]
@@ -442,6 +444,7 @@ class FailsafeMachine:
                     if now - self._since[i] >= delays[i] - 1e-9:
                         self._active[i] = reason
                         raised.append((rule.action, reason))
+                        raised_names.append(rule.name)
                 else:
                     self._active[i] = reason  # keep the newest figures in the reason
             else:
@@ -461,7 +464,7 @@ class FailsafeMachine:
         self._any = bool(order)
         action = order[0][0] if order else Action.NONE
         return FailsafeState(action, tuple(r for _, r, _ in order), tuple(raised), tuple(cleared),
-                             tuple(n for _, _, n in order))
+                             tuple(n for _, _, n in order), tuple(raised_names))
 
 
 def rules_markdown() -> str:

@@ -281,7 +281,7 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
                     state["since"] = now
             else:
                 state["since"] = None
-        if math.isnan(rec.detect_s) and _matches(case, tel, core):
+        if math.isnan(rec.detect_s) and _matches(case, tel):
             rec.detect_s = now
             rec.onset_s = state["since"] if state["since"] is not None else now
         action = Action[tel.failsafe.upper()] if tel.failsafe else Action.NONE
@@ -331,16 +331,9 @@ if _unknown:  # a rule renamed in companion/safety.py: say so at once, not as a 
     raise RuntimeError(f"sim_bridge/safety_report.py: no such failsafe rule (or no reason prefix for it): {_unknown}")
 
 
-def _active_rules(tel, core: FlightCore) -> tuple[str, ...] | None:
-    """The names of the active failsafe rules, where the core says them (else None)."""
-    return tel.failsafe_rules
-
-
-def _matches(case: Case, tel, core: FlightCore) -> bool:
-    names = _active_rules(tel, core)
-    if names is not None and tel.failsafe_reasons:
-        return any(name in names for name in case.rules)
-    return any(r.startswith(_PREFIXES[name]) for r in tel.failsafe_reasons for name in case.rules)
+def _matches(case: Case, tel) -> bool:
+    """One of the case's rules is active (the core names its active rules in telemetry)."""
+    return any(name in tel.failsafe_rules for name in case.rules)
 
 
 # --- the measured outcome --------------------------------------------------------------------

@@ -75,7 +75,7 @@ def run(machine: FailsafeMachine, start: float, duration: float, dt: float = 0.0
     return out
 
 
-@pytest.mark.parametrize("rule_name, changes", [
+RULE_CASES = [
     ("mocap_lost", {"mocap_age_s": 0.3}),
     ("mocap_jump", {"mocap_jumps": 5}),
     ("imu_lost", {"imu_age_s": 0.06}),
@@ -92,7 +92,10 @@ def run(machine: FailsafeMachine, start: float, duration: float, dt: float = 0.0
     ("fold_servo", {"fold_error_rad": 0.3}),
     ("payload_lost", {"payload_kg": 0.1, "mass_drop_kg": 0.08}),
     ("saturation", {"saturated": True}),
-])
+]
+
+
+@pytest.mark.parametrize("rule_name, changes", RULE_CASES)
 def test_each_failsafe_raises_its_action_after_its_delay_and_clears(rule_name, changes):
     rule = next(r for r in safety.FAILSAFE_RULES if r.name == rule_name)
     delay = rule.delay(CONFIG)
@@ -121,13 +124,8 @@ def test_battery_critical_lands_and_outranks_battery_low():
 
 
 def test_every_rule_has_a_case_above():
-    import inspect
-    source = inspect.getsource(test_each_failsafe_raises_its_action_after_its_delay_and_clears)
-    cases = inspect.getsource(inspect.getmodule(test_every_rule_has_a_case_above))
-    assert source
-    for rule in safety.FAILSAFE_RULES:
-        if rule.name not in ("battery_critical",):  # flown in its own test below
-            assert f'("{rule.name}", {{' in cases, rule.name
+    covered = {name for name, _ in RULE_CASES} | {"battery_critical"}  # flown in its own test below
+    assert covered == {rule.name for rule in safety.FAILSAFE_RULES}
 
 
 def test_the_highest_action_wins_and_a_trigger_that_flickers_does_not_raise():

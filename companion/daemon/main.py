@@ -107,7 +107,7 @@ class Daemon:
         self._watchdog_tripped = False
         self._battery_v = math.nan
         self._servo_feedback_rad: float | None = None
-        self._last_now = 0.0
+        self.last_tick_s = 0.0  # the time of the newest tick (shells stamp their commands with it)
         # The ground-link shells (MAVLink, Zenoh): each is serviced once per tick after the core
         # has stepped (`service(now, outputs)`) and says when it last heard a ground station
         # (`last_ground_s`, on the daemon's clock; −inf: never).
@@ -170,12 +170,14 @@ class Daemon:
             self.imu_offset_s = offset  # the least delay seen is the best estimate of the offset
         return t + self.imu_offset_s
 
+    def _take_imu(self, msg: wire.ImuSample, time_s: float, arrival_s: float) -> None:
+        self._pending_imu.append(ImuSample(time_s, msg.accel_b_m_s2, msg.gyro_b_rad_s))
+        self._serial_last_s = time_s if self.sensor_clock else arrival_s
+
     def _take_uplink(self, messages, arrival_s: float) -> None:
         for msg in messages:
             if isinstance(msg, wire.ImuSample):
-                sample = ImuSample(self._imu_time(msg, arrival_s), msg.accel_b_m_s2, msg.gyro_b_rad_s)
-                self._pending_imu.append(sample)
-                self._serial_last_s = sample.time_s if self.sensor_clock else arrival_s
+                self._take_imu(msg, self._imu_time(msg, arrival_s), arrival_s)
             elif isinstance(msg, wire.Status):
                 self._watchdog_tripped = msg.watchdog_tripped
                 if msg.servo_feedback_deg is not None:
@@ -208,7 +210,7 @@ class Daemon:
         inputs = FlightInputs(tuple(self._pending_mocap), tuple(self._pending_imu), self.link_status(now))
         self._pending_mocap.clear()
         self._pending_imu.clear()
-        self._last_now = now
+        self.last_tick_s = now
         out = self.core.step(now, inputs)
         act = out.actuators
         frame = self.downlink.encode(wire.ActuatorCommand(
@@ -371,7 +373,7 @@ class Daemon:
                 if not isinstance(msg, wire.ImuSample):
                     self._take_uplink((msg,), 0.0)  # on the sensor clock the arrival time is unused
                     continue
-                t = self.imu_clock.seconds(msg.time_us)
+                t = self._imu_time(msg, 0.0)  # on the sensor clock: the sample's own time
                 if next_tick is None:
                     next_tick = t
                 # Ticks that fell due before this sample (the uplink was silent) run at their own
@@ -381,7 +383,7 @@ class Daemon:
                     self._drain_udp(next_tick)
                     self.tick(next_tick)
                     next_tick += self.period
-                self._take_uplink((msg,), 0.0)
+                self._take_imu(msg, t, 0.0)
                 if t + 1e-9 >= next_tick:
                     self._drain_udp(t)
                     self.tick(t)
@@ -393,7 +395,7 @@ class Daemon:
         """Disarm, stop the motors, close the logs (SIGTERM, SIGINT, or the end of the run)."""
         self.notifier.stopping()
         if self.core.mode != "disarmed":
-            self.core.command(self._last_now, Kill())
+            self.core.command(self.last_tick_s, Kill())
             self.log("disarmed: daemon stopping")
         stop = self.downlink.encode(wire.ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False))
         try:

@@ -246,7 +246,7 @@ class MavlinkShell:
         """Reboot the flight core in place: the same object (every shell holds a reference to it)
         initialised afresh from its current settings — new estimator, controller, failsafe state."""
         daemon = self.daemon
-        if daemon.core.reboot(daemon._last_now, "rebooted by a ground station").accepted:
+        if daemon.core.reboot(daemon.last_tick_s, "rebooted by a ground station").accepted:
             daemon.log("flight core rebooted on request of a ground station (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)")
 
     def close(self, quiet: bool = False) -> None:
