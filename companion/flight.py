@@ -768,7 +768,7 @@ class FlightCore:
             control = self.controller.update(now, state, cog_setpoint, self._fold)
             rotors = control.rotor_speed_rad_s
             armed = True
-            self._track_flight(now, control, est)
+            self._track_flight(now, control, est, command is not None and command.step_kind == "grasp")
             if (self.mode in (LAND, DESCEND) or (command is not None and command.step_kind == "land")) \
                     and self._land_detect(now, control, est, setpoint):
                 self._disarm("info", "landed" if self.mode != DESCEND else "touched down (blind descent): disarmed")
@@ -797,15 +797,22 @@ class FlightCore:
         events, self._events = tuple(self._events), []
         return FlightOutputs(actuators, telemetry, events)
 
-    def _track_flight(self, now: float, control: ControlOutput, est: Estimate) -> None:
-        """Saturation time and the payload's mass (for the failsafes)."""
+    def _track_flight(self, now: float, control: ControlOutput, est: Estimate, grasping: bool) -> None:
+        """Saturation time and the payload's mass (for the failsafes).
+
+        The carried mass is the peak of the mass estimate while the gripper is closed, counted
+        from the end of the grasp step: during it the vehicle sits on the object and the
+        estimate swings with the contact, which is no payload and no drop.
+        """
         if control.saturated:
             if self._saturated_since is None:
                 self._saturated_since = now
         else:
             self._saturated_since = None
         self._mass_estimate = control.mass_estimate_kg
-        if self._fold_cmd >= self.params.frame.fold_max_rad - math.radians(1.0):  # the gripper is closed
+        if grasping:
+            self._payload_peak_kg = 0.0
+        elif self._fold_cmd >= self.params.frame.fold_max_rad - math.radians(1.0):  # the gripper is closed
             self._payload_peak_kg = max(self._payload_peak_kg, control.mass_estimate_kg)
         else:
             self._payload_peak_kg = 0.0
