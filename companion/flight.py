@@ -34,6 +34,7 @@ from companion.commands import (ACCEPTED, Abort, Arm, Command, CommandResult, Di
 from companion.mission.schema import Land as StepLand
 from companion.mission.schema import Mission, MissionError
 from companion.mission.schema import Takeoff as StepTakeoff
+from companion.reference import ReferenceGenerator, ReferenceLimits
 from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, SafetyConfig, arming_checks,
                               geofence_excess_m)
 
@@ -56,6 +57,7 @@ class FlightConfig:
     max_speed_m_s: float = 2.0
     max_accel_m_s2: float = 3.0
     max_vertical_speed_m_s: float = 1.0
+    max_jerk_m_s3: float = 20.0  # the reference's jerk limit (companion/reference.py); ≈ 2 rad/s of tilt rate
     gap_margin_m: float = 0.03  # the least total clearance allowed through a gap
     fold_allowed: bool = True
     default_fold_rate_rad_s: float = math.radians(140.0)  # a morph without a rate: the whole fold in ~0.7 s
@@ -167,6 +169,7 @@ def _numbers(obj) -> list[float]:
 # (the motor command is zeroed at once and the table runs).
 SAFETY_PERIOD_S = 0.01
 TOUCHDOWN_CONFIRM_S = 0.1  # on the floor this long: motors off (deploy/SAFETY.md)
+FLYABLE_TRACKING_ALLOWANCE_M = 0.05  # the flyable volume's extra inset from the geofence rule's boundary
 FOLD_FEEDBACK_WINDOW_S = 0.2  # the servo feedback's latency window (10 Hz reports + transport)
 FOLD_FEEDBACK_TOL_RAD = math.radians(3.0)
 
@@ -188,6 +191,7 @@ class FlightCore:
                  config: FlightConfig = FlightConfig()) -> None:
         self.estimator = Estimator(config.estimator)
         self.failsafes = FailsafeMachine()
+        self.reference = ReferenceGenerator(ReferenceLimits(1.0, 1.0, 1.0, 1.0))  # limits set by _build
         self._build(params, gains if gains is not None else ControlGains(), config)
         frame = params.frame
         self.mode = DISARMED
@@ -215,6 +219,8 @@ class FlightCore:
         self._links = LinkStatus()
         self._offboard_sp: Setpoint | None = None
         self._offboard_s = -math.inf
+        self._offboard_clipped = False  # the client was told its target is outside the flyable volume
+        self._offboard_bad = False  # the client was told its setpoints are not finite
         self._failsafe = FailsafeState(Action.NONE, (), (), ())
         self._next_safety_s = -math.inf
         self._yaw_cmd = 0.0
@@ -222,6 +228,7 @@ class FlightCore:
         self._descend_z = 0.0
         self._touchdown_since: float | None = None
         self._payload_peak_kg = 0.0
+        self._payload_base_kg: float | None = None  # m̂ when the gripper closed on something (None: carrying nothing)
         self._finite = True
         self._executor_index = -1
         self._step_offset = 0
@@ -236,12 +243,17 @@ class FlightCore:
         self.params, self.gains, self.config = params, gains, config
         self.controller = controller if controller is not None else make_controller(config.controller, params, gains)
         frame = params.frame
+        limits = ReferenceLimits(config.max_speed_m_s, config.max_vertical_speed_m_s, config.max_accel_m_s2,
+                                 config.max_jerk_m_s3)
+        self.reference.limits = limits  # keeps its state: a limit set in flight applies from the next tick
         self._fold_grid = np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71)
         self._cog_z = _cog_heights(params)
         self._slew = vm.fold_rate_max_rad_s(params)
         # Missions must keep the geofence failsafe's margin from the walls and the ceiling (the
-        # floor is no wall): the flyable volume is the fence less `safety.geofence_margin_m`.
-        m = config.safety.geofence_margin_m
+        # floor is no wall): the flyable volume is the fence less `safety.geofence_margin_m` and a
+        # tracking allowance, so that hovering at its edge keeps the stopping point inside the rule's
+        # boundary (an offboard target clipped to the bare margin tripped the geofence hold).
+        m = config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M
         lo, hi = config.geofence_min_w_m, config.geofence_max_w_m
         self.flyable_min_w_m: Vec3 = (lo[0] + m, lo[1] + m, lo[2])
         self.flyable_max_w_m: Vec3 = (hi[0] - m, hi[1] - m, hi[2] - m)
@@ -365,17 +377,7 @@ class FlightCore:
         mode = self.mode
         in_air = mode not in (DISARMED, IDLE)
         if isinstance(cmd, OffboardSetpoint):
-            values = cmd.position_w_m + cmd.velocity_w_m_s + ((cmd.yaw_rad,) if cmd.yaw_rad is not None else ())
-            if not all(math.isfinite(v) for v in values):
-                return refused("offboard setpoint not finite")
-            outside = geofence_excess_m(cmd.position_w_m, self.flyable_min_w_m, self.flyable_max_w_m, 0.0)
-            if outside > 0.0:
-                return refused(f"offboard setpoint {outside:.2f} m outside the flyable volume (the geofence less "
-                               f"{self.config.safety.geofence_margin_m:g} m)")
-            yaw = self._yaw_sp if cmd.yaw_rad is None else cmd.yaw_rad
-            self._offboard_sp = Setpoint(cmd.position_w_m, cmd.velocity_w_m_s, yaw_rad=yaw)
-            self._offboard_s = now
-            return ACCEPTED
+            return self._offboard_setpoint(now, cmd)
         if isinstance(cmd, Kill):
             if mode != DISARMED:
                 self._disarm("critical", "killed: motors stopped by command")
@@ -467,6 +469,8 @@ class FlightCore:
             if mode in (MISSION, TAKEOFF, LAND, DESCEND):
                 return self._refuse("fold", f"the vehicle is in {mode}: hold first")
             self._fold_target, self._fold_target_rate = target, rate
+            if isinstance(cmd, Gripper):  # closing on an object: track the payload from the estimate now
+                self._payload_base_kg, self._payload_peak_kg = (self._mass_estimate if cmd.close else None), 0.0
             self._event("info", f"folding to {math.degrees(target):.0f}°" if not isinstance(cmd, Gripper)
                         else ("closing the gripper" if cmd.close else "opening the gripper"))
             return ACCEPTED
@@ -490,6 +494,36 @@ class FlightCore:
             self._event("info", "offboard control")
             return ACCEPTED
         return refused(f"unknown command {type(cmd).__name__}")
+
+    def _offboard_setpoint(self, now: float, cmd: OffboardSetpoint) -> CommandResult:
+        """Take an offboard target. A target outside the flyable volume is clipped to it (the client
+        is told once, until its targets are inside again); speeds beyond the vehicle's limits are
+        the reference generator's to cap. Only a non-finite setpoint is refused (told once too)."""
+        values = cmd.position_w_m + cmd.velocity_w_m_s + ((cmd.yaw_rad,) if cmd.yaw_rad is not None else ())
+        if not all(math.isfinite(v) for v in values):
+            if not self._offboard_bad:
+                self._offboard_bad = True
+                return self._refuse("offboard setpoint", "not finite: ignored (the last good one stands)")
+            return refused("offboard setpoint not finite")
+        self._offboard_bad = False
+        lo, hi = self.flyable_min_w_m, self.flyable_max_w_m
+        p = cmd.position_w_m
+        inside: Vec3 = (min(max(p[0], lo[0]), hi[0]), min(max(p[1], lo[1]), hi[1]), min(max(p[2], lo[2]), hi[2]))
+        note: tuple[str, ...] = ()
+        if inside != p:
+            note = (f"offboard target {math.dist(inside, p):.2f} m outside the flyable volume (the geofence less "
+                    f"{self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m): clipped to ({inside[0]:.2f}, {inside[1]:.2f}, "
+                    f"{inside[2]:.2f})",)
+            if not self._offboard_clipped:
+                self._offboard_clipped = True
+                self._event("warning", note[0])
+        elif self._offboard_clipped:
+            self._offboard_clipped = False
+            self._event("info", "offboard target inside the flyable volume again")
+        yaw = self._yaw_sp if cmd.yaw_rad is None else cmd.yaw_rad
+        self._offboard_sp = Setpoint(inside, cmd.velocity_w_m_s, yaw_rad=yaw)
+        self._offboard_s = now
+        return CommandResult(True, note)
 
     def _start_mission(self, now: float, mission: Mission, mission_id: str) -> CommandResult:
         errors = self.check_mission(mission)
@@ -526,6 +560,8 @@ class FlightCore:
     def _hold(self, now: float, text: str) -> None:
         self._remember_pause()
         self._executor = None
+        if self.mode != HOLD:  # hold where the reference can stop, not where it was told to go
+            self._hold_w_m = self.reference.stopping_point_w_m()
         self.mode = HOLD
         self._event("info", text)
 
@@ -537,6 +573,7 @@ class FlightCore:
         self._mission, self._mission_id, self._paused_step = None, "", -1
         self._touchdown_since = None
         self._payload_peak_kg = 0.0
+        self._payload_base_kg = None
         if self._pending_gains is not None:
             self.gains, self._pending_gains = self._pending_gains, None
             self.controller = make_controller(self.config.controller, self.params, self.gains)
@@ -605,7 +642,7 @@ class FlightCore:
         if links.servo_feedback_rad is not None and math.isfinite(links.servo_feedback_rad):
             fold_error = vm.fold_from_servo(self.params, links.servo_feedback_rad) - self._fold
         innovation = est.last_innovation_m if math.isfinite(est.last_innovation_m) else 0.0
-        payload = self._payload_peak_kg - self.params.mass_kg
+        payload = self._payload_peak_kg - self._payload_base_kg if self._payload_base_kg is not None else 0.0
         payload = payload if payload > 0.03 else 0.0
         mass_now = self._mass_estimate
         mode = self.mode
@@ -652,7 +689,7 @@ class FlightCore:
             self._hold(now, "failsafe: holding")
         if "geofence" in state.names:
             lo, hi, m = self.config.geofence_min_w_m, self.config.geofence_max_w_m, self.config.safety.geofence_margin_m
-            p = est.position_w_m
+            p = self.reference.stopping_point_w_m()
             self._hold_w_m = tuple(min(max(p[k], lo[k] + m), hi[k] - m) for k in range(3))  # type: ignore[assignment]
 
     def step(self, now: float, inputs: FlightInputs) -> FlightOutputs:
@@ -740,8 +777,11 @@ class FlightCore:
             setpoint = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
         if self.mode in (DISARMED, IDLE):
             self._yaw_cmd = self._yaw_now()
+            self.reference.reset(p)
         else:
-            setpoint = self._limit_yaw(dt, setpoint)
+            # Every setpoint, whatever asked for it, reaches the controller through the reference
+            # generator: within the speed, acceleration and jerk limits (companion/reference.py).
+            setpoint = self._limit_yaw(dt, self.reference.update(dt, setpoint))
         feedback = self._links.servo_feedback_rad
         if feedback is not None and math.isfinite(feedback):
             self._bound_fold_by_feedback(now, vm.fold_from_servo(self.params, feedback))
@@ -800,22 +840,28 @@ class FlightCore:
     def _track_flight(self, now: float, control: ControlOutput, est: Estimate, grasping: bool) -> None:
         """Saturation time and the payload's mass (for the failsafes).
 
-        The carried mass is the peak of the mass estimate while the gripper is closed, counted
-        from the end of the grasp step: during it the vehicle sits on the object and the
-        estimate swings with the contact, which is no payload and no drop.
+        A payload is tracked only once the gripper has closed on something: from a mission's grasp
+        step (or a gripper command), with the mass estimate at that moment as the baseline; folding
+        the arms to fly through a gap closes the pads on nothing and starts no tracking (a morph to
+        70° once raised "payload lost" from the estimate's ordinary swing). The carried mass is the
+        peak of the estimate above the baseline, counted from the end of the grasp step (during it
+        the vehicle sits on the object and the estimate swings with the contact) and only on ticks
+        where the adaptation runs (`ControlOutput.adapting`: a transient is no payload and no drop).
         """
         if control.saturated:
             if self._saturated_since is None:
                 self._saturated_since = now
         else:
             self._saturated_since = None
-        self._mass_estimate = control.mass_estimate_kg
-        if grasping:
+        mass = self._mass_estimate = control.mass_estimate_kg
+        if self._fold_cmd < self.params.frame.fold_max_rad - math.radians(1.0):  # the gripper is open
+            self._payload_base_kg, self._payload_peak_kg = None, 0.0
+        elif grasping:
+            if self._payload_base_kg is None:
+                self._payload_base_kg = mass
             self._payload_peak_kg = 0.0
-        elif self._fold_cmd >= self.params.frame.fold_max_rad - math.radians(1.0):  # the gripper is closed
-            self._payload_peak_kg = max(self._payload_peak_kg, control.mass_estimate_kg)
-        else:
-            self._payload_peak_kg = 0.0
+        elif self._payload_base_kg is not None and control.adapting:
+            self._payload_peak_kg = max(self._payload_peak_kg, mass)
 
     def _limit_yaw(self, dt: float, setpoint: Setpoint) -> Setpoint:
         """The heading reference turns toward the setpoint's at `max_yaw_rate_rad_s` at most: a

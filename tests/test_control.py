@@ -324,22 +324,34 @@ def test_asmc_first_tick_matches_equations_20_and_21():
         law.reset()
         zeta = np.array([*rng.uniform(-0.3, 0.3, 2), rng.uniform(-3.0, 3.0)])
         omega = rng.uniform(-1.0, 1.0, 3)
-        p, v = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3)
-        sp = Setpoint(tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-1, 1, 3)),
+        # Half the draws inside the bounds the flight controller adds (the paper's law exactly),
+        # half far outside them (errors up to 2 m and 2 m/s: the bounded law).
+        spread = 0.15 if _ % 2 else 2.0
+        p, v = rng.uniform(-spread, spread, 3), rng.uniform(-spread, spread, 3)
+        sp = Setpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), tuple(rng.uniform(-1, 1, 3)),
                       float(rng.uniform(-3, 3)), float(rng.uniform(-1, 1)))
         state = VehicleState(tuple(p), tuple(v), euler_to_quat(*zeta), tuple(omega))
         force, torque, zeta_d, thrust = law.update(0.0, state, sp, tuple(j))
 
         def sat(x):
             return np.clip(x, -1.0, 1.0)
-        # eqs. 13–20
+        # eqs. 13–20, with e1 and ė1 bounded as they enter (AsmcGains.error_limit_m, velocity_error_limit_m_s)
         e1, de1 = p - np.array(sp.position_w_m), v - np.array(sp.velocity_w_m_s)
+        inside = np.all(np.abs(e1) <= a.error_limit_m) and np.all(np.abs(de1) <= a.velocity_error_limit_m_s)
+        e1 = np.clip(e1, -np.array(a.error_limit_m), a.error_limit_m)
+        de1 = np.clip(de1, -np.array(a.velocity_error_limit_m_s), a.velocity_error_limit_m_s)
         s1 = de1 + np.array(a.lambda1) * e1
         pr_ddot = np.array(sp.accel_w_m_s2) - np.array(a.lambda1) * de1
         d1 = s1 - a.sigma1 * sat(s1 / a.sigma1)
         f = (PARAMS.mass_kg * (np.array([0, 0, G]) + pr_ddot) - np.array(a.k_p1) * d1
              - np.array(a.k_p2) * sat(s1 / a.sigma1))
+        # then the force is limited, vertical first: f_z ≥ thrust_min_ratio m g, |f_h| ≤ f_z tan(tilt_max)
+        f[2] = max(f[2], a.thrust_min_ratio * PARAMS.mass_kg * G)
+        h_max = f[2] * math.tan(a.tilt_max_rad)
+        if np.linalg.norm(f[:2]) > h_max:
+            f[:2] *= h_max / np.linalg.norm(f[:2])
         assert np.array(force) == pytest.approx(f, abs=1e-12)
+        assert inside or law.force_limited or np.any(np.abs(p) > a.error_limit_m) or np.any(np.abs(v) > 1.0)
         # eqs. 13, 15–17, 19, 21 on the first tick: ζ̇_d = (0, 0, ψ̇_d), ζ̈_d = 0
         w = np.array(euler_rate_matrix(zeta[0], zeta[1])).reshape(3, 3)
         zeta_dot = np.linalg.solve(w, omega)
@@ -363,11 +375,13 @@ def test_adaptation_stays_inside_its_projection_bounds():
     base = ControlGains()
     gains = dataclasses.replace(base.asmc, gamma1_inv=5.0, gamma2_inv=(50.0, 50.0, 50.0),
                                 freeze_adaptation_when_saturated=False)
+    m0 = PARAMS.mass_kg
+    lo, hi = gains.mass_min_ratio * m0, gains.mass_max_ratio * m0
     for direction in (+1.0, -1.0):
         law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg, use_observer=False)
         fold = math.radians(10.0)
-        # a persistent large error: far below/above the setpoint, tilted, spinning
-        state = VehicleState((0.0, 0.0, -direction * 3.0), (0.0, 0.0, 0.0), euler_to_quat(0.3, -0.2, 0.5),
+        # a persistent error inside the adaptation band (s1_z = 0.18 m/s < 0.3), tilted, spinning
+        state = VehicleState((0.0, 0.0, -direction * 0.04), (0.0, 0.0, 0.0), euler_to_quat(0.3, -0.2, 0.5),
                              (direction * 1.5, -direction * 1.0, 2.0))
         masses, inertias = [], []
         for k in range(4000):
@@ -375,9 +389,8 @@ def test_adaptation_stays_inside_its_projection_bounds():
             law.applied(8.0, (0.0, 0.0, 0.0), False)
             masses.append(law.mass_estimate_kg)
             inertias.append(np.array(law.inertia_estimate_kgm2) / np.array(inertia_diag(fold)))
-        m0 = PARAMS.mass_kg
-        assert all(0.5 * m0 - 1e-12 <= m <= 2.0 * m0 + 1e-12 for m in masses)
-        assert masses[-1] == pytest.approx(2.0 * m0 if direction > 0 else 0.5 * m0)
+        assert all(lo - 1e-12 <= m <= hi + 1e-12 for m in masses)
+        assert masses[-1] == pytest.approx(hi if direction > 0 else lo)
         ratios = np.array(inertias[1:])
         assert ratios.min() >= 0.5 - 1e-12 and ratios.max() <= 2.0 + 1e-12
         assert np.any(np.isclose(ratios[-1], 0.5) | np.isclose(ratios[-1], 2.0))  # a bound was reached
@@ -385,6 +398,47 @@ def test_adaptation_stays_inside_its_projection_bounds():
         rho = np.array(law.inertia_correction)
         law.update(0.0, state, Setpoint((0.0, 0.0, 0.0)), inertia_diag(math.radians(60.0)))
         assert np.array(law.inertia_estimate_kgm2) == pytest.approx(np.array(inertia_diag(math.radians(60.0))) * (1 + rho))
+
+
+def test_adaptation_does_not_learn_outside_its_band_nor_on_late_ticks():
+    """A large error is a transient the model does not describe (an offboard step drove m̂ to its
+    bound that way); neither it nor a late tick may move the estimates."""
+    base = ControlGains()
+    gains = dataclasses.replace(base.asmc, gamma1_inv=5.0, gamma2_inv=(50.0, 50.0, 50.0))
+    for position, dt in (((0.0, 0.0, -1.0), 0.0025), ((0.0, 0.0, 0.5), 0.0025), ((0.3, 0.0, 0.0), 0.0025),
+                         ((0.0, 0.0, -0.04), 0.02)):
+        law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg, use_observer=False)
+        state = VehicleState(position, (0.0, 0.0, 0.0), euler_to_quat(0.1, -0.1, 0.0), (0.5, -0.5, 0.2))
+        for k in range(400):
+            law.update(dt if k else 0.0, state, Setpoint((0.0, 0.0, 0.0)), inertia_diag(0.0))
+            law.applied(8.0, (0.0, 0.0, 0.0), False)
+            assert not law.adapting
+        assert law.mass_estimate_kg == PARAMS.mass_kg
+        assert law.inertia_correction == (0.0, 0.0, 0.0)
+    # the same small error on ticks at the loop's rate does adapt (the check above can fail)
+    law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg, use_observer=False)
+    state = VehicleState((0.0, 0.0, -0.04), (0.0, 0.0, 0.0), euler_to_quat(0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for k in range(40):
+        law.update(0.0025 if k else 0.0, state, Setpoint((0.0, 0.0, 0.0)), inertia_diag(0.0))
+    assert law.adapting and law.mass_estimate_kg > PARAMS.mass_kg
+
+
+def test_force_never_points_down_and_keeps_vertical_priority():
+    """A reference far below (an offboard step down) asks for a force that points down: the law
+    keeps thrust_min_ratio of the weight upward and a level enough attitude instead."""
+    base = ControlGains()
+    law = AdaptiveSlidingModeController(base.asmc, base.observer, PARAMS.mass_kg, thrust_full_n=30.0)
+    for position, velocity in (((0.0, 0.0, 0.5), (0.0, 0.0, 0.0)), ((0.0, 0.0, 2.0), (0.0, 0.0, 3.0)),
+                               ((3.0, -2.0, 0.0), (2.0, 0.0, 0.0)), ((0.0, 0.0, -3.0), (0.0, 0.0, -3.0))):
+        law.reset()
+        state = VehicleState(position, velocity, euler_to_quat(0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        force, _, zeta_d, _ = law.update(0.0, state, Setpoint((0.0, 0.0, 0.0)), inertia_diag(0.0))
+        assert force[2] >= base.asmc.thrust_min_ratio * PARAMS.mass_kg * G - 1e-9
+        assert math.hypot(force[0], force[1]) <= force[2] * math.tan(base.asmc.tilt_max_rad) + 1e-9
+        assert math.sqrt(sum(f * f for f in force)) <= base.asmc.thrust_max_ratio * 30.0 + 1e-9
+        tilt = math.acos(math.cos(zeta_d[0]) * math.cos(zeta_d[1]))
+        assert tilt <= base.asmc.tilt_max_rad + 1e-9
+        assert law.force_limited == (position[2] >= 0.0)  # far below: the bounded errors alone keep it in range
 
 
 # --- closed loops ------------------------------------------------------------------------------
@@ -439,7 +493,7 @@ def test_yaw_error_wraps_across_pi(name):
 
 def test_time_comes_only_from_now_and_reset_restores_the_start():
     controller = make_controller("asmc", PARAMS)
-    state = VehicleState((0.1, 0.0, 0.9), (0.0, 0.2, 0.0), euler_to_quat(0.05, 0.0, 0.0), (0.1, 0.0, 0.0))
+    state = VehicleState((0.02, 0.0, 0.96), (0.0, 0.2, 0.0), euler_to_quat(0.05, 0.0, 0.0), (0.1, 0.0, 0.0))
     setpoint = Setpoint((0.0, 0.0, 1.0))
     first = controller.update(100.0, state, setpoint, 0.0)
     assert controller.update(100.0, state, setpoint, 0.0) == first  # no time passed: nothing integrated

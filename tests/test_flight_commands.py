@@ -88,7 +88,7 @@ def test_refused_commands_say_why_and_change_nothing():
     assert not result.accepted and "geofence" in result.reason
     for cmd, words in ((Disarm(), "in flight: land first, or kill"), (Arm(), "already armed"),
                        (Takeoff(1.5), "already flying"), (SetFold(math.radians(90.0)), "within 0–70°"),
-                       (OffboardSetpoint(0.0, (0.0, 9.0, 1.0)), "outside the flyable volume")):
+                       (OffboardSetpoint(0.0, (0.0, math.nan, 1.0)), "not finite")):
         result = pilot.command(cmd)
         assert not result.accepted and words in result.reason, (cmd, result)
     assert pilot.core.mode == "hold"
@@ -140,6 +140,56 @@ def test_offboard_follows_setpoints_and_holds_when_they_stop():
     assert any(e.startswith("failsafe: offboard setpoints stopped") for e in pilot.events)
     held = [t for t in pilot.telemetry if t.mode == "hold" and t.time_s > stop_at]
     assert held[0].time_s - stop_at == pytest.approx(0.5, abs=0.01)
+
+
+def test_an_offboard_target_outside_the_fence_is_clipped_and_the_client_told_once():
+    """A client streaming a target 6 m past the fence is neither ignored (the vehicle then declared
+    it silent and held) nor followed: the target is clipped to the flyable volume, the client is
+    told once, and told again when its targets come back inside."""
+    pilot = Pilot()
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    state = {"target": (0.0, 9.0, 1.0)}
+
+    def stream(now, telemetry):
+        pilot.core.command(now, OffboardSetpoint(now, state["target"]))
+
+    pilot.fly(0.1, stream)
+    assert pilot.command(SetOffboard(True)).accepted
+    pilot.fly(6.0, stream)
+    fence_y = pilot.core.flyable_max_w_m[1]
+    assert pilot.core.mode == "offboard" and not any("offboard setpoints stopped" in e for e in pilot.events)
+    assert pilot.plant.centre_position()[1] == pytest.approx(fence_y, abs=0.05)
+    assert pilot.plant.centre_position()[1] <= pilot.core.config.geofence_max_w_m[1]
+    told = [e for e in pilot.events if "outside the flyable volume" in e and "clipped" in e]
+    assert len(told) == 1 and f"({0.0:.2f}, {fence_y:.2f}, 1.00)" in told[0]
+    state["target"] = (0.0, 1.0, 1.0)
+    pilot.fly(3.0, stream)
+    assert "offboard target inside the flyable volume again" in pilot.events
+    assert math.dist(pilot.plant.centre_position(), (0.0, 1.0, 1.0)) < 0.05
+
+
+def test_an_offboard_velocity_beyond_the_limits_is_capped():
+    """A setpoint with a velocity feed-forward of 1e9 m/s reaches the controller at the vehicle's speed limit."""
+    pilot = Pilot()
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+
+    def stream(now, telemetry):
+        pilot.core.command(now, OffboardSetpoint(now, (1.5, 0.0, 1.0), (1e9, 0.0, 0.0)))
+
+    pilot.fly(0.1, stream)
+    assert pilot.command(SetOffboard(True)).accepted
+    start = len(pilot.telemetry)
+    pilot.fly(4.0, stream)
+    speeds = [math.hypot(*t.estimate.velocity_w_m_s[:2]) for t in pilot.telemetry[start:]]
+    limit = pilot.core.config.max_speed_m_s
+    assert max(t.setpoint_velocity_w_m_s[0] for t in pilot.telemetry[start:]) <= limit + 1e-9
+    assert max(speeds) <= 1.1 * limit
+    assert pilot.core.mode == "offboard" and pilot.core.failsafes.update  # still flying, nothing tripped
+    assert not any(e.startswith("failsafe") for e in pilot.events)
 
 
 def test_fold_and_gripper_commands_move_the_arms_in_hold_but_not_in_a_mission():

@@ -63,11 +63,14 @@ class AdaptiveSlidingModeController:
 
     __slots__ = ("gains", "_mass_nominal", "_observer", "_lambda1", "_lambda2", "_kp1", "_kp2", "_kz1", "_kz2",
                  "_gamma2_on", "_mass", "_rho", "_b", "_prev_saturated", "_w_rate", "_w_accel",
-                 "_ref_prev", "_ref_rate", "_ref_accel", "_primed", "_zb", "_zero")
+                 "_ref_prev", "_ref_rate", "_ref_accel", "_primed", "_zb", "_zero", "_thrust_full", "_tan_tilt",
+                 "force_limited", "adapting")
 
     def __init__(self, gains: AsmcGains, observer_gains: ObserverGains, mass_nominal_kg: float,
-                 use_observer: bool = True) -> None:
+                 use_observer: bool = True, thrust_full_n: float = math.inf) -> None:
         self.gains = gains
+        self._thrust_full = thrust_full_n  # the rotors' collective at full speed (the mixer's 4 × T_max)
+        self._tan_tilt = math.tan(gains.tilt_max_rad)
         self._mass_nominal = mass_nominal_kg
         self._observer = DisturbanceObserver(observer_gains) if use_observer else None
         self._lambda1, self._lambda2 = gains.lambda1, gains.lambda2
@@ -91,6 +94,8 @@ class AdaptiveSlidingModeController:
         self._ref_accel = (0.0, 0.0, 0.0)  # ζ̈_d
         self._primed = False
         self._zb = (0.0, 0.0, 1.0)
+        self.force_limited = False  # the last tick's force (eq. 20) had to be limited (`_limit_force`)
+        self.adapting = False  # eqs. 23–24 ran on the last tick
         if self._observer is not None:
             self._observer.reset()
 
@@ -116,6 +121,34 @@ class AdaptiveSlidingModeController:
         return (obs.force_w_n, obs.torque_b_nm) if obs is not None else self._zero
 
     # --- one tick ----------------------------------------------------------------------
+
+    def _limit_force(self, fx: float, fy: float, fz: float, mass_kg: float) -> tuple[float, float, float, bool]:
+        """The force of eq. 20 brought inside what the vehicle can do, vertical first.
+
+        f_z ∈ [thrust_min_ratio · m̂ g, thrust_max_ratio · T_full]: never a force that points down
+        (its desired attitude would be upside down: an offboard step of −0.5 m flipped the
+        reference between ±35° every tick and the mixer's roll/pitch priority raised the
+        collective into a climb). The horizontal part then gets what is left, within the tilt
+        limit and the total: |f_h| ≤ min(f_z tan θ_max, √(f_max² − f_z²)) (PX4 gives vertical
+        thrust priority the same way). Returns (f, limited).
+        """
+        g = self.gains
+        f_max = g.thrust_max_ratio * self._thrust_full
+        fz_min = g.thrust_min_ratio * mass_kg * GRAVITY_M_S2
+        limited = False
+        if fz < fz_min:
+            fz, limited = fz_min, True
+        if fz > f_max:
+            fz, limited = f_max, True
+        h_max = fz * self._tan_tilt
+        if f_max < math.inf:
+            room = math.sqrt(max(0.0, f_max * f_max - fz * fz))
+            h_max = room if room < h_max else h_max
+        h2 = fx * fx + fy * fy
+        if h2 > h_max * h_max:
+            scale = h_max / math.sqrt(h2)
+            fx, fy, limited = fx * scale, fy * scale, True
+        return fx, fy, fz, limited
 
     def applied(self, thrust_n: float, torque_b_nm: Vec3, saturated: bool) -> None:
         """What the mixer realised this tick: f_c = T z_b and τ_c for the observer (eqs. 9–10)."""
@@ -169,10 +202,25 @@ class AdaptiveSlidingModeController:
         l1x, l1y, l1z = self._lambda1
         sigma1 = g.sigma1
         inv_s1 = 1.0 / sigma1
+        # e1 and ė1 enter bounded (`error_limit_m`, `velocity_error_limit_m_s`): far from the
+        # reference the surface asks for a bounded velocity correction, as PX4 saturates its
+        # position error into a velocity command, instead of a force that grows with the error.
+        ex, ey, ez = g.error_limit_m
+        vex, vey, vez = g.velocity_error_limit_m_s
+        e1x, e1y, e1z = px - pdx, py - pdy, pz - pdz  # eq. 13
         de1x, de1y, de1z = vx - vdx, vy - vdy, vz - vdz  # ė1
-        s1x = de1x + l1x * (px - pdx)  # eq. 14 with e1 = p − p_d (eq. 13)
-        s1y = de1y + l1y * (py - pdy)
-        s1z = de1z + l1z * (pz - pdz)
+        clipped = (e1x > ex or e1x < -ex or e1y > ey or e1y < -ey or e1z > ez or e1z < -ez
+                   or de1x > vex or de1x < -vex or de1y > vey or de1y < -vey or de1z > vez or de1z < -vez)
+        if clipped:
+            e1x = ex if e1x > ex else (-ex if e1x < -ex else e1x)
+            e1y = ey if e1y > ey else (-ey if e1y < -ey else e1y)
+            e1z = ez if e1z > ez else (-ez if e1z < -ez else e1z)
+            de1x = vex if de1x > vex else (-vex if de1x < -vex else de1x)
+            de1y = vey if de1y > vey else (-vey if de1y < -vey else de1y)
+            de1z = vez if de1z > vez else (-vez if de1z < -vez else de1z)
+        s1x = de1x + l1x * e1x  # eq. 14
+        s1y = de1y + l1y * e1y
+        s1z = de1z + l1z * e1z
         grx = adx - l1x * de1x  # g + p̈_r, p̈_r = p̈_d − Λ1 ė1 (eq. 16)
         gry = ady - l1y * de1y
         grz = GRAVITY_M_S2 + adz - l1z * de1z
@@ -187,8 +235,20 @@ class AdaptiveSlidingModeController:
         fx = m * grx - kp1[0] * d1x - kp2[0] * sat1x - fdx  # eq. 20
         fy = m * gry - kp1[1] * d1y - kp2[1] * sat1y - fdy
         fz = m * grz - kp1[2] * d1z - kp2[2] * sat1z - fdz
+        fx, fy, fz, limited = self._limit_force(fx, fy, fz, m)
+        self.force_limited = limited
 
-        adapt = integrate and not (self._prev_saturated and g.freeze_adaptation_when_saturated)
+        # The adaptation (eqs. 23–24) learns only where its model holds: not on a tick after the
+        # mixer gave something up, nor while the force is limited or an error is clipped (the law
+        # was not applied), nor on a late tick (Δt > `adaptation_max_dt_s`: a loop overrun made the
+        # demo's m̂ swing 0.40–1.28 kg with no payload), nor with a sliding variable outside `adaptation_band_m_s` (a transient
+        # the model does not describe: an offboard step drove m̂ from 0.805 to 1.61 kg that way).
+        band = g.adaptation_band_m_s
+        adapt = (integrate and dt <= g.adaptation_max_dt_s
+                 and not (self._prev_saturated and g.freeze_adaptation_when_saturated)
+                 and not limited and not clipped and -band <= s1x <= band and -band <= s1y <= band
+                 and -band <= s1z <= band)
+        self.adapting = adapt
         if adapt and g.gamma1_inv > 0.0:  # eq. 23, projected
             m -= g.gamma1_inv * (grx * d1x + gry * d1y + grz * d1z) * dt
             lo, hi = g.mass_min_ratio * self._mass_nominal, g.mass_max_ratio * self._mass_nominal

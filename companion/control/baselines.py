@@ -58,6 +58,11 @@ class CascadePid:
         return self._mass
 
     @property
+    def adapting(self) -> bool:
+        """Never: the cascade learns no model."""
+        return False
+
+    @property
     def inertia_estimate_kgm2(self) -> Vec3:
         """J(α) of the last tick (no adaptation)."""
         return self._inertia

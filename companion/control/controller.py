@@ -40,6 +40,7 @@ class ControlLaw(Protocol):
     mass_estimate_kg: float
     inertia_estimate_kgm2: Vec3
     disturbance_estimate: tuple[Vec3, Vec3]
+    adapting: bool  # the estimates adapted on the last tick
 
     def reset(self) -> None: ...
 
@@ -108,7 +109,7 @@ class Controller:
         law.applied(applied[0], (applied[1], applied[2], applied[3]), saturated)
         force_d, torque_d = law.disturbance_estimate
         return ControlOutput(thrusts, speeds, force, torque, attitude_sp, saturated,
-                             law.mass_estimate_kg, law.inertia_estimate_kgm2, force_d, torque_d)
+                             law.mass_estimate_kg, law.inertia_estimate_kgm2, force_d, torque_d, law.adapting)
 
 
 def make_controller(name: str, params: VehicleParams, gains: ControlGains | None = None) -> Controller:
@@ -121,8 +122,10 @@ def make_controller(name: str, params: VehicleParams, gains: ControlGains | None
         raise ValueError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLER_NAMES)}")
     gains = ControlGains() if gains is None else gains
     mass = params.mass_kg
+    mixer = Mixer(params, gains.mixer.yaw_collective_margin)
     if name == "pid":
         law: ControlLaw = CascadePid(gains.pid, mass)
     else:
-        law = AdaptiveSlidingModeController(gains.asmc, gains.observer, mass, use_observer=(name == "asmc"))
-    return Controller(name, law, Mixer(params, gains.mixer.yaw_collective_margin), InertiaTable(params))
+        law = AdaptiveSlidingModeController(gains.asmc, gains.observer, mass, use_observer=(name == "asmc"),
+                                            thrust_full_n=4.0 * mixer.thrust_max_n)
+    return Controller(name, law, mixer, InertiaTable(params))

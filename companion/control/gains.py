@@ -42,11 +42,18 @@ class AsmcGains:
     sigma2: float = 0.05  # σ2 (eq. 19), rad/s, boundary layer of s2
     gamma1_inv: float = 0.8  # Γ1⁻¹ (eq. 23), kg s²/m² · 1/s: mass adaptation rate
     gamma2_inv: Vec3 = (0.0, 0.0, 0.0)  # Γ2⁻¹ (eq. 24): inertia adaptation rate; the table's 0 = off
-    mass_min_ratio: float = 0.5  # projection of m̂, × nominal mass
-    mass_max_ratio: float = 2.0
+    mass_min_ratio: float = 0.7  # projection of m̂, × nominal mass: the airframe 20 % light, and margin
+    mass_max_ratio: float = 1.6  # the airframe 20 % heavy plus the heaviest payload the gripper lifts (0.3 kg)
     inertia_min_ratio: float = 0.5  # projection of b̂, × J(α)
     inertia_max_ratio: float = 2.0
     freeze_adaptation_when_saturated: bool = True  # no adaptation on a tick after the mixer saturated
+    # Not in the paper: what a flight controller adds to keep the law inside the region it was derived for
+    error_limit_m: Vec3 = (0.25, 0.25, 0.2)  # |e1| entering s1 and p̈_r, per axis: Λ1·limit is the largest velocity correction
+    velocity_error_limit_m_s: Vec3 = (1.5, 1.5, 1.0)  # |ė1| entering s1 and p̈_r, per axis
+    adaptation_band_m_s: float = 0.3  # m̂ and b̂ adapt only while every |s1| is within this (the model's band)
+    adaptation_max_dt_s: float = 0.006  # ... and only on ticks no later than this after the last (2.4 periods at 400 Hz)
+    thrust_min_ratio: float = 0.3  # the force's vertical part ≥ this × m̂ g: never a force that points down
+    thrust_max_ratio: float = 0.9  # |f| ≤ this × the rotors' full thrust (the rest is kept for attitude)
     tilt_max_rad: float = math.radians(35.0)  # limit on the tilt of z_b from the force
     ref_rate_cutoff_hz: float = 10.0  # first-order filter on the finite difference of ζ_d → ζ̇_d
     ref_accel_cutoff_hz: float = 5.0  # first-order filter on the finite difference of ζ̇_d → ζ̈_d
@@ -142,5 +149,11 @@ def gains_from_doc(doc: TomlDocument) -> ControlGains:
     require("asmc.mass_max_ratio", a.mass_max_ratio >= 1.0, "must be at least 1")
     require("asmc.inertia_min_ratio", 0.0 < a.inertia_min_ratio <= 1.0, "must be in (0, 1]")
     require("asmc.inertia_max_ratio", a.inertia_max_ratio >= 1.0, "must be at least 1")
+    require("asmc.adaptation_band_m_s", a.adaptation_band_m_s > 0.0, "must be positive")
+    require("asmc.adaptation_max_dt_s", a.adaptation_max_dt_s > 0.0, "must be positive")
+    require("asmc.error_limit_m", min(a.error_limit_m) > 0.0, "must be positive on every axis")
+    require("asmc.velocity_error_limit_m_s", min(a.velocity_error_limit_m_s) > 0.0, "must be positive on every axis")
+    require("asmc.thrust_min_ratio", 0.0 <= a.thrust_min_ratio < 1.0, "must be in [0, 1)")
+    require("asmc.thrust_max_ratio", 0.0 < a.thrust_max_ratio <= 1.0, "must be in (0, 1]")
     require("mixer.yaw_collective_margin", 0.0 <= m.yaw_collective_margin <= 1.0, "must be in [0, 1]")
     return gains

@@ -60,3 +60,4 @@ class ControlOutput:
     inertia_estimate_kgm2: Vec3
     force_disturbance_w_n: Vec3
     torque_disturbance_b_nm: Vec3
+    adapting: bool = False  # the adaptation (eqs. 23–24) ran this tick: the estimates are inside their model's band
