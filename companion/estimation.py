@@ -27,6 +27,10 @@ from companion.quaternion import quat_from_rotation_vector, quat_multiply, quat_
 from companion.vehicle import GRAVITY_M_S2
 
 
+STARTUP_BIAS_GAIN_FACTOR = 5.0  # the gyro bias gain is this much larger for the first poses after a (re)start
+STARTUP_BIAS_POSES = 50  # half a second at 100 Hz
+
+
 @dataclass(frozen=True, slots=True)
 class EstimatorConfig:
     """Filter gains and limits."""
@@ -89,6 +93,7 @@ class Estimator:
         self._pos_correction = (0.0, 0.0, 0.0)
         self._att_correction = (0.0, 0.0, 0.0)
         self._good_poses = 0
+        self._poses_fused = 0
         self._innovation = math.inf
         self._last_pose_time = -math.inf
         self.poses_rejected = 0
@@ -207,6 +212,13 @@ class Estimator:
             ab[k] -= k3 * e
         self._pos_correction = (pc[0] + k1 * ex, pc[1] + k1 * ey, pc[2] + k1 * ez)
         ka, kb = self.config.attitude_gain, self.config.gyro_bias_gain
+        self._poses_fused += 1
+        if self._poses_fused <= STARTUP_BIAS_POSES:
+            # For half a second after a (re)start — at power-up, and after the failsafe restarted a
+            # diverged estimate — the bias is learned faster: a restart after an 8 rad/s gyro bias
+            # step otherwise flew its landing on a yaw rate that was mostly bias for 1.5 s
+            # (touchdown 1.5–1.7 m/s; 0.3–0.4 m/s with this).
+            kb *= STARTUP_BIAS_GAIN_FACTOR
         self._att_correction = (ac[0] + ka * rx, ac[1] + ka * ry, ac[2] + ka * rz)
         self._q = quat_normalize(quat_multiply(self._q, quat_from_rotation_vector(ka * rx, ka * ry, ka * rz)))
         gb = self._gyro_bias

@@ -45,7 +45,8 @@ class SafetyConfig:
 
     mocap_timeout_s: float = 0.2  # 20 missed frames at 100 Hz
     mocap_jump_poses: int = 5  # consecutive poses rejected by the estimator's gate (EstimatorConfig.gate_m)
-    imu_timeout_s: float = 0.05  # 20 missed samples at 400 Hz
+    imu_timeout_s: float = 0.05  # 20 missed samples at 400 Hz: land, coasting on the motion capture
+    imu_terminate_s: float = 0.3  # no IMU this long (or no IMU and no mocap): motors off; the coasted attitude held 0.5 s, not 0.7 s
     serial_timeout_s: float = 0.1  # no valid frame from the Arduino (its own watchdog trips at 75 ms)
     ground_link_timeout_s: float = 5.0  # after a ground station has once spoken
     offboard_timeout_s: float = 0.5  # PX4's COM_OF_LOSS_T default is 1 s; our loop is in a small room
@@ -243,7 +244,15 @@ def _mocap_jump(h: Health, c: SafetyConfig) -> str | None:
 
 
 def _imu_stale(h: Health, c: SafetyConfig) -> str | None:
-    return f"IMU lost ({h.imu_age_s * 1000:.0f} ms)" if h.imu_age_s > c.imu_timeout_s else None
+    if h.imu_age_s > c.imu_timeout_s and h.mocap_age_s <= c.mocap_timeout_s:
+        return f"IMU lost ({h.imu_age_s * 1000:.0f} ms): landing on the motion capture"
+    return None
+
+
+def _imu_gone(h: Health, c: SafetyConfig) -> str | None:
+    if h.imu_age_s > c.imu_terminate_s or (h.imu_age_s > c.imu_timeout_s and h.mocap_age_s > c.mocap_timeout_s):
+        return f"IMU lost for good ({h.imu_age_s * 1000:.0f} ms{'' if h.mocap_age_s <= c.mocap_timeout_s else ', no motion capture either'})"
+    return None
 
 
 def _serial_lost(h: Health, c: SafetyConfig) -> str | None:
@@ -349,11 +358,16 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
                  "no pose for mocap_timeout_s", "0 (the timeout is the delay)", _CLEARS),
     FailsafeRule("mocap_jump", Action.DESCEND, lambda c: 0.0, _mocap_jump,
                  "mocap_jump_poses poses in a row beyond EstimatorConfig.gate_m (not fused)", "0 (counted in poses)", _CLEARS),
-    FailsafeRule("imu_lost", Action.TERMINATE, lambda c: 0.0, _imu_stale,
-                 "no IMU sample for imu_timeout_s (nothing measures the body rates)", "0", "never in flight: motors are off"),
-    FailsafeRule("serial_lost", Action.TERMINATE, lambda c: 0.0, _serial_lost,
-                 "no valid frame from the Arduino for serial_timeout_s (its watchdog stops the motors at 75 ms anyway)",
-                 "0", "never in flight: motors are off"),
+    FailsafeRule("imu_lost", Action.LAND, lambda c: 0.0, _imu_stale,
+                 "no IMU sample for imu_timeout_s while the motion capture is fresh: the estimator coasts on the poses"
+                 " (attitude corrected at the mocap rate, body rates held) and the vehicle lands", "0", _CLEARS),
+    FailsafeRule("imu_lost_long", Action.TERMINATE, lambda c: 0.0, _imu_gone,
+                 "no IMU sample for imu_terminate_s, or for imu_timeout_s with the motion capture lost too: nothing"
+                 " measures the attitude any more", "0", "never in flight: motors are off"),
+    FailsafeRule("serial_lost", Action.LAND, lambda c: 0.0, _serial_lost,
+                 "no valid frame from the Arduino for serial_timeout_s: land while commands may still reach it (if they"
+                 " do not, its watchdog stops the motors at 75 ms; the IMU rides the same link, so imu_lost_long"
+                 " terminates at imu_terminate_s)", "0", _CLEARS),
     FailsafeRule("arduino_watchdog", Action.TERMINATE, lambda c: 0.0, _watchdog,
                  "the Arduino reports its 75 ms motor watchdog tripped (commands lost on the way down)", "0",
                  "never in flight: we disarm too, so the board cannot restart the motors when the link returns"),

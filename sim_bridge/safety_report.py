@@ -99,6 +99,7 @@ def _disable(rule: str, c: SafetyConfig) -> SafetyConfig:
         "mocap_lost": dict(mocap_timeout_s=big),
         "mocap_jump": dict(mocap_jump_poses=10**9),
         "imu_lost": dict(imu_timeout_s=big),
+        "imu_lost_long": dict(imu_terminate_s=big, imu_timeout_s=big),
         "serial_lost": dict(serial_timeout_s=big),
         "ground_link_lost": dict(ground_link_timeout_s=big),
         "ground_link_lost_in_mission": dict(ground_link_timeout_s=big),
@@ -120,11 +121,17 @@ CASES: tuple[Case, ...] = (
     Case("mocap dropout", fl.MocapDropout(1.0), "mocap_lost", budget=lambda c: c.mocap_timeout_s),
     Case("mocap jump", fl.MocapJump(1.0, offset_w_m=(0.5, 0.0, 0.0)), "mocap_jump",
          budget=lambda c: _MOCAP.latency_s + c.mocap_jump_poses / _MOCAP.rate_hz),
-    Case("IMU dropout", fl.ImuDropout(1.0), "imu_lost", budget=lambda c: c.imu_timeout_s),
+    Case("IMU gap (0.2 s)", fl.ImuDropout(1.0, 0.2), "imu_lost", budget=lambda c: c.imu_timeout_s,
+         note="shorter than imu_terminate_s: the vehicle lands on the motion capture"),
+    Case("IMU dropout", fl.ImuDropout(1.0), "imu_lost_long", also=("imu_lost",), budget=lambda c: c.imu_terminate_s),
     Case("IMU NaN (in-process only)", fl.ImuNan(1.0, 0.05), "not_finite", budget=lambda c: 0.0),
-    Case("serial cut (cable off)", fl.SerialCut(1.0, 1.0), "serial_lost", also=("imu_lost",),
+    Case("serial cut (cable off)", fl.SerialCut(1.0, 1.0), "imu_lost_long", also=("imu_lost", "serial_lost"),
+         budget=lambda c: c.imu_terminate_s,
+         note="the IMU samples travel on the serial link: IMU lost (land) is seen first, then the link (land); the"
+              " board's watchdog has stopped the motors at 75 ms, and at imu_terminate_s the core stops them too"),
+    Case("serial gap (0.2 s)", fl.SerialCut(1.0, 0.2, direction="up"), "serial_lost", also=("imu_lost",),
          budget=lambda c: c.serial_timeout_s,
-         note="the IMU samples travel on the serial link: IMU lost is seen first (same action)"),
+         note="only the board's frames stop (commands still reach it): the vehicle lands on the motion capture"),
     Case("serial cut (commands lost)", fl.SerialCut(1.0, 1.0, direction="down"), "arduino_watchdog",
          budget=lambda c: 0.075 + 0.1,
          note="the board's watchdog stops the motors at 75 ms and reports it in its 10 Hz status"),
@@ -316,7 +323,7 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
 
 
 _PREFIXES = {
-    "mocap_lost": "motion capture lost", "mocap_jump": "motion capture jumped", "imu_lost": "IMU lost",
+    "mocap_lost": "motion capture lost", "mocap_jump": "motion capture jumped", "imu_lost": "IMU lost (", "imu_lost_long": "IMU lost for good",
     "serial_lost": "serial link", "arduino_watchdog": "the Arduino's motor watchdog", "ground_link_lost": "ground link lost",
     "ground_link_lost_in_mission": "ground link lost", "offboard_lost": "offboard setpoints stopped",
     "geofence": "geofence: ", "geofence_hard": "fly-away", "battery_low": "battery low", "battery_critical": "battery critical",

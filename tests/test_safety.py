@@ -79,6 +79,7 @@ RULE_CASES = [
     ("mocap_lost", {"mocap_age_s": 0.3}),
     ("mocap_jump", {"mocap_jumps": 5}),
     ("imu_lost", {"imu_age_s": 0.06}),
+    ("imu_lost_long", {"imu_age_s": 0.35}),
     ("serial_lost", {"serial_age_s": 0.2}),
     ("arduino_watchdog", {"watchdog_tripped": True}),
     ("ground_link_lost", {"ground_link_seen": True, "ground_link_age_s": 6.0}),
@@ -123,6 +124,16 @@ def test_battery_critical_lands_and_outranks_battery_low():
     assert any(r.startswith("battery low") for r in state.active)
 
 
+def test_a_short_imu_gap_lands_and_only_a_long_one_or_one_without_mocap_terminates():
+    """PX4's order of failure handling: degrade, then land, terminate only when flight is impossible
+    (deploy/SAFETY.md, 'Short gaps'). A gap shorter than the board's 75 ms watchdog must be flyable."""
+    for imu_age, mocap_age, action in ((0.04, 0.01, Action.NONE), (0.07, 0.01, Action.LAND), (0.25, 0.01, Action.LAND),
+                                       (CONFIG.imu_terminate_s + 0.01, 0.01, Action.TERMINATE),
+                                       (0.07, CONFIG.mocap_timeout_s + 0.01, Action.TERMINATE)):
+        state = run(FailsafeMachine(), 0.0, 0.02, imu_age_s=imu_age, mocap_age_s=mocap_age)[-1][1]
+        assert state.action == action, (imu_age, mocap_age, state)
+
+
 def test_every_rule_has_a_case_above():
     covered = {name for name, _ in RULE_CASES} | {"battery_critical"}  # flown in its own test below
     assert covered == {rule.name for rule in safety.FAILSAFE_RULES}
@@ -130,7 +141,7 @@ def test_every_rule_has_a_case_above():
 
 def test_the_highest_action_wins_and_a_trigger_that_flickers_does_not_raise():
     machine = FailsafeMachine()
-    state = run(machine, 0.0, 0.01, offboard=True, offboard_age_s=1.0, imu_age_s=0.2)[-1][1]
+    state = run(machine, 0.0, 0.01, offboard=True, offboard_age_s=1.0, imu_age_s=0.4)[-1][1]
     assert state.action == Action.TERMINATE
     flicker = FailsafeMachine()
     for k in range(400):  # battery sags below critical every other tick: never 2 s in a row

@@ -64,7 +64,7 @@ class AdaptiveSlidingModeController:
     __slots__ = ("gains", "_mass_nominal", "_observer", "_lambda1", "_lambda2", "_kp1", "_kp2", "_kz1", "_kz2",
                  "_gamma2_on", "_mass", "_rho", "_b", "_prev_saturated", "_w_rate", "_w_accel",
                  "_ref_prev", "_ref_rate", "_ref_accel", "_primed", "_zb", "_zero", "_thrust_full", "_tan_tilt",
-                 "force_limited", "adapting")
+                 "force_limited", "adapting", "_drag")
 
     def __init__(self, gains: AsmcGains, observer_gains: ObserverGains, mass_nominal_kg: float,
                  use_observer: bool = True, thrust_full_n: float = math.inf) -> None:
@@ -94,6 +94,7 @@ class AdaptiveSlidingModeController:
         self._ref_accel = (0.0, 0.0, 0.0)  # ζ̈_d
         self._primed = False
         self._zb = (0.0, 0.0, 1.0)
+        self._drag = self.gains.drag_initial_kg_s  # d̂: the rotor-drag coefficient the feed-forward uses
         self.force_limited = False  # the last tick's force (eq. 20) had to be limited (`_limit_force`)
         self.adapting = False  # eqs. 23–24 ran on the last tick
         if self._observer is not None:
@@ -103,6 +104,11 @@ class AdaptiveSlidingModeController:
     def mass_estimate_kg(self) -> float:
         """m̂ (eq. 23)."""
         return self._mass
+
+    @property
+    def drag_estimate_kg_s(self) -> float:
+        """d̂: the horizontal rotor-drag coefficient (N per m/s) the feed-forward uses."""
+        return self._drag
 
     @property
     def inertia_estimate_kgm2(self) -> Vec3:
@@ -235,6 +241,13 @@ class AdaptiveSlidingModeController:
         fx = m * grx - kp1[0] * d1x - kp2[0] * sat1x - fdx  # eq. 20
         fy = m * gry - kp1[1] * d1y - kp2[1] * sat1y - fdy
         fz = m * grz - kp1[2] * d1z - kp2[2] * sat1z - fdz
+        # Rotor drag (Faessler, Franchi & Scaramuzza 2018: −D v in the rotor plane, which a level
+        # vehicle has horizontal) is fed forward from the reference velocity with a learned d̂: on
+        # the 0.75 m/s circle it was a steady along-track lag of 15–17 mm, 48 mm at three times
+        # the drag. The law for d̂ has the form of eq. 23 with the regressor v_d (below).
+        drag = self._drag
+        fx += drag * vdx
+        fy += drag * vdy
         fx, fy, fz, limited = self._limit_force(fx, fy, fz, m)
         self.force_limited = limited
 
@@ -249,6 +262,9 @@ class AdaptiveSlidingModeController:
                  and not limited and not clipped and -band <= s1x <= band and -band <= s1y <= band
                  and -band <= s1z <= band)
         self.adapting = adapt
+        if adapt and g.drag_adaptation_rate > 0.0:  # d̂̇ = −γ_d v_dᵀ Δ1 (horizontal), projected on [0, drag_max]
+            drag -= g.drag_adaptation_rate * (vdx * d1x + vdy * d1y) * dt
+            self._drag = 0.0 if drag < 0.0 else (g.drag_max_kg_s if drag > g.drag_max_kg_s else drag)
         if adapt and g.gamma1_inv > 0.0:  # eq. 23, projected
             m -= g.gamma1_inv * (grx * d1x + gry * d1y + grz * d1z) * dt
             lo, hi = g.mass_min_ratio * self._mass_nominal, g.mass_max_ratio * self._mass_nominal
