@@ -91,10 +91,11 @@ class SetOffboard:
 
 @dataclass(frozen=True, slots=True)
 class OffboardSetpoint:
-    """A position (and optional velocity and yaw) setpoint from an offboard program, at ``time_s``."""
+    """A position (and optional velocity and yaw) setpoint from an offboard program, at ``time_s``;
+    ``position_w_m`` None: a velocity setpoint (the vehicle flies at ``velocity_w_m_s``)."""
 
     time_s: float
-    position_w_m: Vec3
+    position_w_m: Vec3 | None
     velocity_w_m_s: Vec3 = (0.0, 0.0, 0.0)
     yaw_rad: float | None = None
 

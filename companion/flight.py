@@ -34,7 +34,7 @@ from companion.commands import (ACCEPTED, Abort, Arm, Command, CommandResult, Di
 from companion.mission.schema import Land as StepLand
 from companion.mission.schema import Mission, MissionError
 from companion.mission.schema import Takeoff as StepTakeoff
-from companion.reference import ReferenceGenerator, ReferenceLimits
+from companion.reference import BRAKE_FRACTION, ReferenceGenerator, ReferenceLimits, stopping_speed_m_s
 from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, SafetyConfig, arming_checks,
                               geofence_excess_m)
 
@@ -109,6 +109,7 @@ class Telemetry:
     step_count: int = 0  # steps in that mission
     rotor_speed_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # commanded
     failsafe_rules: tuple[str, ...] = ()  # names of the active failsafe rules (companion/safety.py FAILSAFE_RULES)
+    target_w_m: Vec3 = (0.0, 0.0, 0.0)  # what the mode asks for, before the reference generator (setpoint_w_m is after)
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,6 +170,7 @@ def _numbers(obj) -> list[float]:
 # (the motor command is zeroed at once and the table runs).
 SAFETY_PERIOD_S = 0.01
 TOUCHDOWN_CONFIRM_S = 0.1  # on the floor this long: motors off (deploy/SAFETY.md)
+OFFBOARD_LEAD_M = 0.5  # a velocity setpoint's target point runs at most this far ahead of the reference
 FLYABLE_TRACKING_ALLOWANCE_M = 0.05  # the flyable volume's extra inset from the geofence rule's boundary
 FOLD_FEEDBACK_WINDOW_S = 0.2  # the servo feedback's latency window (10 Hz reports + transport)
 FOLD_FEEDBACK_TOL_RAD = math.radians(3.0)
@@ -220,6 +222,8 @@ class FlightCore:
         self._offboard_sp: Setpoint | None = None
         self._offboard_s = -math.inf
         self._offboard_clipped = False  # the client was told its target is outside the flyable volume
+        self._offboard_velocity: Vec3 | None = None  # a velocity setpoint's velocity (None: a position setpoint)
+        self._offboard_point: Vec3 = (0.0, 0.0, 0.0)  # where a velocity setpoint's target point is
         self._offboard_bad = False  # the client was told its setpoints are not finite
         self._failsafe = FailsafeState(Action.NONE, (), (), ())
         self._next_safety_s = -math.inf
@@ -499,31 +503,85 @@ class FlightCore:
         """Take an offboard target. A target outside the flyable volume is clipped to it (the client
         is told once, until its targets are inside again); speeds beyond the vehicle's limits are
         the reference generator's to cap. Only a non-finite setpoint is refused (told once too)."""
-        values = cmd.position_w_m + cmd.velocity_w_m_s + ((cmd.yaw_rad,) if cmd.yaw_rad is not None else ())
+        position = cmd.position_w_m
+        values = (position or ()) + cmd.velocity_w_m_s + ((cmd.yaw_rad,) if cmd.yaw_rad is not None else ())
         if not all(math.isfinite(v) for v in values):
             if not self._offboard_bad:
                 self._offboard_bad = True
                 return self._refuse("offboard setpoint", "not finite: ignored (the last good one stands)")
             return refused("offboard setpoint not finite")
         self._offboard_bad = False
-        lo, hi = self.flyable_min_w_m, self.flyable_max_w_m
-        p = cmd.position_w_m
-        inside: Vec3 = (min(max(p[0], lo[0]), hi[0]), min(max(p[1], lo[1]), hi[1]), min(max(p[2], lo[2]), hi[2]))
-        note: tuple[str, ...] = ()
-        if inside != p:
-            note = (f"offboard target {math.dist(inside, p):.2f} m outside the flyable volume (the geofence less "
-                    f"{self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m): clipped to ({inside[0]:.2f}, {inside[1]:.2f}, "
-                    f"{inside[2]:.2f})",)
-            if not self._offboard_clipped:
-                self._offboard_clipped = True
-                self._event("warning", note[0])
-        elif self._offboard_clipped:
-            self._offboard_clipped = False
-            self._event("info", "offboard target inside the flyable volume again")
         yaw = self._yaw_sp if cmd.yaw_rad is None else cmd.yaw_rad
+        if position is None:  # a velocity setpoint: the target point moves with it (`_offboard_target`)
+            if self._offboard_velocity is None:
+                self._offboard_point = self.reference.position_w_m
+            self._offboard_velocity = cmd.velocity_w_m_s
+            self._offboard_sp = Setpoint(self._offboard_point, cmd.velocity_w_m_s, yaw_rad=yaw)
+            self._offboard_s = now
+            return ACCEPTED
+        self._offboard_velocity = None
+        inside = self._clip_flyable(position, "offboard target")
+        note = ((f"offboard target {math.dist(inside, position):.2f} m outside the flyable volume (the geofence "
+                 f"less {self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m): clipped to "
+                 f"({inside[0]:.2f}, {inside[1]:.2f}, {inside[2]:.2f})",) if inside != position else ())
         self._offboard_sp = Setpoint(inside, cmd.velocity_w_m_s, yaw_rad=yaw)
         self._offboard_s = now
         return CommandResult(True, note)
+
+    def _clip_flyable(self, p: Vec3, what: str) -> Vec3:
+        """`p` clipped into the flyable volume; the client is told once when its targets leave it, and
+        once when they are back inside."""
+        lo, hi = self.flyable_min_w_m, self.flyable_max_w_m
+        inside: Vec3 = (min(max(p[0], lo[0]), hi[0]), min(max(p[1], lo[1]), hi[1]), min(max(p[2], lo[2]), hi[2]))
+        if inside != p:
+            if not self._offboard_clipped:
+                self._offboard_clipped = True
+                self._event("warning", f"{what} {math.dist(inside, p):.2f} m outside the flyable volume (the geofence "
+                                       f"less {self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m): "
+                                       f"clipped to ({inside[0]:.2f}, {inside[1]:.2f}, {inside[2]:.2f})")
+        elif self._offboard_clipped:
+            self._offboard_clipped = False
+            self._event("info", f"{what} inside the flyable volume again")
+        return inside
+
+    def _offboard_target(self, dt: float) -> Setpoint:
+        """This tick's offboard target. For a velocity setpoint the target point advances at the
+        velocity on each axis where it may: inside the flyable volume (a wall stops it, and the
+        velocity into the wall is dropped) and no more than OFFBOARD_LEAD_M ahead of the
+        reference (so that a stop does not become a catch-up)."""
+        sp = self._offboard_sp
+        assert sp is not None
+        velocity = self._offboard_velocity
+        if velocity is None:
+            return sp
+        q, r = self._offboard_point, self.reference.position_w_m
+        lo, hi = self.flyable_min_w_m, self.flyable_max_w_m
+        point, held = list(q), [0.0, 0.0, 0.0]
+        limits = self.reference.limits
+        a_b, j_b = BRAKE_FRACTION * limits.max_accel_m_s2, BRAKE_FRACTION * limits.max_jerk_m_s3
+        for k in range(3):
+            # no faster toward a wall than the reference can still stop from before it
+            room = (hi[k] - r[k]) if velocity[k] >= 0.0 else (r[k] - lo[k])
+            v = math.copysign(min(abs(velocity[k]), stopping_speed_m_s(room, a_b, j_b)), velocity[k])
+            nxt = q[k] + v * dt
+            ahead = (nxt - r[k]) * (1.0 if velocity[k] >= 0.0 else -1.0)
+            if lo[k] <= nxt <= hi[k] and ahead <= OFFBOARD_LEAD_M:
+                point[k], held[k] = nxt, v
+            elif not lo[k] <= nxt <= hi[k]:
+                point[k] = min(max(nxt, lo[k]), hi[k])
+        target: Vec3 = (point[0], point[1], point[2])
+        walled = any(abs(held[k]) < abs(velocity[k]) - 1e-9 and
+                     ((hi[k] - r[k]) if velocity[k] >= 0.0 else (r[k] - lo[k])) < 0.5 for k in range(3))
+        if walled and not self._offboard_clipped:
+            self._offboard_clipped = True
+            self._event("warning", "offboard velocity stopped at the flyable volume (the geofence less "
+                                   f"{self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m)")
+        elif not walled and self._offboard_clipped and all(
+                (hi[k] - r[k] if velocity[k] >= 0.0 else r[k] - lo[k]) > 0.5 or velocity[k] == 0.0 for k in range(3)):
+            self._offboard_clipped = False
+            self._event("info", "offboard velocity inside the flyable volume again")
+        self._offboard_point = target
+        return Setpoint(target, (held[0], held[1], held[2]), yaw_rad=sp.yaw_rad)
 
     def _start_mission(self, now: float, mission: Mission, mission_id: str) -> CommandResult:
         errors = self.check_mission(mission)
@@ -763,7 +821,7 @@ class FlightCore:
                 elif mode == TAKEOFF:
                     self._event("info", "takeoff complete: holding")
         elif mode == OFFBOARD and self._offboard_sp is not None:
-            setpoint = self._offboard_sp
+            setpoint = self._offboard_target(dt)
             self._yaw_sp = setpoint.yaw_rad
             self._hold_w_m = setpoint.position_w_m
         elif mode == DESCEND:
@@ -778,9 +836,11 @@ class FlightCore:
         if self.mode in (DISARMED, IDLE):
             self._yaw_cmd = self._yaw_now()
             self.reference.reset(p)
+            target = setpoint.position_w_m
         else:
             # Every setpoint, whatever asked for it, reaches the controller through the reference
             # generator: within the speed, acceleration and jerk limits (companion/reference.py).
+            target = setpoint.position_w_m
             setpoint = self._limit_yaw(dt, self.reference.update(dt, setpoint))
         feedback = self._links.servo_feedback_rad
         if feedback is not None and math.isfinite(feedback):
@@ -833,7 +893,7 @@ class FlightCore:
             self.mode in (DISARMED, IDLE), fs.action.label, fs.active, links.battery_v,
             _battery_remaining(links.battery_v), links.serial_age_s, links.ground_link_age_s,
             mission.name if mission is not None else "", self._mission_id if mission is not None else "",
-            len(mission.steps) if mission is not None else 0, rotors, fs.names)
+            len(mission.steps) if mission is not None else 0, rotors, fs.names, target)
         events, self._events = tuple(self._events), []
         return FlightOutputs(actuators, telemetry, events)
 

@@ -64,6 +64,16 @@ def stopping_speed_m_s(distance_m: float, accel_m_s2: float, jerk_m_s3: float) -
     return 0.5 * (-b + math.sqrt(b * b + 8.0 * a * distance_m))
 
 
+def _stopping_speed_slope(distance_m: float, accel_m_s2: float, jerk_m_s3: float) -> float:
+    """dV/dd of `stopping_speed_m_s` (1/s)."""
+    a, j = accel_m_s2, jerk_m_s3
+    v_corner = a * a / j
+    if distance_m <= v_corner * math.sqrt(v_corner / j):
+        return (2.0 / 3.0) * (j / distance_m) ** (1.0 / 3.0)
+    b = a * a / j
+    return 2.0 * a / math.sqrt(b * b + 8.0 * a * distance_m)
+
+
 def stopping_distance_m(speed_m_s: float, accel_m_s2: float, jerk_m_s3: float) -> float:
     """The inverse of `stopping_speed_m_s`: how far a jerk-limited stop from `speed_m_s` travels."""
     v, a, j = abs(speed_m_s), accel_m_s2, jerk_m_s3
@@ -148,9 +158,17 @@ class ReferenceGenerator:
             if a_e > 0.0:
                 t = a_e / j_brake
                 reach -= ((vx * ex + vy * ey + vz * ez) / e) * t + 0.5 * a_e * t * t
-            speed = min(stopping_speed_m_s(reach, a_brake, j_brake), POSITION_GAIN_1_S * e) / e
+            brake = stopping_speed_m_s(reach, a_brake, j_brake)
+            speed = min(brake, POSITION_GAIN_1_S * e) / e
             cvx, cvy, cvz = _scale_into(tvx + ex * speed, tvy + ey * speed, tvz + ez * speed,
                                         lim.max_speed_m_s, lim.max_vertical_speed_m_s)
+            if brake < POSITION_GAIN_1_S * e and reach > 0.0:
+                # On the braking curve the command falls at dV/dd · ḋ: fed forward to stage (2),
+                # so the velocity does not lag the curve into an overshoot.
+                closing = (vx * ex + vy * ey + vz * ez) / e - (tvx * ex + tvy * ey + tvz * ez) / e
+                if closing > 0.0:
+                    slope = _stopping_speed_slope(reach, a_brake, j_brake) * closing / e
+                    tax, tay, taz = tax - ex * slope, tay - ey * slope, taz - ez * slope
         else:
             cvx, cvy, cvz = tvx, tvy, tvz
         # (2) velocity error → acceleration command

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from companion import vehicle as vm
@@ -168,6 +169,40 @@ def test_an_offboard_target_outside_the_fence_is_clipped_and_the_client_told_onc
     pilot.fly(3.0, stream)
     assert "offboard target inside the flyable volume again" in pilot.events
     assert math.dist(pilot.plant.centre_position(), (0.0, 1.0, 1.0)) < 0.05
+
+
+def test_offboard_velocity_setpoints_fly_at_the_velocity_and_stop_at_the_flyable_volume():
+    """MAVSDK's set_velocity_ned: a setpoint with no position. The vehicle flies at the velocity,
+    holds where it is when the velocity is zero, and stops at the wall of the flyable volume."""
+    pilot = Pilot()
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    state = {"velocity": (0.0, 0.0, 0.0)}
+
+    def stream(now, telemetry):
+        pilot.core.command(now, OffboardSetpoint(now, None, state["velocity"]))
+
+    pilot.fly(0.1, stream)
+    assert pilot.command(SetOffboard(True)).accepted
+    x0 = pilot.plant.centre_position()[0]
+    state["velocity"] = (0.5, 0.0, 0.0)
+    start = len(pilot.telemetry)
+    pilot.fly(3.0, stream)
+    cruise = [t.estimate.velocity_w_m_s[0] for t in pilot.telemetry[start:]][-200:]
+    assert np.mean(cruise) == pytest.approx(0.5, abs=0.03)
+    state["velocity"] = (0.0, 0.0, 0.0)
+    pilot.fly(2.0, stream)
+    stopped = pilot.plant.centre_position()
+    assert stopped[0] - x0 == pytest.approx(0.5 * 3.0, abs=0.15)
+    pilot.fly(2.0, stream)
+    assert math.dist(stopped, pilot.plant.centre_position()) < 0.02  # it holds
+    state["velocity"] = (0.0, 1.0, 0.0)  # toward the wall
+    pilot.fly(5.0, stream)
+    wall = pilot.core.flyable_max_w_m[1]
+    assert pilot.plant.centre_position()[1] == pytest.approx(wall, abs=0.05)
+    assert pilot.core.mode == "offboard" and not any(e.startswith("failsafe") for e in pilot.events)
+    assert sum("offboard velocity stopped at the flyable volume" in e for e in pilot.events) == 1
 
 
 def test_an_offboard_velocity_beyond_the_limits_is_capped():

@@ -462,12 +462,41 @@ def test_offboard_setpoints_are_converted_and_followed() -> None:
     assert _acks(b.command(C.MAV_CMD_DO_SET_MODE, 1, 6, 0))[0][1] == C.MAV_RESULT_ACCEPTED
     b.tick(2)
     assert b.core.mode == "offboard"
-    assert b.out.telemetry.setpoint_w_m == pytest.approx((0.5, -0.25, 0.8), abs=1e-6)
+    assert b.out.telemetry.target_w_m == pytest.approx((0.5, -0.25, 0.8), abs=1e-6)  # before the reference generator
     b.send(C.MAVLink_set_position_target_local_ned_message(0, 1, 1, C.MAV_FRAME_BODY_NED, mask, 0, 0, -1, 0, 0, 0,
                                                             0, 0, 0, 0, 0))
     assert b.link.stats.rejected_values == 1  # only MAV_FRAME_LOCAL_NED
     b.tick(2)
-    assert b.out.telemetry.setpoint_w_m == pytest.approx((0.5, -0.25, 0.8), abs=1e-6)
+    assert b.out.telemetry.target_w_m == pytest.approx((0.5, -0.25, 0.8), abs=1e-6)
+
+
+def test_a_velocity_setpoint_without_a_position_flies_at_the_velocity() -> None:
+    """MAVSDK's set_velocity_ned sends the position bits ignored: a velocity setpoint, not a rejected frame."""
+    b = Bench().converge()
+    C = mavlink
+    b.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    mask = (C.POSITION_TARGET_TYPEMASK_X_IGNORE | C.POSITION_TARGET_TYPEMASK_Y_IGNORE | C.POSITION_TARGET_TYPEMASK_Z_IGNORE
+            | C.POSITION_TARGET_TYPEMASK_AX_IGNORE | C.POSITION_TARGET_TYPEMASK_AY_IGNORE
+            | C.POSITION_TARGET_TYPEMASK_AZ_IGNORE | C.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+            | C.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+    b.send(C.MAVLink_set_position_target_local_ned_message(0, 1, 1, C.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0,
+                                                            0.2, 0.0, -0.1, 0, 0, 0, 0, 0))
+    assert b.link.stats.rejected_values == 0
+    assert _acks(b.command(C.MAV_CMD_DO_SET_MODE, 1, 6, 0))[0][1] == C.MAV_RESULT_ACCEPTED
+    targets = []
+    for _ in range(40):
+        b.send(C.MAVLink_set_position_target_local_ned_message(0, 1, 1, C.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0,
+                                                                0.2, 0.0, -0.1, 0, 0, 0, 0, 0))
+        b.tick(1)
+        targets.append(b.out.telemetry.target_w_m)
+    assert b.core.mode == "offboard"
+    moved = [a - s for a, s in zip(targets[-1], targets[10])]
+    assert moved[1] > 0.0 and moved[2] > 0.0 and abs(moved[0]) < 1e-9  # north → world y, up → world z
+    # a position ignored on some axes only is not a setpoint we can fly: rejected and counted
+    b.send(C.MAVLink_set_position_target_local_ned_message(0, 1, 1, C.MAV_FRAME_LOCAL_NED,
+                                                            C.POSITION_TARGET_TYPEMASK_X_IGNORE, 0, 0, 0,
+                                                            0, 0, 0, 0, 0, 0, 0, 0))
+    assert b.link.stats.rejected_values == 1
 
 
 # --- parameters over the link ---------------------------------------------------------------

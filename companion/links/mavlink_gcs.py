@@ -748,19 +748,23 @@ class GcsLink:
     # --- offboard -----------------------------------------------------------------------------
 
     def _setpoint(self, now: float, msg: mavlink.MAVLink_message, vehicle: Vehicle) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED: position required, velocity and yaw optional."""
+        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED: a position (velocity and yaw optional),
+        or a velocity alone (the position bits ignored: MAVSDK's set_velocity_ned)."""
         self.stats.setpoints += 1
         mask = msg.type_mask
-        if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED or mask & 0b111:
+        position_ignored = mask & 0b111 == 0b111
+        velocity_ignored = mask & 0b111000 == 0b111000
+        if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED or (mask & 0b111 and not position_ignored) \
+                or (position_ignored and (mask & 0b111000)):
             self.stats.rejected_values += 1
             return
-        position = ned_to_enu((msg.x, msg.y, msg.z))
-        velocity = (0.0, 0.0, 0.0) if mask & 0b111000 == 0b111000 else ned_to_enu((msg.vx, msg.vy, msg.vz))
+        position = None if position_ignored else ned_to_enu((msg.x, msg.y, msg.z))
+        velocity = (0.0, 0.0, 0.0) if velocity_ignored else ned_to_enu((msg.vx, msg.vy, msg.vz))
         yaw = None
         if not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE and math.isfinite(msg.yaw):
             # yaw clockwise from north (NED) → our world yaw, through the attitude conversion of frames.py
             yaw = euler_zyx_from_quat(attitude_from_euler_ned_frd(0.0, 0.0, msg.yaw))[2]
-        values = position + velocity
+        values = (position or ()) + velocity
         if not all(math.isfinite(v) for v in values):
             self.stats.rejected_values += 1
             return
