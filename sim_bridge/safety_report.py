@@ -486,6 +486,13 @@ def write_document(path: str | Path, table: str) -> None:
         text = head + block + rest.split(END, 1)[1]
     else:
         text = text.rstrip("\n") + "\n\n## Measured outcome of every fault\n\n" + block + "\n"
+    # and the tables generated from the code itself (tests/test_safety.py compares them)
+    from companion.safety import arming_markdown, rules_markdown
+    for marker, generated in (("rules", rules_markdown()), ("arming", arming_markdown())):
+        begin, end = f"<!-- {marker}:begin -->\n", f"\n<!-- {marker}:end -->"
+        if begin in text and end in text:
+            head, rest = text.split(begin, 1)
+            text = head + begin + generated + end + rest.split(end, 1)[1]
     path.write_text(text, encoding="utf-8")
 
 
