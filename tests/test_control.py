@@ -424,7 +424,7 @@ def test_adaptation_does_not_learn_outside_its_band_nor_on_late_ticks():
 
 
 def test_the_rotor_drag_estimate_learns_a_lag_along_the_reference_and_stays_projected():
-    """d̂̇ = −γ_d v_dᵀ Δ1: a vehicle that lags behind a reference moving at 0.75 m/s (what rotor drag
+    """d̂̇ = −γ_d v_dᵀ s1: a vehicle that lags behind a reference moving at 0.75 m/s (what rotor drag
     does on the circle) raises d̂; one that runs ahead lowers it, never below 0 nor above drag_max."""
     base = ControlGains()
     gains = dataclasses.replace(base.asmc, drag_adaptation_rate=50.0)

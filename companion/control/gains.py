@@ -53,7 +53,7 @@ class AsmcGains:
     adaptation_band_m_s: float = 0.3  # m̂ and b̂ adapt only while every |s1| is within this (the model's band)
     adaptation_max_dt_s: float = 0.006  # ... and only on ticks no later than this after the last (2.4 periods at 400 Hz)
     drag_initial_kg_s: float = 0.3  # d̂ at start: rotor drag 4 k_d ω_hover of the nominal airframe (k_d 6e-5 per rotor)
-    drag_adaptation_rate: float = 4.0  # γ_d: rate of d̂̇ = −γ_d v_dᵀ Δ1 (0: fixed feed-forward)
+    drag_adaptation_rate: float = 4.0  # γ_d: rate of d̂̇ = −γ_d v_dᵀ s1 (0: fixed feed-forward)
     drag_max_kg_s: float = 1.5  # projection of d̂ onto [0, this]: five times the nominal
     thrust_min_ratio: float = 0.3  # the force's vertical part ≥ this × m̂ g: never a force that points down
     thrust_max_ratio: float = 0.9  # |f| ≤ this × the rotors' full thrust (the rest is kept for attitude)
