@@ -174,6 +174,9 @@ class Plant:
         # of its thrust and of its drag torque at a given speed.
         self.servo_stalled = False
         self.rotor_thrust_scale: tuple[float, float, float, float] | None = None
+        # A force on the CoG (world frame, N) added to the wrench of every step; None: none. The
+        # loop-margin tool (sim_bridge/margins.py) injects through it where tilt becomes force.
+        self.external_force_w_n: tuple[float, float, float] | None = None
         self.events: list[tuple[float, str]] = []
         half_yaw = 0.5 * yaw_rad
         self._q = [math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)]
@@ -492,6 +495,9 @@ class Plant:
             ty -= kd * mz * bx
             tz -= kd * (mx * by - my * bx)
 
+        ext = self.external_force_w_n
+        if ext is not None:
+            fwx, fwy, fwz = fwx + ext[0], fwy + ext[1], fwz + ext[2]
         self._integrate(fx, fy, fz, fwx, fwy, fwz - self._mass * vm.GRAVITY_M_S2, tx, ty, tz)
         self.steps += 1
         self.time_s = self.steps * dt  # k·dt, never a running sum: no drift over long runs
