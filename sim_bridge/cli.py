@@ -7,6 +7,7 @@
     mq-sim safety-report [--check] [--doc FILE]           fly every fault; write the measured table into deploy/SAFETY.md
     mq-sim plot LOG [--out FILE.png]                       the paper-style figure from a flight log
     mq-sim stack [--world FILE] [--port 8080]              make demo: simulator, daemon and panel together
+    mq-sim margins [--fold-deg A …] [--esc-hz HZ …] [--gains FILE] [--json]   loop margins around hover
 """
 
 from __future__ import annotations
@@ -190,6 +191,64 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The shipped gain file, next to the packages in a source checkout.
+SHIPPED_GAINS = SHIPPED_PARAMS.parent / "gains.toml"
+
+
+def cmd_margins(args: argparse.Namespace) -> int:
+    """Gain, phase and delay margins of every loop around hover (sim_bridge/margins.py)."""
+    from companion.control.gains import ControlGains, load_gains
+    from sim_bridge import margins as mg
+
+    params = _load_params(args.params)
+    try:
+        gains = load_gains(args.gains) if args.gains else (load_gains(SHIPPED_GAINS) if SHIPPED_GAINS.exists()
+                                                            else ControlGains())
+    except (ConfigError, OSError) as exc:
+        print(f"mq-sim: {exc}", file=sys.stderr)
+        return 2
+    lo, hi = math.degrees(params.frame.fold_min_rad), math.degrees(params.frame.fold_max_rad)
+    bad = [a for a in args.fold_deg if not (math.isfinite(a) and lo - 1e-9 <= a <= hi + 1e-9)]
+    if bad:
+        print(f"mq-sim: --fold-deg {bad[0]:g} is outside the fold range {lo:.0f}–{hi:.0f}°", file=sys.stderr)
+        return 2
+    try:
+        setups = [mg.MarginSetup(esc_hz=hz, loop_delay_ticks=args.loop_delay_ticks, controller=args.controller)
+                  for hz in args.esc_hz]
+    except ValueError as exc:
+        print(f"mq-sim: {exc}", file=sys.stderr)
+        return 2
+    results: list = []
+    for setup in setups:
+        print(f"measuring at ESC {setup.esc_hz:g} Hz, folds {', '.join(f'{a:g}°' for a in args.fold_deg)} …",
+              file=sys.stderr, flush=True)
+        results.extend(mg.margins_table(params, gains, tuple(args.fold_deg), tuple(args.loops), setup))
+    checks = []
+    if args.check_delay:
+        setup = setups[0]
+        trim = mg.fold_trim(mg.hover_trim(params, gains, setup), args.fold_deg[0])
+        predicted = next(r.margins.delay_margin_ms for r in results
+                         if r.loop == args.check_delay and r.esc_hz == setup.esc_hz and r.fold_deg == args.fold_deg[0])
+        if args.check_delay not in args.loops:
+            predicted = mg.measure_loop(trim, args.check_delay).margins.delay_margin_ms
+        simulated = mg.instability_delay_ms(trim, args.check_delay, 2.0 * predicted + 5.0)
+        checks.append({"loop": args.check_delay, "fold_deg": args.fold_deg[0], "esc_hz": setup.esc_hz,
+                       "predicted_delay_margin_ms": round(predicted, 2), "unstable_at_extra_delay_ms": simulated})
+    if args.json:
+        print(json.dumps({"goals": {"gain_margin_db": mg.GOAL_GAIN_MARGIN_DB, "phase_margin_deg": mg.GOAL_PHASE_MARGIN_DEG,
+                                    "delay_margin_ms": mg.GOAL_DELAY_MARGIN_MS},
+                          "loops": [r.row() for r in results], "delay_checks": checks}))
+    else:
+        print(mg.format_table(tuple(results)))
+        for c in checks:
+            print(f"{c['loop']} at {c['fold_deg']:g}°, ESC {c['esc_hz']:g} Hz: predicted delay margin "
+                  f"{c['predicted_delay_margin_ms']:.1f} ms; the closed loop goes unstable with "
+                  f"{c['unstable_at_extra_delay_ms']:.0f} ms of extra delay")
+    if args.check and not all(r.margins.meets_goals() for r in results):
+        return 1
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mq-sim", description="The simulated morphing quadrotor.")
     parser.add_argument("--params", default=None, help="vehicle parameter file (default: the shipped deploy/vehicle.toml)")
@@ -235,9 +294,26 @@ def main(argv: list[str] | None = None) -> int:
     plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv)")
     plot.add_argument("log", help="a flight.csv written by mq-companion")
     plot.add_argument("--out", default="flight.png", help="the PNG to write (default flight.png)")
+    margins = sub.add_parser("margins", help="gain, phase and delay margins of every loop around hover, at fold 0/35/70°")
+    margins.add_argument("--fold-deg", type=float, nargs="+", default=[0.0, 35.0, 70.0], metavar="A",
+                         help="fold angles (default 0 35 70)")
+    margins.add_argument("--esc-hz", type=float, nargs="+", default=[400.0], metavar="HZ",
+                         help="ESC refresh rates (default 400; the shipped board refreshes at 50)")
+    margins.add_argument("--loops", nargs="+", default=["roll", "pitch", "yaw", "x", "y", "z"],
+                         choices=("roll", "pitch", "yaw", "x", "y", "z"), metavar="LOOP",
+                         help="loops to measure: roll pitch yaw x y z (default all)")
+    margins.add_argument("--gains", metavar="FILE", help="a gains file (default the shipped deploy/gains.toml)")
+    margins.add_argument("--controller", choices=CONTROLLERS, default="asmc")
+    margins.add_argument("--loop-delay-ticks", type=int, default=1,
+                         help="ticks from the flight core's command to the ESCs (default 1: computation and transport)")
+    margins.add_argument("--check-delay", metavar="LOOP", choices=("roll", "pitch", "yaw", "x", "y", "z"),
+                         help="also fly the closed loop with extra delay in LOOP (first fold, first ESC rate) and "
+                              "report the least delay that destabilises it, against the predicted delay margin")
+    margins.add_argument("--check", action="store_true", help="exit 1 if a loop misses the goals")
+    margins.add_argument("--json", action="store_true", help="one JSON object")
     args = parser.parse_args(argv)
     commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot,
-                "safety-report": cmd_safety_report, "stack": cmd_stack}
+                "safety-report": cmd_safety_report, "stack": cmd_stack, "margins": cmd_margins}
     return commands[args.command](args)
 
 
