@@ -207,6 +207,11 @@ def cmd_margins(args: argparse.Namespace) -> int:
     except (ConfigError, OSError) as exc:
         print(f"mq-sim: {exc}", file=sys.stderr)
         return 2
+    if args.outside_boundary_layer:
+        if args.controller == "pid":
+            print("mq-sim: --outside-boundary-layer is for the sliding-mode controllers (asmc, asmc-nodob)", file=sys.stderr)
+            return 2
+        gains = mg.outside_layer_gains(gains)
     lo, hi = math.degrees(params.frame.fold_min_rad), math.degrees(params.frame.fold_max_rad)
     bad = [a for a in args.fold_deg if not (math.isfinite(a) and lo - 1e-9 <= a <= hi + 1e-9)]
     if bad:
@@ -309,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
     margins.add_argument("--check-delay", metavar="LOOP", choices=("roll", "pitch", "yaw", "x", "y", "z"),
                          help="also fly the closed loop with extra delay in LOOP (first fold, first ESC rate) and "
                               "report the least delay that destabilises it, against the predicted delay margin")
+    margins.add_argument("--outside-boundary-layer", action="store_true",
+                         help="the incremental loops for errors beyond the boundary layers (slopes K_p1, K_zeta1 "
+                              "instead of K_p2/sigma1, K_zeta2/sigma2)")
     margins.add_argument("--check", action="store_true", help="exit 1 if a loop misses the goals")
     margins.add_argument("--json", action="store_true", help="one JSON object")
     args = parser.parse_args(argv)

@@ -65,6 +65,7 @@ edge of instability (`instability_delay_ms`).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -134,7 +135,7 @@ class Margins:
     crossover_hz: float  # the gain crossover that sets the phase margin (nan: none)
 
     def meets_goals(self) -> bool:
-        return (self.gain_margin_db >= GOAL_GAIN_MARGIN_DB and self.phase_margin_deg >= GOAL_PHASE_MARGIN_DEG
+        return bool(self.gain_margin_db >= GOAL_GAIN_MARGIN_DB and self.phase_margin_deg >= GOAL_PHASE_MARGIN_DEG
                 and self.delay_margin_ms >= GOAL_DELAY_MARGIN_MS)
 
 
@@ -199,7 +200,7 @@ def margins_from_response(frequency_hz: np.ndarray, loop_transfer: np.ndarray) -
                 gm_up = min(gm_up, gain_db)
             else:
                 gm_low = max(gm_low, gain_db)
-    return Margins(gm_up, gm_low, pm_deg, 1000.0 * dm_s, fc)
+    return Margins(float(gm_up), float(gm_low), float(pm_deg), 1000.0 * float(dm_s), float(fc))
 
 
 # --- the vehicle in hover, with the loop around the flight core ------------------------------
@@ -356,6 +357,19 @@ class _Hover:
             if self.plant.time_s - start > limit_s:
                 raise RuntimeError(f"the vehicle did not {what} within {limit_s:g} s")
             self.advance(steps)
+
+
+def outside_layer_gains(gains: ControlGains) -> ControlGains:
+    """Gains whose boundary-layer slopes equal the ASMC's slopes outside the layers.
+
+    For |s| > σ eq. 20 gives f ∋ −K_p1 (s − σ1 sgn s) − K_p2 sgn s, whose slope in s is K_p1;
+    inside, K_p2/σ1 (eqs. 18, 20; likewise K_ζ1 and K_ζ2/σ2 in eqs. 19, 21). Measuring with
+    K_p2 = K_p1 σ1 and K_ζ2 = K_ζ1 σ2 gives the incremental loops of errors beyond the layers
+    (`mq-sim margins --outside-boundary-layer`): what holds the vehicle after a large upset.
+    """
+    a = gains.asmc
+    return dataclasses.replace(gains, asmc=dataclasses.replace(
+        a, k_p2=tuple(k * a.sigma1 for k in a.k_p1), k_zeta2=tuple(k * a.sigma2 for k in a.k_zeta1)))
 
 
 def hover_trim(params: vm.VehicleParams, gains: ControlGains, setup: MarginSetup = MarginSetup(),

@@ -1,0 +1,138 @@
+"""Loop margins (sim_bridge/margins.py, `mq-sim margins`): the arithmetic on loops with a
+hand-computed answer, the measurement against a known delay and against closed-loop
+flights with extra delay, and the goals of issue 11 with the shipped gains."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from companion import vehicle as vm
+from companion.control.gains import load_gains
+from sim_bridge import margins as mg
+from sim_bridge.cli import SHIPPED_GAINS, main
+
+PARAMS = vm.VehicleParams()
+
+
+def _jw(f_hz: np.ndarray) -> np.ndarray:
+    return 2j * math.pi * f_hz
+
+
+F = np.logspace(-2, 2, 4000)
+
+
+def test_integrator_with_delay_has_the_textbook_margins():
+    # L = ω_c/s · e^{−sT}: crossover ω_c, PM = 90° − ω_c T, DM = π/(2ω_c) − T,
+    # phase −180° at ω_180 = π/(2T) where |L| = ω_c/ω_180.
+    wc, delay = 8.0, 0.03
+    m = mg.margins_from_response(F, wc / _jw(F) * np.exp(-_jw(F) * delay))
+    assert m.crossover_hz == pytest.approx(wc / (2 * math.pi), rel=1e-3)
+    assert m.phase_margin_deg == pytest.approx(90.0 - math.degrees(wc * delay), abs=0.05)
+    assert m.delay_margin_ms == pytest.approx(1000.0 * (math.pi / (2 * wc) - delay), abs=0.05)
+    assert m.gain_margin_db == pytest.approx(20 * math.log10(math.pi / (2 * delay) / wc), abs=0.02)
+    assert m.gain_margin_low_db == -math.inf
+
+
+def test_third_order_loop_gain_margin():
+    # L = K / (s (s+1) (s+2)): ∠L = −180° at ω = √2, where |L| = K/6.
+    k = 2.0
+    s = _jw(F)
+    m = mg.margins_from_response(F, k / (s * (s + 1) * (s + 2)))
+    assert m.gain_margin_db == pytest.approx(20 * math.log10(6.0 / k), abs=0.02)
+    assert m.meets_goals() is False  # PM of this loop is about 33°
+    assert 0.0 < m.phase_margin_deg < 45.0
+
+
+def test_conditionally_stable_loop_has_a_lower_gain_margin():
+    # L = (s+1)² / s³: ∠L = 2 atan ω − 270° is −180° at ω = 1, where |L| = 2 > 1: halving the gain destabilises.
+    s = _jw(F)
+    m = mg.margins_from_response(F, (s / (2 * math.pi) + 1) ** 2 / (s / (2 * math.pi)) ** 3)
+    assert m.gain_margin_low_db == pytest.approx(-20 * math.log10(2.0), abs=0.02)
+    assert m.gain_margin_db == math.inf
+
+
+def test_bad_responses_are_refused():
+    with pytest.raises(ValueError):
+        mg.margins_from_response(np.array([1.0, 1.0]), np.array([1.0, 2.0]))
+    with pytest.raises(ValueError):
+        mg.MarginSetup(esc_hz=0.0)
+    with pytest.raises(ValueError):
+        mg.MarginSetup(loop_delay_ticks=-1)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    """The shipped gains at fold 0, 35, 70°, ESC refresh 400 Hz: the trims and every loop's result."""
+    gains = load_gains(SHIPPED_GAINS)
+    stretched = mg.hover_trim(PARAMS, gains)
+    trims, results = {}, {}
+    for fold in mg.FOLDS_DEG:
+        trim = trims[fold] = mg.fold_trim(stretched, fold)
+        base = mg.baseline_run(trim)
+        for loop in mg.LOOPS:
+            results[fold, loop] = mg.measure_loop(trim, loop, baseline=base)
+    return trims, results
+
+
+def test_every_loop_at_every_fold_is_measured_and_printed(shipped):
+    _, results = shipped
+    table = mg.format_table(tuple(results.values()))
+    for fold in mg.FOLDS_DEG:
+        for loop in mg.LOOPS:
+            r = results[fold, loop]
+            assert r.fold_deg == pytest.approx(fold)
+            m = r.margins
+            assert all(math.isfinite(x) for x in (m.phase_margin_deg, m.delay_margin_ms, m.crossover_hz)), (fold, loop)
+            assert any(line.split()[1:3] == [f"{fold:g}", loop] for line in table.splitlines()), (fold, loop)
+            row = json.loads(json.dumps(r.row()))
+            assert row["loop"] == loop and row["delay_margin_ms"] == pytest.approx(m.delay_margin_ms, abs=1e-3)
+    # the airframe is symmetric: roll and pitch, x and y must agree (a wrong break point would not)
+    for fold in mg.FOLDS_DEG:
+        for a, b in (("roll", "pitch"), ("x", "y")):
+            assert results[fold, a].margins.phase_margin_deg == pytest.approx(results[fold, b].margins.phase_margin_deg, abs=1.0)
+
+
+def test_a_delay_at_the_break_point_lowers_the_delay_margin_by_that_delay(shipped):
+    trims, results = shipped
+    before = results[0.0, "roll"].margins
+    after = mg.measure_loop(trims[0.0], "roll", extra_delay_s=0.010).margins
+    assert after.crossover_hz == pytest.approx(before.crossover_hz, rel=0.02)
+    assert before.delay_margin_ms - after.delay_margin_ms == pytest.approx(10.0, abs=1.0)
+
+
+def test_the_measurement_is_inside_the_boundary_layer(shipped):
+    # Four times the excitation gives the same loop: the controller is linear where it is measured.
+    trims, results = shipped
+    louder = mg.measure_loop(trims[70.0], "z", amplitude_scale=4.0)
+    np.testing.assert_allclose(louder.loop_transfer, results[70.0, "z"].loop_transfer, rtol=0.02)
+
+
+def test_the_predicted_delay_margin_is_where_the_closed_loop_goes_unstable(shipped):
+    trims, results = shipped
+    predicted = results[0.0, "roll"].margins.delay_margin_ms
+    tolerance = max(2.0, 0.1 * predicted)
+    assert not mg.is_unstable(trims[0.0], "roll", (predicted - tolerance) / 1000.0)
+    assert mg.is_unstable(trims[0.0], "roll", (predicted + tolerance) / 1000.0)
+
+
+def test_shipped_gains_meet_the_margin_goals(shipped):
+    """Issue 11: GM ≥ 6 dB, PM ≥ 45°, DM ≥ 20 ms on every loop at every fold (ESC refresh 400 Hz)."""
+    _, results = shipped
+    misses = [f"{fold:g}° {loop}: GM {r.margins.gain_margin_db:.1f} dB, PM {r.margins.phase_margin_deg:.1f}°, "
+              f"DM {r.margins.delay_margin_ms:.1f} ms"
+              for (fold, loop), r in results.items() if not r.margins.meets_goals()]
+    assert not misses, "loops below the goals:\n" + "\n".join(misses)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["margins", "--esc-hz", "0"], "ESC refresh"),
+    (["margins", "--fold-deg", "80"], "outside the fold range"),
+    (["margins", "--gains", "/nonexistent/gains.toml"], "gains.toml"),
+])
+def test_bad_options_are_clear_errors(argv, message, capsys):
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
