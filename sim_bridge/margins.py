@@ -474,16 +474,19 @@ def margins_table(params: vm.VehicleParams, gains: ControlGains, folds_deg=FOLDS
 
 def is_unstable(trim: _Hover, loop: str, extra_delay_s: float, duration_s: float = 8.0) -> bool:
     """Closed-loop flight with `extra_delay_s` more delay at `loop`'s break point after a small kick
-    there: True when the response grows (its envelope over the last 1.5 s exceeds that over 0.5–2 s)."""
+    there: True when the response grows — its envelope over the last 1.5 s exceeds that over
+    0.5–2 s (slow growth, near the margin), or it reaches 20 times the kick's first response (fast
+    growth, which the saturation of the layers can turn into a limit cycle before those windows)."""
     dt = trim.plant.dt_s
     steps = int(round(duration_s / dt))
     kick = np.zeros(steps)
     kick[: int(round(0.02 / dt))] = 10.0 * _AMPLITUDE[loop]
     c, _ = copy.deepcopy(trim).advance(steps, loop, kick, extra_delay_s, record=(loop,))
-    x = c[:, 0] - c[0, 0]
-    early = np.max(np.abs(x[int(round(0.5 / dt)): int(round(2.0 / dt))]))
-    late = np.max(np.abs(x[-int(round(1.5 / dt)):]))
-    return bool(late > early)
+    x = np.abs(c[:, 0] - c[0, 0])
+    first = np.max(x[: int(round((0.12 + extra_delay_s) / dt))])
+    early = np.max(x[int(round(0.5 / dt)): int(round(2.0 / dt))])
+    late = np.max(x[-int(round(1.5 / dt)):])
+    return bool(late > early or np.max(x) > 20.0 * first)
 
 
 def instability_delay_ms(trim: _Hover, loop: str, upper_ms: float, duration_s: float = 8.0) -> float:
