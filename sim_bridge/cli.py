@@ -232,11 +232,17 @@ def cmd_margins(args: argparse.Namespace) -> int:
     if args.check_delay:
         setup = setups[0]
         trim = mg.fold_trim(mg.hover_trim(params, gains, setup), args.fold_deg[0])
-        predicted = next(r.margins.delay_margin_ms for r in results
-                         if r.loop == args.check_delay and r.esc_hz == setup.esc_hz and r.fold_deg == args.fold_deg[0])
-        if args.check_delay not in args.loops:
-            predicted = mg.measure_loop(trim, args.check_delay).margins.delay_margin_ms
-        simulated = mg.instability_delay_ms(trim, args.check_delay, 2.0 * predicted + 5.0)
+        measured = [r.margins.delay_margin_ms for r in results
+                    if r.loop == args.check_delay and r.esc_hz == setup.esc_hz and r.fold_deg == args.fold_deg[0]]
+        predicted = measured[0] if measured else mg.measure_loop(trim, args.check_delay).margins.delay_margin_ms
+        if not math.isfinite(predicted):
+            print(f"mq-sim: {args.check_delay}: no gain crossover in the measured band, nothing to check", file=sys.stderr)
+            return 2
+        try:
+            simulated = mg.instability_delay_ms(trim, args.check_delay, 2.0 * predicted + 5.0)
+        except ValueError as exc:
+            print(f"mq-sim: {exc}", file=sys.stderr)
+            return 1
         checks.append({"loop": args.check_delay, "fold_deg": args.fold_deg[0], "esc_hz": setup.esc_hz,
                        "predicted_delay_margin_ms": round(predicted, 2), "unstable_at_extra_delay_ms": simulated})
     if args.json:
