@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-fast demo figures bench browser clean
+.PHONY: setup test test-fast demo figures bench browser clean firmware firmware-tools
 
 # The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
 CHROMIUM := /usr/bin/chromium
@@ -24,7 +24,7 @@ browser:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get update -q && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q chromium; }
 
-test: $(STAMP) browser
+test: $(STAMP) browser firmware
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
@@ -39,8 +39,78 @@ demo: $(STAMP)
 figures: $(STAMP)
 	$(BIN)/mq-sim demo
 
-bench: $(STAMP)
+bench: $(STAMP) firmware
 	$(BIN)/python tests/bench/run.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis artifacts
+
+# ---- the Nano firmware (deploy/arduino/) and its emulator harness (sim_bridge/harness/) ------------
+# `make firmware` builds the sketch for the Nano (ATmega328P, 16 MHz) with Debian's avr-gcc and the
+# Arduino AVR core, warnings as errors in our sources, checks flash and RAM against the Nano's
+# budgets, and leaves build/firmware/morphquad_link.hex for avrdude (deploy/README.md). It also
+# builds a test variant that hangs loop() once (MQ_TEST_HANG_AFTER_MS) and the libsimavr harness
+# that runs either ELF in the loop (mq-sim sitl --firmware).
+FW_PACKAGES := gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev libelf-dev pkg-config
+AVR_HOME    := /usr/share/arduino/hardware/arduino/avr
+FW          := build/firmware
+SKETCH      := deploy/arduino/morphquad_link
+AVR_FLAGS   := -mmcu=atmega328p -DF_CPU=16000000L -DARDUINO=10819 -DARDUINO_AVR_NANO -DARDUINO_ARCH_AVR \
+               -Os -g -ffunction-sections -fdata-sections
+AVR_INC     := -I$(AVR_HOME)/cores/arduino -I$(AVR_HOME)/variants/eightanaloginputs \
+               -I$(AVR_HOME)/libraries/Wire/src -I$(AVR_HOME)/libraries/Wire/src/utility
+AVR_CXX     := -std=gnu++11 -fno-exceptions -fno-threadsafe-statics
+OUR_WARN    := -Wall -Wextra -Werror
+# The core as the IDE builds it, less WString.cpp (the sketch uses no String; Debian's avr-gcc 5.4
+# lacks the DECIMAL_DIG it needs) and the USB files (the 328P has no USB).
+CORE_SRC    := $(filter-out %/WString.cpp %/CDC.cpp %/USBCore.cpp %/PluggableUSB.cpp, \
+                 $(wildcard $(AVR_HOME)/cores/arduino/*.c $(AVR_HOME)/cores/arduino/*.cpp)) \
+               $(AVR_HOME)/libraries/Wire/src/Wire.cpp $(AVR_HOME)/libraries/Wire/src/utility/twi.c
+CORE_OBJ    := $(patsubst $(AVR_HOME)/%,$(FW)/core/%.o,$(CORE_SRC))
+SKETCH_DEPS := $(SKETCH)/morphquad_link.ino $(SKETCH)/mq_frame.cpp $(SKETCH)/mq_frame.h
+HANG_MS     := 3000
+
+firmware-tools:
+	@missing=""; for p in $(FW_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then echo "installing Debian's$$missing for the firmware"; \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get update -q && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q $$missing; fi
+
+firmware: firmware-tools
+	@$(MAKE) --no-print-directory $(FW)/morphquad_link.hex $(FW)/morphquad_link_hang.elf $(FW)/libmqfw.so
+	@sh deploy/arduino/check_size.sh $(FW)/morphquad_link.elf
+
+$(FW)/core/%.c.o: $(AVR_HOME)/%.c
+	@mkdir -p $(dir $@)
+	avr-gcc $(AVR_FLAGS) -std=gnu11 -w $(AVR_INC) -c $< -o $@
+
+$(FW)/core/%.cpp.o: $(AVR_HOME)/%.cpp
+	@mkdir -p $(dir $@)
+	avr-g++ $(AVR_FLAGS) $(AVR_CXX) -w $(AVR_INC) -c $< -o $@
+
+$(FW)/core.a: $(CORE_OBJ)
+	rm -f $@ && avr-ar rcs $@ $^
+
+$(FW)/mq_frame.o: $(SKETCH)/mq_frame.cpp $(SKETCH)/mq_frame.h
+	@mkdir -p $(FW)
+	avr-g++ $(AVR_FLAGS) $(AVR_CXX) $(OUR_WARN) $(AVR_INC) -c $< -o $@
+
+$(FW)/sketch.o: $(SKETCH_DEPS) $(FW)/mq_frame.o
+	avr-g++ $(AVR_FLAGS) $(AVR_CXX) $(OUR_WARN) $(AVR_INC) -I$(SKETCH) -x c++ -c $< -o $@
+
+$(FW)/sketch_hang.o: $(SKETCH_DEPS) $(FW)/mq_frame.o
+	avr-g++ $(AVR_FLAGS) $(AVR_CXX) $(OUR_WARN) $(AVR_INC) -I$(SKETCH) -DMQ_TEST_HANG_AFTER_MS=$(HANG_MS) -x c++ -c $< -o $@
+
+$(FW)/morphquad_link.elf: $(FW)/sketch.o $(FW)/mq_frame.o $(FW)/core.a
+	avr-gcc -mmcu=atmega328p -Os -Wl,--gc-sections -o $@ $(FW)/sketch.o $(FW)/mq_frame.o $(FW)/core.a -lm
+
+$(FW)/morphquad_link_hang.elf: $(FW)/sketch_hang.o $(FW)/mq_frame.o $(FW)/core.a
+	avr-gcc -mmcu=atmega328p -Os -Wl,--gc-sections -o $@ $(FW)/sketch_hang.o $(FW)/mq_frame.o $(FW)/core.a -lm
+
+$(FW)/morphquad_link.hex: $(FW)/morphquad_link.elf
+	avr-objcopy -O ihex -R .eeprom $< $@
+
+$(FW)/libmqfw.so: sim_bridge/harness/mqfw.c
+	@mkdir -p $(FW)
+	cc -O2 -fPIC -shared -Wall -Wextra -Werror $$(pkg-config --cflags simavr simavrparts) $< -o $@ \
+	  $$(pkg-config --libs simavr simavrparts) -lelf -lm

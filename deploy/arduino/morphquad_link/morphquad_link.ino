@@ -1,23 +1,28 @@
 // morphquad_link.ino -- Arduino Nano (ATmega328P, 16 MHz) end of the Pi link.
 //
-// Specification: ../PROTOCOL.md. This file is the hardware shell only: pins, schedule, Servo,
-// Wire and Serial. Framing, CRC, decoding, the motor watchdog and every unit conversion are in
-// mq_frame.{h,cpp}, which are plain C++ tested on the host (tests/test_arduino_link.py).
+// Specification: ../PROTOCOL.md. This file is the hardware shell only: pins, schedule, the
+// pulse train on Timer1, Wire and Serial. Framing, CRC, decoding, the motor watchdog, the pulse
+// widths and every unit conversion are in mq_frame.{h,cpp}, which are plain C++ tested on the
+// host (tests/test_arduino_link.py). Built with `make firmware` (build/firmware/morphquad_link.hex).
 //
 // Safety: the ESCs get 1000 us unless the last ActuatorCommand is armed and younger than
 // mq::kWatchdogTimeoutUs; the AVR hardware watchdog resets the board if loop() hangs (the
 // pins then float and the ESCs lose their signal). Needs a bootloader that survives a
 // watchdog reset (Optiboot, the "new bootloader" Nano); the old Nano bootloader reset-loops.
-#include <Servo.h>
+#include <Arduino.h>
 #include <Wire.h>
+#include <avr/interrupt.h>
+#include <avr/io.h>
 #include <avr/wdt.h>
 
 #include "mq_frame.h"
 
 // ---- configuration ----------------------------------------------------------------------
 const uint32_t kBaud = 500000;                   // exact on 16 MHz (PROTOCOL.md section 1)
-const uint8_t kEscPins[4] = {3, 5, 6, 9};        // ESC outputs 0..3 (PROTOCOL.md section 5)
-const uint8_t kFoldServoPin = 10;
+// The pulse outputs are PORTB bits 0..4: ESC outputs 0..3 on D8..D11, the fold servo on D12
+// (PROTOCOL.md section 6). They are driven by the Timer1 compare interrupt below.
+const uint8_t kEscMask = 0x0F;                   // PB0..PB3 = D8..D11
+const uint8_t kServoMask = mq::kServoBit;        // PB4 = D12
 const mq::ServoCal kFoldCal = {0, 5000, 1000, 1556};  // 0..50 deg; ~11.1 us/deg: calibrate
 const uint32_t kImuPeriodUs = 2500;              // 400 Hz: the Pi's control loop runs on each sample
 const uint32_t kBatteryPeriodUs = 100000;        // 10 Hz
@@ -29,10 +34,91 @@ const int8_t kBatteryCurrentPin = -1;            // analog pin of an ACS712-30A,
 const int8_t kServoFeedbackPin = -1;             // analog pin of the servo pot, or -1 for none
 const int16_t kFeedbackAdcAt0 = 100, kFeedbackAdcAt50 = 400;  // pot counts at 0 and 50 deg
 
+// Why the board last reset (MCUSR), saved before anything else runs: after a watchdog reset
+// the watchdog stays enabled at its shortest timeout (16 ms) until it is turned off, so it is
+// turned off here, first (avr-libc's documented .init3 idiom). The sketch re-enables it.
+uint8_t g_reset_cause __attribute__((section(".noinit")));
+void save_reset_cause(void) __attribute__((naked, used, section(".init3")));
+void save_reset_cause(void) {
+  g_reset_cause = MCUSR;
+  MCUSR = 0;
+  wdt_disable();
+}
+
+// ---- the pulse train: Timer1 compare A, 0.5 us ticks ------------------------------------
+// Every frame (2.5 ms) the interrupt raises the outputs together, then lowers each at its
+// width. It is woken kLeadTicks before each edge and waits for the exact tick with interrupts
+// off, so another interrupt that delays it by less than that cannot move an edge. Edges closer
+// than kLeadTicks + kJoinTicks are done in the same pass. A new set of widths (g_pulse_next)
+// is taken only between frames: a pulse is never cut short or stretched by a new command.
+const uint16_t kLeadTicks = 40;   // 20 us: longer than any other interrupt of this sketch
+const uint16_t kJoinTicks = 16;   // 8 us
+mq::PulseFrame g_pulse_now, g_pulse_next;
+volatile bool g_pulse_pending = false;
+volatile bool g_servo_on = false;  // the servo gets pulses only after the first command
+uint16_t g_frame_start;            // TCNT1 at this frame's rising edge
+uint8_t g_edge = 0;                // 0: the rise; k: the k-th fall time
+uint8_t g_frame_count = 0;
+uint8_t g_rise_mask = kEscMask;
+
+ISR(TIMER1_COMPA_vect) {
+  for (;;) {
+    const uint16_t at = g_frame_start + (g_edge == 0 ? 0 : g_pulse_now.fall_ticks[g_edge - 1]);
+    while ((int16_t)(TCNT1 - at) < 0) {
+    }
+    if (g_edge == 0) {
+      PORTB |= g_rise_mask;
+    } else {
+      PORTB &= (uint8_t)~g_pulse_now.fall_mask[g_edge - 1];
+    }
+    if (g_edge < g_pulse_now.n) {
+      ++g_edge;
+    } else {  // the frame's last fall: the next frame's widths, then its rise
+      g_edge = 0;
+      g_frame_start += mq::kFrameTicks;
+      if (g_pulse_pending) {
+        g_pulse_now = g_pulse_next;
+        g_pulse_pending = false;
+      }
+      if (++g_frame_count >= mq::kServoEveryFrames) g_frame_count = 0;
+      g_rise_mask = kEscMask | (g_frame_count == 0 && g_servo_on ? kServoMask : 0);
+    }
+    const uint16_t next = g_frame_start + (g_edge == 0 ? 0 : g_pulse_now.fall_ticks[g_edge - 1]);
+    if ((int16_t)(next - TCNT1) > (int16_t)(kLeadTicks + kJoinTicks)) {
+      OCR1A = next - kLeadTicks;
+      return;
+    }
+  }
+}
+
+// Hands new widths to the interrupt; they take effect at the next frame.
+void set_pulses(const uint16_t esc_ticks[4], uint16_t servo_ticks) {
+  mq::PulseFrame f;
+  mq::build_frame(esc_ticks, servo_ticks, f);
+  uint8_t sreg = SREG;
+  cli();
+  g_pulse_next = f;
+  g_pulse_pending = true;
+  SREG = sreg;
+}
+
+void start_pulses(const uint16_t esc_ticks[4], uint16_t servo_ticks) {
+  mq::build_frame(esc_ticks, servo_ticks, g_pulse_now);
+  PORTB &= (uint8_t)~(kEscMask | kServoMask);
+  DDRB |= kEscMask | kServoMask;  // low until the first frame; the servo stays low until a command
+  TCCR1A = 0;                     // normal mode, outputs disconnected: the interrupt drives the pins
+  TCCR1B = _BV(CS11);             // clk/8: 0.5 us
+  TIMSK1 = 0;
+  g_frame_start = TCNT1 + 1000;   // first rise in 500 us
+  OCR1A = g_frame_start - kLeadTicks;
+  TIFR1 = _BV(OCF1A);
+  TIMSK1 = _BV(OCIE1A);
+}
+
 // ---- state ------------------------------------------------------------------------------
-Servo g_esc[4];
-Servo g_fold;
-uint16_t g_esc_us[4] = {mq::kEscMinUs, mq::kEscMinUs, mq::kEscMinUs, mq::kEscMinUs};  // pulses written
+uint16_t g_esc_ticks[4];  // the widths handed to the pulse train
+uint16_t g_servo_ticks = 2 * 1000;       // the fold servo's width from the last command
+uint16_t g_pulse_servo_ticks = 2 * 1000;  // the servo width handed to the pulse train
 mq::Decoder g_rx;
 mq::Watchdog g_watchdog;
 mq::ActuatorCommand g_cmd;  // last valid command (zero-initialised: disarmed)
@@ -149,8 +235,8 @@ void on_message(const mq::Downlink& m, void*) {
   if (m.id == mq::kIdActuatorCommand) {
     g_cmd = m.actuator;
     g_watchdog.feed(g_now_us);
-    if (!g_fold.attached()) g_fold.attach(kFoldServoPin);  // no servo motion before the first command
-    g_fold.writeMicroseconds(mq::servo_pulse_us(m.actuator.fold_cdeg, kFoldCal));
+    g_servo_ticks = (uint16_t)(mq::kTicksPerUs * mq::servo_pulse_us(m.actuator.fold_cdeg, kFoldCal));
+    g_servo_on = true;  // no servo pulses, so no servo motion, before the first command
   } else if (m.id == mq::kIdPing) {
     mq::Pong p = {m.ping.nonce, g_now_us};
     transmit(mq::encode(p, g_tx_seq, g_frame));
@@ -167,11 +253,9 @@ bool due(uint32_t& next_us, uint32_t period_us) {
 }
 
 void setup() {
-  for (uint8_t i = 0; i < 4; ++i) {  // minimum before and after attach: never a 1500 us default pulse
-    g_esc[i].writeMicroseconds(mq::kEscMinUs);
-    g_esc[i].attach(kEscPins[i], mq::kEscMinUs, mq::kEscMaxUs);
-    g_esc[i].writeMicroseconds(mq::kEscMinUs);
-  }
+  mq::ActuatorCommand off = {{0, 0, 0, 0}, 0, false};
+  mq::esc_pulses_ticks(off, true, g_esc_ticks);  // minimum from the first pulse on
+  start_pulses(g_esc_ticks, g_servo_ticks);
   Serial.begin(kBaud);
   Wire.begin();
   Wire.setClock(400000);
@@ -187,18 +271,40 @@ void setup() {
   wdt_enable(WDTO_60MS);
 }
 
+// Where loop() is, written to GPIOR0 (a spare I/O register: one cycle, no effect on the pins)
+// so that the emulator harness can time each part of a pass (make bench, PROTOCOL.md).
+enum LoopPhase : uint8_t { kPhaseSerial = 1, kPhasePulses = 2, kPhaseImu = 3, kPhaseReports = 4, kPhaseIdle = 5 };
+inline void phase(LoopPhase p) { GPIOR0 = p; }
+
 void loop() {
+  phase(kPhaseSerial);
   wdt_reset();
   g_now_us = micros();
   while (Serial.available() > 0) g_rx.push((uint8_t)Serial.read(), on_message, nullptr);
 
+  phase(kPhasePulses);
   const bool tripped = g_watchdog.tripped(g_now_us);
   uint16_t pulses[4];
-  mq::esc_pulses_us(g_cmd, tripped, pulses);
-  for (uint8_t i = 0; i < 4; ++i) {
-    if (pulses[i] != g_esc_us[i]) g_esc[i].writeMicroseconds(g_esc_us[i] = pulses[i]);
+  mq::esc_pulses_ticks(g_cmd, tripped, pulses);
+  bool changed = g_servo_ticks != g_pulse_servo_ticks;
+  for (uint8_t i = 0; i < 4; ++i) changed = changed || pulses[i] != g_esc_ticks[i];
+  if (changed) {
+    for (uint8_t i = 0; i < 4; ++i) g_esc_ticks[i] = pulses[i];
+    g_pulse_servo_ticks = g_servo_ticks;
+    set_pulses(g_esc_ticks, g_servo_ticks);
   }
 
+#ifdef MQ_TEST_HANG_AFTER_MS
+  // Test builds only (tests/test_firmware.py): loop() stops once, MQ_TEST_HANG_AFTER_MS after
+  // a power-on, so that the AVR watchdog must reset the board; it does not stop again after
+  // the watchdog reset.
+  if (!(g_reset_cause & _BV(WDRF)) && millis() > (uint32_t)MQ_TEST_HANG_AFTER_MS) {
+    for (;;) {
+    }
+  }
+#endif
+
+  phase(kPhaseImu);
   if (g_imu_ok && due(g_next_imu_us, kImuPeriodUs)) {
     uint32_t late_us = g_now_us - (g_next_imu_us - kImuPeriodUs);
     if (late_us > kImuPeriodUs) {  // fell a whole period behind: report and re-phase
@@ -207,6 +313,7 @@ void loop() {
     }
     imu_sample();
   }
+  phase(kPhaseReports);
   if (due(g_next_battery_us, kBatteryPeriodUs)) send_battery();
   if (due(g_next_status_us, kStatusPeriodUs)) {
     send_status(tripped);

@@ -181,6 +181,34 @@ void esc_pulses_us(const ActuatorCommand& cmd, bool tripped, uint16_t out_us[4])
   }
 }
 
+void esc_pulses_ticks(const ActuatorCommand& cmd, bool tripped, uint16_t out_ticks[4]) {
+  for (uint8_t i = 0; i < 4; ++i) {
+    uint16_t t = cmd.throttle[i] > kThrottleFull ? kThrottleFull : cmd.throttle[i];
+    uint16_t lo = (uint16_t)(kEscMinUs * kTicksPerUs);
+    out_ticks[i] = (tripped || !cmd.armed) ? lo : (uint16_t)(lo + (t + 2) / 5);
+  }
+}
+
+void build_frame(const uint16_t esc_ticks[4], uint16_t servo_ticks, PulseFrame& out) {
+  uint16_t width[kOutputs] = {esc_ticks[0], esc_ticks[1], esc_ticks[2], esc_ticks[3], servo_ticks};
+  out.n = 0;
+  uint8_t done = 0;  // outputs already placed
+  while (done != (1 << kOutputs) - 1) {
+    uint16_t least = 0xFFFF;
+    for (uint8_t i = 0; i < kOutputs; ++i) {
+      if (!(done & (1 << i)) && width[i] < least) least = width[i];
+    }
+    uint8_t mask = 0;
+    for (uint8_t i = 0; i < kOutputs; ++i) {
+      if (!(done & (1 << i)) && width[i] == least) mask = (uint8_t)(mask | (1 << i));
+    }
+    out.fall_ticks[out.n] = least;
+    out.fall_mask[out.n] = mask;
+    out.n++;
+    done = (uint8_t)(done | mask);
+  }
+}
+
 uint16_t servo_pulse_us(int16_t fold_cdeg, const ServoCal& cal) {
   int32_t c = fold_cdeg < cal.min_cdeg ? cal.min_cdeg : (fold_cdeg > cal.max_cdeg ? cal.max_cdeg : fold_cdeg);
   int32_t span_cdeg = (int32_t)cal.max_cdeg - cal.min_cdeg;

@@ -20,8 +20,9 @@ const uint8_t kOverhead = 7;          // SOF(2) + len + id + seq + CRC(2)
 const uint8_t kMaxFrame = kMaxPayload + kOverhead;
 
 // Motor watchdog: no valid ActuatorCommand for this long -> every ESC at minimum. With a
-// loop period under 2 ms and the Servo library's 20 ms pulse frame, the ESCs see minimum
-// throttle at most 97 ms after the last command (PROTOCOL.md section 6).
+// loop pass under 2 ms and the pulse train's 2.5 ms frame (a width is taken at a frame's
+// start and ends within it), the ESCs see minimum throttle at most 79.5 ms after the last
+// command (PROTOCOL.md section 6).
 const uint32_t kWatchdogTimeoutUs = 75000;
 const uint16_t kEscMinUs = 1000;      // zero throttle, disarmed, watchdog tripped
 const uint16_t kEscMaxUs = 2000;      // full throttle
@@ -139,6 +140,30 @@ class Watchdog {
 // ESC pulse widths for a command: 1000 + throttle/10 us, or 1000 us for all four when the
 // command is disarmed or the watchdog has tripped.
 void esc_pulses_us(const ActuatorCommand& cmd, bool tripped, uint16_t out_us[4]);
+
+// ---- the pulse train (PROTOCOL.md section 6) ---------------------------------------------
+// Timer1 counts at 16 MHz / 8, so one tick is 0.5 us. Every output rises at the start of a
+// frame; each falls at its own width. The ESCs get a pulse every frame (400 Hz), the fold
+// servo every kServoEveryFrames frames (50 Hz).
+const uint8_t kTicksPerUs = 2;
+const uint16_t kFrameTicks = 5000;     // 2500 us: 400 Hz
+const uint8_t kServoEveryFrames = 8;   // 20 ms: 50 Hz
+const uint8_t kOutputs = 5;            // bit i of a mask: ESC i (0..3), bit 4: the fold servo
+const uint8_t kServoBit = 0x10;
+
+// ESC pulse widths in ticks: 2000 + throttle/5 (1000 + throttle/10 us, at 0.5 us), or 2000
+// (1000 us) for all four when the command is disarmed or the watchdog has tripped.
+void esc_pulses_ticks(const ActuatorCommand& cmd, bool tripped, uint16_t out_ticks[4]);
+
+// The falling edges of one frame, in the order they happen, relative to the frame's start.
+struct PulseFrame {
+  uint8_t n;                    // distinct fall times, 1..kOutputs
+  uint16_t fall_ticks[kOutputs];  // ascending
+  uint8_t fall_mask[kOutputs];    // the outputs that fall at that time
+};
+// Sorts the four ESC widths and the servo width (all in ticks, below kFrameTicks) into the
+// frame's edges; outputs with equal widths fall together.
+void build_frame(const uint16_t esc_ticks[4], uint16_t servo_ticks, PulseFrame& out);
 
 // Fold servo calibration: the angle range the mechanics allow and the pulses at its ends.
 struct ServoCal {
