@@ -68,7 +68,7 @@ CORE_SRC    := $(filter-out %/WString.cpp %/CDC.cpp %/USBCore.cpp %/PluggableUSB
                $(AVR_HOME)/libraries/Wire/src/Wire.cpp $(AVR_HOME)/libraries/Wire/src/utility/twi.c
 CORE_OBJ    := $(patsubst $(AVR_HOME)/%,$(FW)/core/%.o,$(CORE_SRC))
 SKETCH_DEPS := $(SKETCH)/morphquad_link.ino $(SKETCH)/mq_frame.cpp $(SKETCH)/mq_frame.h
-HANG_MS     := 3000
+HANG_MS     := 1000
 
 firmware-tools:
 	@missing=""; for p in $(FW_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \

@@ -4,9 +4,10 @@
     mq-sim demo [--controller C] [--out DIR]             the model, then the four experiments and their figures
     mq-sim scenario NAME [--controller C] [--seed N] [--json] [--plot FILE.png]
     mq-sim sitl --lockstep|--realtime [--world FILE] [--faults FILE]   the Arduino on a pty and the mocap on UDP
+    mq-sim sitl --firmware [ELF] --lockstep|--realtime ...   the same with the built sketch in an emulated ATmega328P
     mq-sim safety-report [--check] [--doc FILE]           fly every fault; write the measured table into deploy/SAFETY.md
     mq-sim plot LOG [--out FILE.png]                       the paper-style figure from a flight log
-    mq-sim stack [--world FILE] [--port 8080]              make demo: simulator, daemon and panel together
+    mq-sim stack [--world FILE] [--port 8080] [--firmware]  make demo: simulator, daemon and panel together
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from companion.config_file import ConfigError
 
 #: The shipped parameter file, next to the packages in a source checkout.
 SHIPPED_PARAMS = Path(__file__).resolve().parents[1] / "deploy" / "vehicle.toml"
+#: What `make firmware` builds (sim_bridge/firmware.py).
+FIRMWARE_ELF = Path(__file__).resolve().parents[1] / "build" / "firmware" / "morphquad_link.elf"
 
 
 def model_summary(params: vm.VehicleParams, fold_rad: float) -> dict:
@@ -152,7 +155,17 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     master, _slave, path = open_pty()
     config = SitlConfig(lockstep=args.lockstep, mocap_port=args.mocap_port, mocap_kind=args.mocap_kind,
                         loop_rate_hz=args.loop_rate_hz, duration_s=args.duration, seed=args.seed)
-    sitl = Sitl(params, world, config, master, truth_log=args.truth_log, faults=faults)
+    if args.firmware:
+        from sim_bridge.firmware import FirmwareError
+        from sim_bridge.firmware_sitl import FirmwareSitl
+        try:
+            sitl = FirmwareSitl(params, world, config, master, truth_log=args.truth_log, faults=faults,
+                                elf=Path(args.firmware))
+        except FirmwareError as exc:
+            print(f"mq-sim: --firmware: {exc}", file=sys.stderr)
+            return 2
+    else:
+        sitl = Sitl(params, world, config, master, truth_log=args.truth_log, faults=faults)
     print(f"serial: {path}", flush=True)
     try:
         sitl.run()
@@ -175,7 +188,7 @@ def cmd_safety_report(args: argparse.Namespace) -> int:
 def cmd_stack(args: argparse.Namespace) -> int:
     from sim_bridge.stack import run
 
-    return run(args.world, args.missions, args.config, args.host, args.port)
+    return run(args.world, args.missions, args.config, args.host, args.port, firmware=args.firmware)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -221,6 +234,8 @@ def main(argv: list[str] | None = None) -> int:
     sitl.add_argument("--seed", type=int, default=0)
     sitl.add_argument("--truth-log", help="CSV of the true pose at 100 Hz")
     sitl.add_argument("--faults", metavar="FILE", help="a fault schedule: [[faults]] tables (sim_bridge/faults.py)")
+    sitl.add_argument("--firmware", nargs="?", const=str(FIRMWARE_ELF), metavar="ELF",
+                      help="the board is the built sketch in an emulated ATmega328P (default ELF: make firmware's)")
     report = sub.add_parser("safety-report", help="fly every fault in lockstep and write the measured table into deploy/SAFETY.md")
     report.add_argument("--doc", default=str(SHIPPED_PARAMS.parent / "SAFETY.md"), help="the document to update")
     report.add_argument("--check", action="store_true", help="do not write: exit 1 if the document's table is stale")
@@ -232,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     stack.add_argument("--config", help="the daemon's config (default deploy/config/demo.toml)")
     stack.add_argument("--host", default="127.0.0.1", help="the panel's address (default 127.0.0.1)")
     stack.add_argument("--port", type=int, default=8080, help="the panel's port (default 8080)")
+    stack.add_argument("--firmware", nargs="?", const=str(FIRMWARE_ELF), metavar="ELF",
+                       help="the board is the built sketch in an emulated ATmega328P (make firmware)")
     plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv)")
     plot.add_argument("log", help="a flight.csv written by mq-companion")
     plot.add_argument("--out", default="flight.png", help="the PNG to write (default flight.png)")

@@ -35,6 +35,7 @@ CLOCK_HZ = 16_000_000
 ESC_PINS = 4  # PORTB bits 0..3 (D8..D11) are ESC outputs 0..3; bit 4 (D12) is the fold servo
 SERVO_PIN = 4
 ESC_MIN_US, ESC_MAX_US = 1000.0, 2000.0
+MIN_TOLERANCE_US = 2.0  # a pulse this close to 1000 µs is minimum (the measured edges are within 1 µs)
 ESC_SIGNAL_LOSS_S = 0.1  # an ESC that sees no pulse for this long stops its motor (BLHeli: ~0.1–0.25 s)
 BATTERY_DIVIDER = 11.0  # 10k:1k (the sketch's kBatteryMvPerCountX1023)
 
@@ -225,8 +226,8 @@ class PulseDecoder:
         return tuple(out)  # type: ignore[return-value]
 
     def all_minimum(self, now_s: float) -> bool:
-        """Every ESC at minimum throttle (or without signal)."""
-        return all(t <= 0.0005 for t in self.throttles(now_s))
+        """Every ESC at minimum (within MIN_TOLERANCE_US of 1000 µs), or without signal."""
+        return all(t <= MIN_TOLERANCE_US / (ESC_MAX_US - ESC_MIN_US) for t in self.throttles(now_s))
 
 
 class FirmwareBoard:

@@ -1,7 +1,7 @@
 """`mq-sim stack` (`make demo`): the simulated vehicle, the companion daemon and the panel, together.
 
     mq-sim stack [--world deploy/worlds/demo.toml] [--missions deploy/demo/missions]
-                 [--config deploy/config/demo.toml] [--host 127.0.0.1] [--port 8080]
+                 [--config deploy/config/demo.toml] [--host 127.0.0.1] [--port 8080] [--firmware [ELF]]
 
 Starts three processes, each the same program a lab runs:
 
@@ -55,8 +55,10 @@ def mocap_port(config_path: Path) -> int:
 class Stack:
     """The three processes; ``start()``, then ``wait()`` until one ends or ``stop()`` is called."""
 
-    def __init__(self, world: Path, missions: Path, config: Path, host: str, port: int, out=sys.stdout) -> None:
+    def __init__(self, world: Path, missions: Path, config: Path, host: str, port: int, out=sys.stdout,
+                 firmware: str | None = None) -> None:
         self.world, self.missions, self.config = world, missions, config
+        self.firmware = firmware  # an ELF: the board is the emulated firmware (mq-sim sitl --firmware)
         self.host, self.port, self.out = host, port, out
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self.stopping = threading.Event()
@@ -71,8 +73,9 @@ class Stack:
 
     def start(self) -> str:
         port = mocap_port(self.config)
+        board = ["--firmware", self.firmware] if self.firmware else []
         sim = self._spawn("simulator", [_program("mq-sim"), "sitl", "--realtime", "--world", str(self.world),
-                                        "--duration", "86400", "--mocap-port", str(port)],
+                                        "--duration", "86400", "--mocap-port", str(port), *board],
                           stdout=subprocess.PIPE, text=True)
         line = sim.stdout.readline()
         if not line.startswith("serial: "):
@@ -126,8 +129,10 @@ class Stack:
                 proc.wait()
 
 
-def run(world: str | None, missions: str | None, config: str | None, host: str, port: int) -> int:
-    stack = Stack(Path(world or DEFAULT_WORLD), Path(missions or DEFAULT_MISSIONS), Path(config or DEFAULT_CONFIG), host, port)
+def run(world: str | None, missions: str | None, config: str | None, host: str, port: int,
+        firmware: str | None = None) -> int:
+    stack = Stack(Path(world or DEFAULT_WORLD), Path(missions or DEFAULT_MISSIONS), Path(config or DEFAULT_CONFIG), host, port,
+                  firmware=firmware)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stack.stop())
     try:

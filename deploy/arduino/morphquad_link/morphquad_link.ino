@@ -50,7 +50,8 @@ void save_reset_cause(void) {
 // width. It is woken kLeadTicks before each edge and waits for the exact tick with interrupts
 // off, so another interrupt that delays it by less than that cannot move an edge. Edges closer
 // than kLeadTicks + kJoinTicks are done in the same pass. A new set of widths (g_pulse_next)
-// is taken only between frames: a pulse is never cut short or stretched by a new command.
+// is taken only at a frame's rise (woken kLeadTicks before it): a pulse is never cut short or
+// stretched by a new command, and a command that arrives up to then goes out in that frame.
 const uint16_t kLeadTicks = 40;   // 20 us: longer than any other interrupt of this sketch
 const uint16_t kJoinTicks = 16;   // 8 us
 mq::PulseFrame g_pulse_now, g_pulse_next;
@@ -63,6 +64,10 @@ uint8_t g_rise_mask = kEscMask;
 
 ISR(TIMER1_COMPA_vect) {
   for (;;) {
+    if (g_edge == 0 && g_pulse_pending) {  // widths are taken at the rise: the newest command goes out
+      g_pulse_now = g_pulse_next;
+      g_pulse_pending = false;
+    }
     const uint16_t at = g_frame_start + (g_edge == 0 ? 0 : g_pulse_now.fall_ticks[g_edge - 1]);
     while ((int16_t)(TCNT1 - at) < 0) {
     }
@@ -76,10 +81,6 @@ ISR(TIMER1_COMPA_vect) {
     } else {  // the frame's last fall: the next frame's widths, then its rise
       g_edge = 0;
       g_frame_start += mq::kFrameTicks;
-      if (g_pulse_pending) {
-        g_pulse_now = g_pulse_next;
-        g_pulse_pending = false;
-      }
       if (++g_frame_count >= mq::kServoEveryFrames) g_frame_count = 0;
       g_rise_mask = kEscMask | (g_frame_count == 0 && g_servo_on ? kServoMask : 0);
     }
@@ -163,7 +164,7 @@ bool imu_init() {
   }
   uint8_t who = (uint8_t)Wire.read();
   bool ok = who == 0x68 && mpu_write(0x6B, 0x01)  // PWR_MGMT_1: awake, clock = gyro X PLL
-            && mpu_write(0x1A, 0x02)              // CONFIG: DLPF ~94 Hz, gyro at 1 kHz
+            && mpu_write(0x1A, 0x01)              // CONFIG: DLPF 184/188 Hz (2.0/1.9 ms delay), gyro at 1 kHz
             && mpu_write(0x19, 0x00)              // SMPLRT_DIV: 1 kHz / 1: each 400 Hz read is < 1 ms old
             && mpu_write(0x1B, 0x18)              // GYRO_CONFIG: +-2000 deg/s
             && mpu_write(0x1C, 0x18);             // ACCEL_CONFIG: +-16 g

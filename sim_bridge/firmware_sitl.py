@@ -1,0 +1,191 @@
+"""Software in the loop with the real firmware: `mq-sim sitl --firmware [--lockstep|--realtime]`.
+
+The same vehicle, pty and mocap as sim_bridge/sitl.py, but the board on the pty is the built
+sketch in an emulated ATmega328P (sim_bridge/firmware.py), not the Python stand-in:
+
+- the plant's IMU (sampled at the MPU-6050's 1 kHz) goes into the chip model on TWI; the
+  firmware reads it at its own 400 Hz schedule and frames it;
+- the pack voltage goes through the 10k:1k divider into ADC0;
+- the daemon's bytes go into UART0 at the line rate, the firmware's bytes come out of it;
+- the rotors and the fold servo follow the pulses measured at the pins (width → throttle or
+  angle; an ESC without pulses for 0.1 s stops).
+
+Each plant step advances the AVR by exactly 16 MHz × dt cycles. In lockstep the simulator
+waits, after each step's uplink bytes, for the actuator frames of the daemon ticks those bytes
+let it run (the daemon's sensor-clock rule, mirrored in `_ticks_for`), so a run is
+deterministic; in real time the plant and the AVR keep pace with the wall clock if this machine
+can (`firmware: ... real-time factor` at the end says how fast the emulation ran).
+
+Printed, besides sitl.py's lines: each BOOT of the board, TX_OVERRUN reports, and
+``pins: every ESC at minimum at T s, G s after the last command frame in`` whenever the four ESC
+outputs fall to minimum while they were driving a motor (measured at the pins).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+from companion import vehicle as vm
+from companion.links import arduino as wire
+from sim_bridge.faults import Fault
+from sim_bridge.firmware import ELF, PHASES, FirmwareBoard
+from sim_bridge.sensors import Imu
+from sim_bridge.sitl import Sitl, SitlConfig
+from sim_bridge.worldfile import WorldFile
+
+MPU_RATE_HZ = 1000.0  # the sketch configures the chip's DLPF on and SMPLRT_DIV 0: 1 kHz
+
+
+class _FirmwareLine:
+    """What sitl.py's reader needs of the board: the daemon's bytes go into the AVR's UART; the
+    actuator commands among them are counted (lockstep) and timed (the watchdog report)."""
+
+    def __init__(self, board: FirmwareBoard) -> None:
+        self.board = board
+        self._count = wire.Decoder(wire.Direction.DOWN)
+        self.last_command: wire.ActuatorCommand | None = None
+        self.last_command_s = -math.inf
+
+    def receive(self, data: bytes, now_s: float, deliver: bool = True) -> int:
+        count = 0
+        for msg in self._count.feed(data):
+            if isinstance(msg, wire.ActuatorCommand):
+                count += 1
+                if deliver:
+                    self.last_command, self.last_command_s = msg, now_s
+        if deliver:
+            self.board.fw.uart_write(data)
+        return count
+
+
+class FirmwareSitl(Sitl):
+    """sitl.py's vehicle with the emulated firmware as its board."""
+
+    def __init__(self, params: vm.VehicleParams, world: WorldFile, config: SitlConfig, master_fd: int,
+                 truth_log: str | None = None, faults: tuple[Fault, ...] = (), elf: Path = ELF) -> None:
+        super().__init__(params, world, config, master_fd, truth_log, faults)
+        imu_config = dataclasses.replace(self.imu.config, rate_hz=MPU_RATE_HZ)
+        self.imu = Imu(imu_config, self.plant.noise("imu"))
+        self.board = FirmwareBoard(params, elf)
+        self.line = _FirmwareLine(self.board)
+        self.arduino = self.line  # type: ignore[assignment]  # sitl.py's reader calls receive()
+        self.uplink = wire.Decoder(wire.Direction.UP)
+        self.boots: list[float] = []
+        self.tx_overruns = 0
+        self.esc_stops: list[tuple[float, float]] = []  # (all at minimum at, seconds after the last command)
+        self._driving = False
+        self._daemon_next_tick: float | None = None
+        self.wall_s = 0.0
+
+    def _ticks_for(self, sample_s: float) -> int:
+        """How many ticks the daemon runs on an IMU sample (companion/daemon/main.py, sensor clock)."""
+        if self._daemon_next_tick is None:
+            self._daemon_next_tick = sample_s
+        ticks = 0
+        while self._daemon_next_tick < sample_s - 1e-9:
+            ticks += 1
+            self._daemon_next_tick += self._period
+        if sample_s + 1e-9 >= self._daemon_next_tick:
+            ticks += 1
+            self._daemon_next_tick += self._period
+        return ticks
+
+    def _watch(self, data: bytes, until_s: float) -> int:
+        """Bookkeeping of the uplink: BOOTs, overruns; returns the daemon ticks it lets run."""
+        expected = 0
+        for msg in self.uplink.feed(data):
+            if isinstance(msg, wire.ImuSample):
+                expected += self._ticks_for(msg.time_us * 1e-6)
+            elif isinstance(msg, wire.Error):
+                if msg.code == wire.ErrorCode.BOOT:
+                    self.boots.append(until_s)
+                    print(f"board: BOOT (protocol {msg.detail}) at {until_s:.4f} s", flush=True)
+                elif msg.code == wire.ErrorCode.TX_OVERRUN:
+                    self.tx_overruns = msg.detail
+                    print(f"board: TX_OVERRUN, {msg.detail} uplink frames dropped since boot", flush=True)
+        return expected
+
+    def _check_escs(self, now_s: float) -> None:
+        pins = self.board.pins
+        driving = not pins.all_minimum(now_s)
+        if self._driving and not driving:
+            gap = now_s - self.line.last_command_s
+            self.esc_stops.append((now_s, gap))
+            print(f"pins: every ESC at minimum at {now_s:.4f} s, {gap:.4f} s after the last command frame in", flush=True)
+        self._driving = driving
+
+    def run(self) -> None:
+        plant, cfg = self.plant, self.config
+        dt = plant.dt_s
+        steps = int(round(cfg.duration_s / dt))
+        wall0 = time.monotonic()
+        injector = self.injector
+        battery = injector.battery
+        previous = b""
+        try:
+            for _ in range(steps):
+                now = plant.time_s
+                injector.advance(now)
+                while len(injector.log) > len(self._fault_log):
+                    t_fault, text = injector.log[len(self._fault_log)]
+                    self._fault_log.append((t_fault, text))
+                    print(f"fault: {text} (at {t_fault:.4f} s)", flush=True)
+                self._send_mocap(injector.mocap(self.mocap.poll(plant)))
+                for sample in injector.imu(self.imu.poll(plant), wire=True):
+                    self.board.fw.imu_push(sample.time_s, sample.accel_b_m_s2, sample.gyro_b_rad_s)
+                up_cut, down_cut = injector.uplink_cut(now), injector.downlink_cut(now)
+                out = self.board.step(now + dt, None, battery.voltage_v)
+                expected = self._watch(out, now + dt)
+                if up_cut:
+                    out, expected = b"", 0  # the cable is off: nothing reaches the daemon
+                if out:
+                    if not cfg.lockstep:
+                        self._wait_reading(wall0 + now + dt, now, not down_cut)
+                    self._write(out)
+                    if expected and not cfg.lockstep and self.line.last_command is not None:
+                        self._imu_written.append(time.monotonic())
+                if cfg.lockstep:
+                    if expected:
+                        # a frame can span two steps: a resend (to a daemon that opened the port
+                        # late) carries both, so it holds the whole newest sample
+                        self._read_commands(expected, now, previous + out, deliver=not down_cut)
+                    elif down_cut or up_cut:
+                        self._read_commands(0, now, deliver=False)
+                else:
+                    self._read_commands(0, now, deliver=not down_cut)
+                previous = out
+                command = self.board.command(now + dt)
+                self._check_escs(now + dt)
+                touchdowns = len(plant.touchdowns)
+                plant.step(command)
+                if len(plant.touchdowns) > touchdowns:
+                    at, speed = plant.touchdowns[-1]
+                    print(f"touchdown: at {at:.4f} s, {speed:.3f} m/s down", flush=True)
+                if self._truth and plant.steps % 10 == 0:
+                    if plant.steps % 1000 == 0:
+                        self._truth.flush()
+                    x, y, z = plant.centre_position()
+                    qw, qx, qy, qz = plant.attitude_wxyz
+                    self._truth.write(f"{plant.time_s:.4f},{x:.6f},{y:.6f},{z:.6f},{math.degrees(plant.fold_rad):.3f},"
+                                      f"{int(command.armed)},{int(plant.on_ground)},{qw:.6f},{qx:.6f},{qy:.6f},{qz:.6f},"
+                                      f"{battery.voltage_v:.3f}\n")
+        finally:
+            self.wall_s = time.monotonic() - wall0
+            print(self.summary(), flush=True)
+            self.close()
+
+    def summary(self) -> str:
+        s = self.board.fw.stats()
+        sim_s = self.plant.time_s
+        parts = ", ".join(f"{PHASES[i]} {s.max_pass_phase_cycles[i]}" for i in range(1, 5))
+        rtf = sim_s / self.wall_s if self.wall_s > 0 else math.inf
+        return (f"firmware: {sim_s:.3f} s emulated in {self.wall_s:.3f} s (real-time factor {rtf:.2f}); "
+                f"{s.boots} boots; longest loop() pass {s.max_pass_cycles} cycles ({parts}); "
+                f"{s.imu_reads} IMU reads; {self.tx_overruns} TX overruns reported")
+
+    def close(self) -> None:
+        super().close()
+        self.board.close()
