@@ -145,8 +145,12 @@ def test_a_command_sets_every_width_to_the_microsecond_and_the_servo_runs_at_50_
     servo = board.widths(SERVO_PIN)
     expected_us = cal.us_at_min + (cal.us_at_max - cal.us_at_min) * 2500 / (cal.max_cdeg - cal.min_cdeg)
     assert len(servo) >= 13 and all(abs(w - expected_us) <= 1.0 for w in servo), set(servo)
-    rises = board.rises(SERVO_PIN)
-    assert all(abs((b - a) * 1e6 - 20000.0) <= 1.0 for a, b in zip(rises, rises[1:]))
+    rises = board.rises(SERVO_PIN)  # the first frame 18.75 ms or more after the last servo pulse
+    periods_ms = [(b - a) * 1e3 for a, b in zip(rises, rises[1:])]
+    assert all(18.75 - 0.001 <= p <= 18.75 + 2.5 for p in periods_ms), periods_ms
+    rises = board.rises(0, settled)  # the frames follow the commands (every 2 ms): 2.05 ms at least
+    periods_us = [(b - a) * 1e6 for a, b in zip(rises, rises[1:])]
+    assert all(2050.0 - 1.0 <= p <= 2500.0 + 1.0 for p in periods_us), (min(periods_us), max(periods_us))
 
 
 def test_a_new_command_never_cuts_or_stretches_a_pulse(board: Board) -> None:

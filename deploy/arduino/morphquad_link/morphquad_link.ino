@@ -46,21 +46,26 @@ void save_reset_cause(void) {
 }
 
 // ---- the pulse train: Timer1 compare A, 0.5 us ticks ------------------------------------
-// Every frame (2.5 ms) the interrupt raises the outputs together, then lowers each at its
-// width. It is woken kLeadTicks before each edge and waits for the exact tick with interrupts
-// off, so another interrupt that delays it by less than that cannot move an edge. Edges closer
-// than kLeadTicks + kJoinTicks are done in the same pass. A new set of widths (g_pulse_next)
-// is taken only at a frame's rise (woken kLeadTicks before it): a pulse is never cut short or
-// stretched by a new command, and a command that arrives up to then goes out in that frame.
-const uint16_t kLeadTicks = 40;   // 20 us: longer than any other interrupt of this sketch
-const uint16_t kJoinTicks = 16;   // 8 us
+// Each frame the interrupt raises the outputs together, then lowers each at its width. It is
+// woken kLeadTicks before each edge and waits for the exact tick with interrupts off, so
+// another interrupt that delays it by less than that cannot move an edge. Edges closer than
+// kLeadTicks + kJoinTicks are done in the same pass. A new set of widths (g_pulse_next) is
+// taken only at a frame's rise: a pulse is never cut short or stretched by a new command.
+// A frame starts kFrameTicks (2.5 ms, 400 Hz) after the previous one, or earlier when new
+// widths arrive once the previous frame's pulses have ended, but never sooner than
+// kMinFrameTicks after it: the ESCs see a command as soon as the loop has it (PROTOCOL.md
+// section 6). The servo gets a pulse in the first frame 18.75 ms or more after its last one.
+const uint16_t kLeadTicks = 40;        // 20 us: longer than any other interrupt of this sketch
+const uint16_t kJoinTicks = 16;        // 8 us
+const uint16_t kMinFrameTicks = 4100;  // 2050 us: a 2000 us pulse and 50 us low (488 Hz at most)
+const uint16_t kServoPeriodTicks = mq::kServoEveryFrames * mq::kFrameTicks - mq::kFrameTicks / 2;
 mq::PulseFrame g_pulse_now, g_pulse_next;
 volatile bool g_pulse_pending = false;
 volatile bool g_servo_on = false;  // the servo gets pulses only after the first command
-uint16_t g_frame_start;            // TCNT1 at this frame's rising edge
+uint16_t g_frame_start;            // TCNT1 at this frame's rising edge (the next one, while g_edge is 0)
+uint16_t g_last_rise;              // TCNT1 at the previous frame's rising edge
+uint16_t g_last_servo_rise;        // and at the servo's last one
 uint8_t g_edge = 0;                // 0: the rise; k: the k-th fall time
-uint8_t g_frame_count = 0;
-uint8_t g_rise_mask = kEscMask;
 
 ISR(TIMER1_COMPA_vect) {
   for (;;) {
@@ -69,20 +74,28 @@ ISR(TIMER1_COMPA_vect) {
       g_pulse_pending = false;
     }
     const uint16_t at = g_frame_start + (g_edge == 0 ? 0 : g_pulse_now.fall_ticks[g_edge - 1]);
+    // Both edges are one read-modify-write of PORTB after the wait, computed before it.
+    uint8_t rise = 0, keep = 0xFF;
+    if (g_edge == 0) {
+      rise = kEscMask;
+      if (g_servo_on && (uint16_t)(at - g_last_servo_rise) >= kServoPeriodTicks) rise |= kServoMask;
+    } else {
+      keep = (uint8_t)~g_pulse_now.fall_mask[g_edge - 1];
+    }
     while ((int16_t)(TCNT1 - at) < 0) {
     }
+    PORTB = (uint8_t)((PORTB & keep) | rise);
     if (g_edge == 0) {
-      PORTB |= g_rise_mask;
-    } else {
-      PORTB &= (uint8_t)~g_pulse_now.fall_mask[g_edge - 1];
+      g_last_rise = at;
+      if (rise & kServoMask) g_last_servo_rise = at;
     }
     if (g_edge < g_pulse_now.n) {
       ++g_edge;
-    } else {  // the frame's last fall: the next frame's widths, then its rise
-      g_edge = 0;
-      g_frame_start += mq::kFrameTicks;
-      if (++g_frame_count >= mq::kServoEveryFrames) g_frame_count = 0;
-      g_rise_mask = kEscMask | (g_frame_count == 0 && g_servo_on ? kServoMask : 0);
+    } else {  // the frame's last fall: the next rise, one frame after this one's, or as soon as
+      g_edge = 0;  // allowed if new widths came during this frame
+      g_frame_start = g_last_rise + (g_pulse_pending ? kMinFrameTicks : mq::kFrameTicks);
+      const uint16_t soonest = TCNT1 + 2 * kLeadTicks;
+      if ((int16_t)(g_frame_start - soonest) < 0) g_frame_start = soonest;
     }
     const uint16_t next = g_frame_start + (g_edge == 0 ? 0 : g_pulse_now.fall_ticks[g_edge - 1]);
     if ((int16_t)(next - TCNT1) > (int16_t)(kLeadTicks + kJoinTicks)) {
@@ -92,7 +105,8 @@ ISR(TIMER1_COMPA_vect) {
   }
 }
 
-// Hands new widths to the interrupt; they take effect at the next frame.
+// Hands new widths to the interrupt; they go out in the next frame, which starts now if the
+// previous frame's pulses are over and kMinFrameTicks have passed since its rise.
 void set_pulses(const uint16_t esc_ticks[4], uint16_t servo_ticks) {
   mq::PulseFrame f;
   mq::build_frame(esc_ticks, servo_ticks, f);
@@ -100,6 +114,15 @@ void set_pulses(const uint16_t esc_ticks[4], uint16_t servo_ticks) {
   cli();
   g_pulse_next = f;
   g_pulse_pending = true;
+  const uint16_t now = TCNT1;
+  if (g_edge == 0 && (int16_t)(OCR1A - now) > 8) {  // waiting for a rise whose wake-up has not come
+    uint16_t want = now + 2 * kLeadTicks;  // woken kLeadTicks from now: a lead's margin for other interrupts
+    if ((int16_t)(want - (uint16_t)(g_last_rise + kMinFrameTicks)) < 0) want = g_last_rise + kMinFrameTicks;
+    if ((int16_t)(g_frame_start - want) > 0) {
+      g_frame_start = want;
+      OCR1A = want - kLeadTicks;
+    }
+  }
   SREG = sreg;
 }
 
@@ -111,6 +134,8 @@ void start_pulses(const uint16_t esc_ticks[4], uint16_t servo_ticks) {
   TCCR1B = _BV(CS11);             // clk/8: 0.5 us
   TIMSK1 = 0;
   g_frame_start = TCNT1 + 1000;   // first rise in 500 us
+  g_last_rise = g_frame_start - mq::kFrameTicks;
+  g_last_servo_rise = g_frame_start - kServoPeriodTicks;
   OCR1A = g_frame_start - kLeadTicks;
   TIFR1 = _BV(OCF1A);
   TIMSK1 = _BV(OCIE1A);
@@ -274,17 +299,20 @@ void setup() {
 
 // Where loop() is, written to GPIOR0 (a spare I/O register: one cycle, no effect on the pins)
 // so that the emulator harness can time each part of a pass (make bench, PROTOCOL.md).
-enum LoopPhase : uint8_t { kPhaseSerial = 1, kPhasePulses = 2, kPhaseImu = 3, kPhaseReports = 4, kPhaseIdle = 5 };
+// 1 starts a pass (and its serial input); 5 is the serial input again later in the pass.
+enum LoopPhase : uint8_t { kPhaseSerial = 1, kPhasePulses = 2, kPhaseImu = 3, kPhaseReports = 4, kPhaseSerialAgain = 5 };
 inline void phase(LoopPhase p) { GPIOR0 = p; }
 
-void loop() {
-  phase(kPhaseSerial);
-  wdt_reset();
+// Reads the downlink and hands the pulse train the widths it implies. Called several times a
+// pass, so a command reaches the pins within about one I2C read of arriving, not one pass.
+bool g_tripped = true;
+void service_link(LoopPhase where) {
+  phase(where);
   g_now_us = micros();
   while (Serial.available() > 0) g_rx.push((uint8_t)Serial.read(), on_message, nullptr);
 
   phase(kPhasePulses);
-  const bool tripped = g_watchdog.tripped(g_now_us);
+  const bool tripped = g_tripped = g_watchdog.tripped(g_now_us);
   uint16_t pulses[4];
   mq::esc_pulses_ticks(g_cmd, tripped, pulses);
   bool changed = g_servo_ticks != g_pulse_servo_ticks;
@@ -294,6 +322,11 @@ void loop() {
     g_pulse_servo_ticks = g_servo_ticks;
     set_pulses(g_esc_ticks, g_servo_ticks);
   }
+}
+
+void loop() {
+  wdt_reset();
+  service_link(kPhaseSerial);
 
 #ifdef MQ_TEST_HANG_AFTER_MS
   // Test builds only (tests/test_firmware.py): loop() stops once, MQ_TEST_HANG_AFTER_MS after
@@ -313,11 +346,13 @@ void loop() {
       g_next_imu_us = g_now_us + kImuPeriodUs;
     }
     imu_sample();
+    service_link(kPhaseSerialAgain);
   }
   phase(kPhaseReports);
   if (due(g_next_battery_us, kBatteryPeriodUs)) send_battery();
   if (due(g_next_status_us, kStatusPeriodUs)) {
-    send_status(tripped);
+    send_status(g_tripped);
     if (!g_imu_ok) g_imu_ok = imu_init();
   }
+  service_link(kPhaseSerialAgain);
 }
