@@ -155,12 +155,15 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     master, _slave, path = open_pty()
     config = SitlConfig(lockstep=args.lockstep, mocap_port=args.mocap_port, mocap_kind=args.mocap_kind,
                         loop_rate_hz=args.loop_rate_hz, duration_s=args.duration, seed=args.seed)
+    if args.daemon_loss is not None and not (args.firmware and args.lockstep):
+        print("mq-sim: --daemon-loss needs --firmware and --lockstep", file=sys.stderr)
+        return 2
     if args.firmware:
         from sim_bridge.firmware import FirmwareError
         from sim_bridge.firmware_sitl import FirmwareSitl
         try:
             sitl = FirmwareSitl(params, world, config, master, truth_log=args.truth_log, faults=faults,
-                                elf=Path(args.firmware))
+                                elf=Path(args.firmware), daemon_loss_s=args.daemon_loss)
         except FirmwareError as exc:
             print(f"mq-sim: --firmware: {exc}", file=sys.stderr)
             return 2
@@ -236,6 +239,8 @@ def main(argv: list[str] | None = None) -> int:
     sitl.add_argument("--faults", metavar="FILE", help="a fault schedule: [[faults]] tables (sim_bridge/faults.py)")
     sitl.add_argument("--firmware", nargs="?", const=str(FIRMWARE_ELF), metavar="ELF",
                       help="the board is the built sketch in an emulated ATmega328P (default ELF: make firmware's)")
+    sitl.add_argument("--daemon-loss", type=float, metavar="S",
+                      help="with --firmware --lockstep: after S wall seconds without a command, run on without the daemon")
     report = sub.add_parser("safety-report", help="fly every fault in lockstep and write the measured table into deploy/SAFETY.md")
     report.add_argument("--doc", default=str(SHIPPED_PARAMS.parent / "SAFETY.md"), help="the document to update")
     report.add_argument("--check", action="store_true", help="do not write: exit 1 if the document's table is stale")

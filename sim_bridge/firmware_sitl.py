@@ -16,6 +16,10 @@ let it run (the daemon's sensor-clock rule, mirrored in `_ticks_for`), so a run 
 deterministic; in real time the plant and the AVR keep pace with the wall clock if this machine
 can (`firmware: ... real-time factor` at the end says how fast the emulation ran).
 
+With `daemon_loss_s` (``--daemon-loss S``), a lockstep run whose daemon has said nothing for S
+wall seconds (killed, say) goes on without waiting for it: the board's watchdog acts, and a
+daemon started again gets the IMU stream as fast as the emulation runs.
+
 Printed, besides sitl.py's lines: each BOOT of the board, TX_OVERRUN reports, and
 ``pins: every ESC at minimum at T s, G s after the last command frame in`` whenever the four ESC
 outputs fall to minimum while they were driving a motor (measured at the pins).
@@ -65,8 +69,13 @@ class FirmwareSitl(Sitl):
     """sitl.py's vehicle with the emulated firmware as its board."""
 
     def __init__(self, params: vm.VehicleParams, world: WorldFile, config: SitlConfig, master_fd: int,
-                 truth_log: str | None = None, faults: tuple[Fault, ...] = (), elf: Path = ELF) -> None:
+                 truth_log: str | None = None, faults: tuple[Fault, ...] = (), elf: Path = ELF,
+                 daemon_loss_s: float | None = None) -> None:
+        if daemon_loss_s is not None:  # lockstep waits this long (wall) for a command before going on alone
+            config = dataclasses.replace(config, reply_timeout_s=daemon_loss_s)
         super().__init__(params, world, config, master_fd, truth_log, faults)
+        self.daemon_loss_s = daemon_loss_s
+        self.alone = False  # lockstep: the daemon has gone; the board runs on without waiting for it
         imu_config = dataclasses.replace(self.imu.config, rate_hz=MPU_RATE_HZ)
         self.imu = Imu(imu_config, self.plant.noise("imu"))
         self.board = FirmwareBoard(params, elf)
@@ -108,6 +117,15 @@ class FirmwareSitl(Sitl):
                     print(f"board: TX_OVERRUN, {msg.detail} uplink frames dropped since boot", flush=True)
         return expected
 
+    def _lockstep_read(self, expected: int, now_s: float, last_out: bytes, deliver: bool) -> None:
+        try:
+            self._read_commands(expected, now_s, last_out, deliver=deliver)
+        except TimeoutError as exc:
+            if self.daemon_loss_s is None:
+                raise
+            self.alone = True
+            print(f"lockstep: {exc}: the daemon is gone; the board runs on alone (at {now_s:.4f} s)", flush=True)
+
     def _check_escs(self, now_s: float) -> None:
         pins = self.board.pins
         driving = not pins.all_minimum(now_s)
@@ -147,11 +165,11 @@ class FirmwareSitl(Sitl):
                     self._write(out)
                     if expected and not cfg.lockstep and self.line.last_command is not None:
                         self._imu_written.append(time.monotonic())
-                if cfg.lockstep:
+                if cfg.lockstep and not self.alone:
                     if expected:
                         # a frame can span two steps: a resend (to a daemon that opened the port
                         # late) carries both, so it holds the whole newest sample
-                        self._read_commands(expected, now, previous + out, deliver=not down_cut)
+                        self._lockstep_read(expected, now, previous + out, not down_cut)
                     elif down_cut or up_cut:
                         self._read_commands(0, now, deliver=False)
                 else:

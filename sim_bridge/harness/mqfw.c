@@ -5,11 +5,13 @@
  * - UART0: bytes to and from the caller's queues (the simulator puts them on a pty). Bytes in
  *   enter the AVR's receiver at the line rate (simavr paces them at its byte time).
  * - TWI: an MPU-6050 register model at address 0x68 (WHO_AM_I, PWR_MGMT_1 sleep, CONFIG,
- *   SMPLRT_DIV, GYRO_CONFIG, ACCEL_CONFIG, the 14 data bytes from 0x3B, big-endian). Its data
- *   registers hold the sample of the chip's last sample instant (1 kHz with the DLPF on, 8 kHz
- *   off, divided by 1 + SMPLRT_DIV), taken from the caller's IMU samples delayed by the DLPF's
- *   group delay for the configured bandwidth (register map rev 4.2, CONFIG table), scaled by the
- *   configured full-scale range and saturated to 16 bits.
+ *   SMPLRT_DIV, GYRO_CONFIG, ACCEL_CONFIG, the 14 data bytes from 0x3B, big-endian). The caller
+ *   pushes the sensor's raw samples at 1 kHz; the chip's digital low-pass filter (DLPF_CFG) is a
+ *   2nd-order Butterworth at the configured bandwidth followed by the pure delay that brings its
+ *   total to the datasheet's (register map rev 4.2, CONFIG table: e.g. 188 Hz, 1.9 ms for the
+ *   gyro). The data registers hold the filtered value of the chip's last sample instant (1 kHz
+ *   with the DLPF on, 8 kHz off, divided by 1 + SMPLRT_DIV), scaled by the configured
+ *   full-scale range and saturated to 16 bits.
  * - PORTB bits 0..4 (D8..D12): every pulse is captured as (pin, rise cycle, fall cycle).
  * - ADC0 (A0): a voltage in millivolts (the battery through its divider), AVCC = AREF = 5 V.
  * - GPIOR0: the sketch writes its loop phase there; each pass is timed in cycles.
@@ -81,8 +83,11 @@ typedef struct mqfw {
   uint8_t reg[128];
   uint8_t pointer;
   int selected, index, write_first;
-  imu_sample_t imu[IMU_HISTORY];
+  imu_sample_t imu[IMU_HISTORY]; /* the filtered samples, newest last */
   int imu_next, imu_count;
+  int dlpf;                      /* the configuration the filter state below is for */
+  double ca[5], cg[5];           /* filter coefficients, accel and gyro */
+  double x1[6], x2[6], y1[6], y2[6];
   /* loop timing */
   uint8_t phase;
   uint64_t phase_start, pass_start;
@@ -131,9 +136,32 @@ static void uart_feed(mqfw_t *h) {
 
 /* ---- MPU-6050 --------------------------------------------------------------------------- */
 
-/* Group delays of the DLPF (register map rev 4.2, CONFIG): DLPF_CFG 0..6, accel then gyro, ms. */
+/* The DLPF (register map rev 4.2, CONFIG): DLPF_CFG 0..7, bandwidth in Hz and delay in ms. */
+static const double kAccelBandHz[8] = {260, 184, 94, 44, 21, 10, 5, 260};
 static const double kAccelDelayMs[8] = {0.0, 2.0, 3.0, 4.9, 8.5, 13.8, 19.0, 0.0};
+static const double kGyroBandHz[8] = {256, 188, 98, 42, 20, 10, 5, 2100};
 static const double kGyroDelayMs[8] = {0.98, 1.9, 2.8, 4.8, 8.3, 13.4, 18.6, 0.17};
+#define PUSH_HZ 1000.0 /* mqfw_imu_push's rate: the simulator's sensor samples */
+
+/* 2nd-order Butterworth low-pass at fc for samples at PUSH_HZ (bilinear transform). */
+static void butterworth(double fc, double c[5]) {
+  if (fc > 0.45 * PUSH_HZ) fc = 0.45 * PUSH_HZ;
+  double k = tan(M_PI * fc / PUSH_HZ), q = M_SQRT2, n = 1.0 / (1.0 + q * k + k * k);
+  c[0] = k * k * n;                 /* b0 */
+  c[1] = 2.0 * c[0];                /* b1 */
+  c[2] = c[0];                      /* b2 */
+  c[3] = 2.0 * (k * k - 1.0) * n;   /* a1 */
+  c[4] = (1.0 - q * k + k * k) * n; /* a2 */
+}
+
+/* The pure delay to add after the filter: the datasheet's total less the filter's own (its
+ * group delay at low frequency, sqrt(2) / (2 pi fc)), never negative. */
+static double extra_delay_s(double total_ms, double fc) {
+  if (fc > 0.45 * PUSH_HZ) fc = 0.45 * PUSH_HZ;
+  double own = M_SQRT2 / (2.0 * M_PI * fc);
+  double extra = total_ms / 1000.0 - own;
+  return extra > 0.0 ? extra : 0.0;
+}
 
 static const imu_sample_t *imu_at(const mqfw_t *h, double t_s) {
   /* the newest sample taken at or before t_s (the oldest kept if none) */
@@ -166,8 +194,8 @@ static void mpu_latch(mqfw_t *h) {
   double instant = floor(now_s * rate) / rate;
   double accel_lsb_per_g = 16384.0 / (double)(1 << ((r[0x1C] >> 3) & 3));
   double gyro_lsb_per_dps = 131.0 / (double)(1 << ((r[0x1B] >> 3) & 3));
-  const imu_sample_t *a = imu_at(h, instant - kAccelDelayMs[dlpf] / 1000.0);
-  const imu_sample_t *g = imu_at(h, instant - kGyroDelayMs[dlpf] / 1000.0);
+  const imu_sample_t *a = imu_at(h, instant - extra_delay_s(kAccelDelayMs[dlpf], kAccelBandHz[dlpf]));
+  const imu_sample_t *g = imu_at(h, instant - extra_delay_s(kGyroDelayMs[dlpf], kGyroBandHz[dlpf]));
   for (int i = 0; i < 3; ++i) {
     put16(r + 0x3B + 2 * i, a ? a->accel[i] / 9.80665 * accel_lsb_per_g : (i == 2 ? accel_lsb_per_g : 0.0));
     put16(r + 0x43 + 2 * i, g ? g->gyro[i] * (180.0 / M_PI) * gyro_lsb_per_dps : 0.0);
@@ -386,11 +414,30 @@ int mqfw_uart_read(mqfw_t *h, uint8_t *out, int max) {
   return n;
 }
 
+/* One raw sample of the sensor (the simulator's, at PUSH_HZ), through the chip's DLPF. */
 void mqfw_imu_push(mqfw_t *h, double time_s, const double *accel_b_m_s2, const double *gyro_b_rad_s) {
+  int dlpf = h->reg[0x1A] & 7;
+  if (dlpf != h->dlpf || h->imu_count == 0) { /* a new configuration: restart the filter here */
+    h->dlpf = dlpf;
+    butterworth(kAccelBandHz[dlpf], h->ca);
+    butterworth(kGyroBandHz[dlpf], h->cg);
+    for (int i = 0; i < 6; ++i) {
+      double x = i < 3 ? accel_b_m_s2[i] : gyro_b_rad_s[i - 3];
+      h->x1[i] = h->x2[i] = h->y1[i] = h->y2[i] = x;
+    }
+  }
   imu_sample_t *s = &h->imu[h->imu_next];
   s->time_s = time_s;
-  memcpy(s->accel, accel_b_m_s2, sizeof s->accel);
-  memcpy(s->gyro, gyro_b_rad_s, sizeof s->gyro);
+  for (int i = 0; i < 6; ++i) {
+    const double *c = i < 3 ? h->ca : h->cg;
+    double x = i < 3 ? accel_b_m_s2[i] : gyro_b_rad_s[i - 3];
+    double y = c[0] * x + c[1] * h->x1[i] + c[2] * h->x2[i] - c[3] * h->y1[i] - c[4] * h->y2[i];
+    h->x2[i] = h->x1[i];
+    h->x1[i] = x;
+    h->y2[i] = h->y1[i];
+    h->y1[i] = y;
+    if (i < 3) s->accel[i] = y; else s->gyro[i - 3] = y;
+  }
   h->imu_next = (h->imu_next + 1) % IMU_HISTORY;
   if (h->imu_count < IMU_HISTORY) h->imu_count++;
 }

@@ -1,0 +1,114 @@
+"""The real daemon flying the real firmware: `mq-sim sitl --firmware` (the built sketch in an
+emulated ATmega328P, sim_bridge/firmware_sitl.py) on a real pty, the mocap on UDP."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from sim_bridge.firmware import ELF
+from sim_bridge.scenarios import run_scenario
+from tests.test_sitl import BIN, ROOT, WORLD, circle_metrics, daemon_config, free_udp_port, run_dirs, start_daemon
+
+CIRCLE_BOUNDS = {"max_track_err_m": 0.050, "rms_track_err_m": 0.020}  # tests/test_scenarios.py's circle-morph bounds
+
+
+class FirmwareSim:
+    """`mq-sim sitl --firmware` as a child process; its stdout is collected as it comes."""
+
+    def __init__(self, tmp: Path, duration_s: float, port: int, *extra: str) -> None:
+        if not ELF.exists():
+            raise FileNotFoundError(f"{ELF} is not built: run `make firmware`")
+        self.truth = tmp / "truth.csv"
+        self.proc = subprocess.Popen(
+            [str(BIN / "mq-sim"), "sitl", "--lockstep", "--firmware", "--world", str(WORLD), "--duration",
+             str(duration_s), "--mocap-port", str(port), "--truth-log", str(self.truth), *extra],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        line = self.proc.stdout.readline()
+        assert line.startswith("serial: "), line + self.proc.stderr.read()
+        self.pty = line.split(": ", 1)[1].strip()
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=lambda: self.lines.extend(self.proc.stdout), daemon=True)
+        self._reader.start()
+
+    def finish(self, timeout: float) -> tuple[str, str]:
+        err = self.proc.stderr.read() if self.proc.wait(timeout=timeout) is not None else ""
+        self._reader.join(timeout=10)
+        return "".join(self.lines), err
+
+
+@pytest.fixture(scope="module")
+def firmware_flight(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("firmware-lockstep")
+    port = free_udp_port()
+    sim = FirmwareSim(tmp, 36.0, port)
+    daemon = start_daemon(daemon_config(tmp, "sensor"), sim, port)
+    out, err = sim.finish(timeout=600)
+    _, daemon_err = daemon.communicate(timeout=30)
+    return tmp, sim, out, err, daemon, daemon_err
+
+
+def test_circle_morph_through_the_emulated_firmware_flies_within_its_bounds_and_agrees_with_in_process(firmware_flight):
+    tmp, sim, out, err, daemon, daemon_err = firmware_flight
+    assert sim.proc.returncode == 0, err
+    assert daemon.returncode == 0, daemon_err
+    for event in ("armed", "step 3/9: circle", "step 9/9: land", "landed"):
+        assert f"mq-companion: info: {event}\n" in daemon_err, daemon_err[-3000:]
+    assert "failsafe" not in daemon_err
+    flight, truth = pd.read_csv(run_dirs(tmp)[-1] / "flight.csv"), pd.read_csv(sim.truth)
+    measured = circle_metrics(flight, truth)
+    in_process = run_scenario("circle-morph", "asmc", 0).metrics
+    for key, bound in CIRCLE_BOUNDS.items():
+        assert measured[key] <= bound, (key, measured[key])
+        assert measured[key] == pytest.approx(in_process[key], rel=0.20), (key, measured[key], in_process[key])
+    assert truth.on_ground.iloc[-1] == 1 and truth.armed.iloc[-1] == 0  # landed, and the pins say motors off
+
+
+def test_the_firmware_run_reports_its_board(firmware_flight):
+    _, _, out, *_ = firmware_flight
+    assert out.count("board: BOOT (protocol 1)") == 1
+    summary = re.search(r"firmware: 36\.000 s emulated .*; 1 boots; longest loop\(\) pass (\d+) cycles.*; (\d+) IMU reads; "
+                        r"(\d+) TX overruns", out)
+    assert summary, out[-2000:]
+    longest, reads, overruns = (int(g) for g in summary.groups())
+    assert reads == pytest.approx(36.0 * 400, rel=0.01)  # the firmware read the chip at 400 Hz
+    assert overruns == 0 and 0 < longest < 16_000_000 * 0.005  # no pass as long as two IMU periods
+
+
+def test_kill_9_in_flight_every_esc_pulse_is_at_minimum_within_100_ms_and_a_restart_does_not_restart_the_motors(tmp_path):
+    port = free_udp_port()
+    config = daemon_config(tmp_path, "sensor")
+    sim = FirmwareSim(tmp_path, 8.0, port, "--daemon-loss", "2")
+    daemon = start_daemon(config, sim, port)
+    for line in daemon.stderr:  # lockstep: the simulator is where the daemon is
+        if "step 2/9: hover" in line:
+            break
+    daemon.send_signal(signal.SIGKILL)
+    daemon.communicate(timeout=10)
+    deadline = time.monotonic() + 60.0
+    while not any(line.startswith("pins: every ESC at minimum") for line in sim.lines):
+        assert time.monotonic() < deadline and sim.proc.poll() is None, "".join(sim.lines)
+        time.sleep(0.1)
+    restarted = start_daemon(config, sim, port)
+    out, err = sim.finish(timeout=300)
+    restarted.send_signal(signal.SIGTERM)
+    _, restarted_err = restarted.communicate(timeout=30)
+    assert sim.proc.returncode == 0, err
+    assert "the daemon is gone" in out
+    stops = re.findall(r"pins: every ESC at minimum at ([\d.]+) s, ([\d.]+) s after the last command frame in", out)
+    assert len(stops) == 1, out
+    stopped_at, after_s = float(stops[0][0]), float(stops[0][1])
+    assert after_s <= 0.100
+    truth = pd.read_csv(sim.truth)
+    assert truth[truth.time_s < stopped_at - 0.2].armed.max() == 1  # the motors ran until the kill
+    assert truth[truth.time_s > stopped_at].armed.max() == 0  # and never again: the restart stays disarmed
+    assert "restart after an unclean stop" in restarted_err and "not resuming the mission" in restarted_err
+    second = pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv")
+    assert len(second) > 100 and set(second["mode"]) == {"disarmed"}  # it ran, and sent the board disarmed commands
