@@ -59,6 +59,32 @@ class ServoCal:
         return (self.min_cdeg + frac * (self.max_cdeg - self.min_cdeg)) / 100.0
 
 
+@dataclass(frozen=True, slots=True)
+class FeedbackCal:
+    """The sketch's servo-pot calibration (kFeedbackAdcAt0, kFeedbackAdcAt50): ADC counts at 0° and 50°."""
+
+    counts_at_0: int
+    counts_at_50: int
+
+    def millivolts(self, servo_deg: float, vref_mv: float = 5000.0) -> float:
+        counts = self.counts_at_0 + (self.counts_at_50 - self.counts_at_0) * servo_deg / 50.0
+        return (counts + 0.5) * vref_mv / 1023.0  # mid-step: the ADC reads back `counts`
+
+
+def sketch_feedback_cal(path: Path = SKETCH) -> FeedbackCal | None:
+    """The pot calibration, or None when the sketch has no feedback pin (kServoFeedbackPin = -1)."""
+    text = path.read_text(encoding="utf-8")
+    pin = re.search(r"kServoFeedbackPin\s*=\s*(-?\w+)", text)
+    cal = re.search(r"kFeedbackAdcAt0\s*=\s*(\d+)\s*,\s*kFeedbackAdcAt50\s*=\s*(\d+)", text)
+    if not pin or not cal:
+        raise FirmwareError(f"{path}: no kServoFeedbackPin / kFeedbackAdcAt0, kFeedbackAdcAt50 definitions found")
+    if pin.group(1) == "-1":
+        return None
+    if pin.group(1) != "A1":
+        raise FirmwareError(f"{path}: the harness wires the servo pot to A1, the sketch says {pin.group(1)}")
+    return FeedbackCal(int(cal.group(1)), int(cal.group(2)))
+
+
 def sketch_servo_cal(path: Path = SKETCH) -> ServoCal:
     """kFoldCal as the sketch defines it (one source for the firmware and the simulator)."""
     text = path.read_text(encoding="utf-8")
@@ -80,7 +106,7 @@ class _PulseC(ctypes.Structure):
                 ("pin", ctypes.c_int32), ("reserved", ctypes.c_int32)]
 
 
-PHASES = ("", "serial", "pulses", "imu", "reports", "idle")
+PHASES = ("", "serial", "pulses", "imu", "reports", "serial again")
 
 
 class Stats(ctypes.Structure):
@@ -240,15 +266,24 @@ class FirmwareBoard:
         self.pulse_log: list[Pulse] = []  # every pulse, when `keep_pulses`
         self.keep_pulses = False
         self._battery_mv: int | None = None
+        self.feedback = sketch_feedback_cal()
+        self._feedback_mv: int | None = None
 
-    def step(self, until_s: float, imu: tuple | None, battery_v: float, imu_time_s: float = 0.0) -> bytes:
-        """Feed the inputs, run the AVR to `until_s` (exact cycles) and return its uplink bytes."""
+    def step(self, until_s: float, imu: tuple | None, battery_v: float, imu_time_s: float = 0.0,
+             servo_deg: float = 0.0) -> bytes:
+        """Feed the inputs (the servo's true angle to its pot on A1), run the AVR to `until_s`
+        (exact cycles) and return its uplink bytes."""
         if imu is not None:
             self.fw.imu_push(imu_time_s, imu[0], imu[1])
         mv = int(round(battery_v / BATTERY_DIVIDER * 1000.0))
         if mv != self._battery_mv:
             self.fw.set_adc_mv(0, mv)
             self._battery_mv = mv
+        if self.feedback is not None:
+            mv = int(round(self.feedback.millivolts(servo_deg)))
+            if mv != self._feedback_mv:
+                self.fw.set_adc_mv(1, mv)
+                self._feedback_mv = mv
         self.fw.run_until(int(round(until_s * CLOCK_HZ)))
         pulses = self.fw.pulses()
         if self.keep_pulses:
@@ -260,7 +295,7 @@ class FirmwareBoard:
         """What the plant's rotors and servo get: the ESCs' throttles as rotor speeds, the servo angle."""
         throttles = self.pins.throttles(now_s)
         speeds = tuple(vm.speed_from_throttle(self.params, t) for t in throttles)
-        armed = any(t > 0.0 for t in throttles)
+        armed = not self.pins.all_minimum(now_s)  # some ESC above its minimum: the motors run
         return ActuatorCommand(speeds, math.radians(self.pins.servo_deg), armed)  # type: ignore[arg-type]
 
     def close(self) -> None:

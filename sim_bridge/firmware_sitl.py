@@ -5,7 +5,8 @@ sketch in an emulated ATmega328P (sim_bridge/firmware.py), not the Python stand-
 
 - the plant's IMU (sampled at the MPU-6050's 1 kHz) goes into the chip model on TWI; the
   firmware reads it at its own 400 Hz schedule and frames it;
-- the pack voltage goes through the 10k:1k divider into ADC0;
+- the pack voltage goes through the 10k:1k divider into ADC0, the servo's true angle through its
+  pot into ADC1 (the Status feedback, as the Python stand-in reports it);
 - the daemon's bytes go into UART0 at the line rate, the firmware's bytes come out of it;
 - the rotors and the fold servo follow the pulses measured at the pins (width → throttle or
   angle; an ESC without pulses for 0.1 s stops).
@@ -76,8 +77,11 @@ class FirmwareSitl(Sitl):
         super().__init__(params, world, config, master_fd, truth_log, faults)
         self.daemon_loss_s = daemon_loss_s
         self.alone = False  # lockstep: the daemon has gone; the board runs on without waiting for it
-        imu_config = dataclasses.replace(self.imu.config, rate_hz=MPU_RATE_HZ)
-        self.imu = Imu(imu_config, self.plant.noise("imu"))
+        # The same chip (its start-up biases) sampled at its own rate: the raw samples go through
+        # the chip model's filter, and the firmware reads them at its 400 Hz.
+        chip = self.imu
+        self.imu = Imu(dataclasses.replace(chip.config, rate_hz=MPU_RATE_HZ), self.plant.noise("imu"))
+        self.imu.gyro_bias, self.imu.accel_bias = list(chip.gyro_bias), list(chip.accel_bias)
         self.board = FirmwareBoard(params, elf)
         self.line = _FirmwareLine(self.board)
         self.arduino = self.line  # type: ignore[assignment]  # sitl.py's reader calls receive()
@@ -155,7 +159,7 @@ class FirmwareSitl(Sitl):
                 for sample in injector.imu(self.imu.poll(plant), wire=True):
                     self.board.fw.imu_push(sample.time_s, sample.accel_b_m_s2, sample.gyro_b_rad_s)
                 up_cut, down_cut = injector.uplink_cut(now), injector.downlink_cut(now)
-                out = self.board.step(now + dt, None, battery.voltage_v)
+                out = self.board.step(now + dt, None, battery.voltage_v, servo_deg=math.degrees(plant.servo_rad))
                 expected = self._watch(out, now + dt)
                 if up_cut:
                     out, expected = b"", 0  # the cable is off: nothing reaches the daemon

@@ -77,13 +77,16 @@ def run() -> list[tuple[str, str]]:
                                                     f"2050 µs after the last at the soonest)"))
     errors = [min(abs(p.width_us - w) for _, w in pi.sent) for p in esc]
     rows.append(("ESC width vs command (1 µs = 0.1 %)", f"|error| max {max(errors):.3f} µs, mean {statistics.mean(errors):.3f} µs"))
-    to_rise, to_fall = [], []
-    for t_in, width in pi.sent[2:-2]:
-        p = next((p for p in esc if p.rise_s > t_in - 0.0001 and abs(p.width_us - width) <= 1.0), None)
-        if p is not None:
-            to_rise.append(p.rise_s - t_in)
-            to_fall.append(p.rise_s + p.width_us * 1e-6 - t_in)
-    rows.append(("command frame in → its pulse rises", _percentiles(to_rise, 1e3) + f" ms over {len(to_rise)} commands"))
+    to_rise, to_fall, superseded = [], [], 0
+    for (t_in, width), (t_next, _) in zip(pi.sent[2:-2], pi.sent[3:-1]):
+        p = next((p for p in esc if t_in - 0.0001 < p.rise_s < t_next and abs(p.width_us - width) <= 1.0), None)
+        if p is None:  # the next command came before a frame could carry this one
+            superseded += 1
+            continue
+        to_rise.append(p.rise_s - t_in)
+        to_fall.append(p.rise_s + p.width_us * 1e-6 - t_in)
+    rows.append(("command frame in → its pulse rises", _percentiles(to_rise, 1e3) + f" ms over {len(to_rise)} commands "
+                                                         f"({superseded} superseded by the next before a frame)"))
     rows.append(("command frame in → its pulse ends (the ESC has it)", _percentiles(to_fall, 1e3) + " ms"))
     s = pi.fw.stats()
     parts = ", ".join(f"{PHASES[i]} {s.max_pass_phase_cycles[i]}" for i in range(1, 6) if s.max_pass_phase_cycles[i])

@@ -31,7 +31,7 @@ const uint8_t kMpuAddress = 0x68;                // AD0 low
 const uint8_t kBatteryVoltagePin = A0;           // through a 10k:1k divider
 const uint32_t kBatteryMvPerCountX1023 = 55000;  // 5 V reference * 11 (divider), per 1023 counts
 const int8_t kBatteryCurrentPin = -1;            // analog pin of an ACS712-30A, or -1 for none
-const int8_t kServoFeedbackPin = -1;             // analog pin of the servo pot, or -1 for none
+const int8_t kServoFeedbackPin = A1;             // analog pin of the servo's pot (its wiper), or -1 for none
 const int16_t kFeedbackAdcAt0 = 100, kFeedbackAdcAt50 = 400;  // pot counts at 0 and 50 deg
 
 // Why the board last reset (MCUSR), saved before anything else runs: after a watchdog reset
