@@ -56,11 +56,9 @@ def firmware_flight(tmp_path_factory):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "issue 12, open: through the emulated firmware the vehicle shakes about 2.5x more than with the Python "
-    "stand-in from take-off on (0-15 Hz), and at the 0->70 deg fold it climbs and flies away (geofence "
-    "TERMINATE). The actuator path is not the cause (applying the daemon's commands directly, bypassing the "
-    "pins, shakes the same); in-process, 10 ms of command delay, 5 ms of IMU delay or 2 ms of IMU time jitter "
-    "change nothing: see PROTOCOL.md section 8"))
+    "issue 12, open: through the emulated firmware the vehicle shakes about 2.3x more than with the Python "
+    "stand-in from take-off on, and at the 0->70 deg fold it flies away (geofence TERMINATE); the pulses, the "
+    "IMU noise and the delays alone are ruled out (PROTOCOL.md section 8 lists the runs)"))
 def test_circle_morph_through_the_emulated_firmware_flies_within_its_bounds_and_agrees_with_in_process(firmware_flight):
     tmp, sim, out, err, daemon, daemon_err = firmware_flight
     assert sim.proc.returncode == 0, err
