@@ -55,11 +55,6 @@ def firmware_flight(tmp_path_factory):
     return tmp, sim, out, err, daemon, daemon_err
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 12, open: through the emulated firmware the vehicle shakes about 2.3x more than with the Python "
-    "stand-in from take-off on, and at the 0->70 deg fold it flies away (geofence TERMINATE); the pulses, the "
-    "IMU noise and the delays alone are ruled out; in-process, point-sampled MPU-6050 data through its DLPF "
-    "breaks circle-morph too (PROTOCOL.md section 8 lists the runs)"))
 def test_circle_morph_through_the_emulated_firmware_flies_within_its_bounds_and_agrees_with_in_process(firmware_flight):
     tmp, sim, out, err, daemon, daemon_err = firmware_flight
     assert sim.proc.returncode == 0, err

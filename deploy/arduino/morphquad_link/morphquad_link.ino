@@ -189,7 +189,8 @@ bool imu_init() {
   }
   uint8_t who = (uint8_t)Wire.read();
   bool ok = who == 0x68 && mpu_write(0x6B, 0x01)  // PWR_MGMT_1: awake, clock = gyro X PLL
-            && mpu_write(0x1A, 0x01)              // CONFIG: DLPF 184/188 Hz (2.0/1.9 ms delay), gyro at 1 kHz
+            && mpu_write(0x1A, 0x03)              // CONFIG: DLPF 44/42 Hz (4.9/4.8 ms), gyro at 1 kHz: the
+                                                  // anti-aliasing filter of the 400 Hz read (PROTOCOL.md section 8)
             && mpu_write(0x19, 0x00)              // SMPLRT_DIV: 1 kHz / 1: each 400 Hz read is < 1 ms old
             && mpu_write(0x1B, 0x18)              // GYRO_CONFIG: +-2000 deg/s
             && mpu_write(0x1C, 0x18);             // ACCEL_CONFIG: +-16 g
