@@ -37,8 +37,8 @@ class AsmcGains:
     lambda1: Vec3 = (4.0, 4.0, 4.5)  # Λ1 (eq. 14), 1/s
     sigma1: float = 0.03  # σ1 (eq. 18), m/s, boundary layer of s1
     k_zeta1: Vec3 = (0.15, 0.15, 0.1)  # K_ζ1 (eq. 21), N m per rad/s of Δ2
-    k_zeta2: Vec3 = (0.001, 0.001, 0.01)  # K_ζ2 (eq. 21), N m, switching gain on sat(s2/σ2)
-    lambda2: Vec3 = (10.0, 10.0, 2.0)  # Λ2 (eq. 15), 1/s
+    k_zeta2: Vec3 = (0.0003, 0.0003, 0.0025)  # K_ζ2 (eq. 21), N m, switching gain on sat(s2/σ2)
+    lambda2: Vec3 = (12.0, 12.0, 2.0)  # Λ2 (eq. 15), 1/s
     sigma2: float = 0.05  # σ2 (eq. 19), rad/s, boundary layer of s2
     gamma1_inv: float = 0.8  # Γ1⁻¹ (eq. 23), kg s²/m² · 1/s: mass adaptation rate
     gamma2_inv: Vec3 = (0.0, 0.0, 0.0)  # Γ2⁻¹ (eq. 24): inertia adaptation rate; the table's 0 = off
@@ -69,7 +69,7 @@ class ObserverGains:
     """Momentum-based disturbance observer, eqs. 9–12 (paper table)."""
 
     k_f: Vec3 = (0.5, 0.5, 0.0)  # K_f (eq. 9), 1/s: bandwidth of f̂_d per world axis (z off: m̂ adapts)
-    k_t: Vec3 = (0.5, 0.5, 5.0)  # K_t (eq. 10), 1/s: bandwidth of τ̂_d per body axis
+    k_t: Vec3 = (0.5, 0.5, 2.0)  # K_t (eq. 10), 1/s: bandwidth of τ̂_d per body axis
     force_limit_n: float = 4.0  # |f̂_d| clamp per axis (≈ half the weight)
     torque_limit_nm: float = 0.5  # |τ̂_d| clamp per axis (≈ a quarter of full roll authority)
 
