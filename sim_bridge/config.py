@@ -20,6 +20,8 @@ class Mismatch:
     thrust_scale: float = 1.0  # true k_f = nominal k_f times this
     inertia_scale: float = 1.0  # true J = nominal J times this
     cog_offset_c_m: Vec3 = (0.0, 0.0, 0.0)  # extra CoG offset in {F_c}, e.g. a battery mounted off centre
+    motor_tau_scale: float = 1.0  # true rotor time constants (up and down) = nominal times this
+    servo_speed_scale: float = 1.0  # true fold-servo slew rate = nominal times this (0.5: a servo at half speed)
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +71,42 @@ class ImuConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class EscConfig:
+    """How the board's ESC outputs carry the rotor command to the motors (sim_bridge/actuation.py).
+
+    The defaults are the ideal board of every existing figure: the command reaches the rotors
+    at every plant step, exactly. The shipped sketch drives the ESCs with the Servo library:
+    one pulse every 20 ms (`refresh_hz` = 50) of a width in whole microseconds (`pulse_step_us` = 1).
+    """
+
+    refresh_hz: float = 0.0  # ESC update rate (sample-and-hold with a seeded random phase); 0: every plant step
+    pulse_step_us: float = 0.0  # pulse-width resolution on the 1000–2000 µs range; 0: exact
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStall:
+    """The flight computer's loop does not run for `duration_s` from `at_s` (simulated seconds)."""
+
+    at_s: float
+    duration_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class LoopTiming:
+    """When the flight computer's loop runs in lockstep (sim_bridge/lockstep.py).
+
+    Defaults: every tick exactly on its period. A tick may run late by a seeded uniform draw in
+    [0, `late_max_s`) (at most one period: jitter, not a slower loop). During a stall the
+    controller is not called; the board holds the last command (and its 75 ms motor watchdog
+    applies); the first tick after it gets every sample that queued up, and the loop goes on
+    at its next period.
+    """
+
+    late_max_s: float = 0.0
+    stalls: tuple[LoopStall, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
 class PlantConfig:
     """The simulated vehicle: step, seed, and everything the controller is not told."""
 
@@ -78,6 +116,8 @@ class PlantConfig:
     aero: AeroConfig = field(default_factory=AeroConfig)
     mocap: MocapConfig = field(default_factory=MocapConfig)
     imu: ImuConfig = field(default_factory=ImuConfig)
+    esc: EscConfig = field(default_factory=EscConfig)
+    loop: LoopTiming = field(default_factory=LoopTiming)
     ground: bool = True  # a floor at z = 0
     gripper_capture_m: float = 0.015  # the closing pads centre an object that is off by up to this much
 

@@ -14,6 +14,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from companion.messages import ActuatorCommand, ImuSample, LinkStatus, MocapPose
+from sim_bridge.actuation import Esc
 from sim_bridge.faults import FaultInjector
 from sim_bridge.plant import Plant, PlantTruth
 from sim_bridge.sensors import Imu, Mocap
@@ -91,13 +92,25 @@ class LockstepSim:
     mocap: Mocap | None = None
     imu: Imu | None = None
     injector: FaultInjector | None = None  # the board, the links and a fault schedule (sim_bridge/faults.py)
+    esc: Esc | None = None  # the board's ESC outputs (sim_bridge/actuation.py); from the plant's EscConfig if set
+    ticks: list = field(default_factory=list)  # times the controller was called, when the loop timing is perturbed
     _rows: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        config = self.plant.config
         if self.mocap is None:
-            self.mocap = Mocap(self.plant.config.mocap, self.plant.noise("mocap"))
+            self.mocap = Mocap(config.mocap, self.plant.noise("mocap"))
         if self.imu is None:
-            self.imu = Imu(self.plant.config.imu, self.plant.noise("imu"))
+            self.imu = Imu(config.imu, self.plant.noise("imu"))
+        if self.esc is None and (config.esc.refresh_hz > 0.0 or config.esc.pulse_step_us > 0.0):
+            self.esc = Esc(self.plant.params, config.esc, self.plant.noise("esc"))
+        timing = config.loop
+        if not 0.0 <= timing.late_max_s <= 1.0 / self.controller_rate_hz + 1e-12:
+            raise ValueError(f"loop late_max_s must be within 0 and one period ({1.0 / self.controller_rate_hz:g} s), "
+                             f"got {timing.late_max_s}")
+        for stall in timing.stalls:
+            if not (stall.at_s >= 0.0 and stall.duration_s > 0.0):
+                raise ValueError(f"a loop stall needs at_s ≥ 0 and duration_s > 0, got {stall}")
 
     def run(self, duration_s: float, until: Callable[[], bool] | None = None) -> Trajectory:
         """Fly for `duration_s` of simulated time, or until `until()` is true (checked each tick)."""
@@ -117,6 +130,14 @@ class LockstepSim:
         n_actions = len(schedule)
         poll_mocap, poll_imu, controller, step = self.mocap.poll, self.imu.poll, self.controller, plant.step
         injector = self.injector
+        esc = self.esc.output if self.esc is not None else None
+        timing = plant.config.loop
+        stalls = sorted(timing.stalls, key=lambda s: s.at_s)
+        late_max = timing.late_max_s
+        jitter = plant.noise("loop").uniform if late_max > 0.0 else None
+        perturbed = bool(stalls) or jitter is not None
+        t_grid, k_tick = next_tick, 0  # ticks stay on the grid t_grid + k·period; lateness does not accumulate
+        due = next_tick + (late_max * jitter() if jitter is not None else 0.0)
         for _ in range(steps):
             now = plant.time_s
             while next_action < n_actions and schedule[next_action].time_s <= now + 1e-12:
@@ -133,7 +154,21 @@ class LockstepSim:
                 mocap_buf.extend(poses)
             if samples:
                 imu_buf.extend(samples)
-            if now + 1e-12 >= next_tick:
+            if not perturbed:
+                tick = now + 1e-12 >= next_tick
+            elif now + 1e-12 < due:
+                tick = False
+            else:
+                stall = next((s for s in stalls if s.at_s <= now + 1e-12 < s.at_s + s.duration_s), None)
+                tick = stall is None
+                if stall is not None:
+                    due = stall.at_s + stall.duration_s  # the loop is stuck; it runs again when the stall ends
+                else:
+                    self.ticks.append(now)
+                    # The next tick: the next grid point after this one (ticks a stall missed are not made up).
+                    k_tick = max(k_tick + 1, int((now - t_grid) / tick_period + 1e-9) + 1)
+                    due = t_grid + k_tick * tick_period + (late_max * jitter() if jitter is not None else 0.0)
+            if tick:
                 if injector is not None:
                     command = controller(now, Observation(now, tuple(mocap_buf), tuple(imu_buf), injector.link_status(now)))
                     injector.sent(now, command)
@@ -147,7 +182,8 @@ class LockstepSim:
             if now + 1e-12 >= next_log:
                 rows.append(plant.truth())
                 next_log += log_period
-            step(command if injector is None else injector.applied(now))
+            board = command if injector is None else injector.applied(now)
+            step(board if esc is None else esc(now, board))
         rows.append(plant.truth())
         return self._trajectory()
 

@@ -135,7 +135,7 @@ class Plant:
         self._ground_reach = max(float(np.max(np.linalg.norm(fp, axis=1))) for fp, _ in self._contact_points) + 0.05
         self._pads = _gripper_pads(params)
         self._rotor_radius = frame.prop_diameter_m / 2.0
-        self._noise = streams(config.seed, ("turbulence", "wind", "mocap", "imu", "misc"))
+        self._noise = streams(config.seed, ("turbulence", "wind", "mocap", "imu", "misc", "esc", "loop"))
         spread = config.aero.interaction_spread
         misc = self._noise["misc"]
         self._rotor_severity = [1.0 + spread * (2.0 * misc.uniform() - 1.0) for _ in range(4)]
@@ -145,12 +145,13 @@ class Plant:
         self._turb_a, self._turb_b = aero.gauss_markov_coefficients(self.dt_s, config.aero.interaction_corner_hz)
         self._gust = [0.0, 0.0, 0.0]
         self._gust_a, self._gust_b = aero.gauss_markov_coefficients(self.dt_s, config.aero.wind_gust_corner_hz)
-        self._lag_up = 1.0 - math.exp(-self.dt_s / params.rotor.tau_up_s)
-        self._lag_down = 1.0 - math.exp(-self.dt_s / params.rotor.tau_down_s)
-        self._slew_step = params.servo.slew_rad_s * self.dt_s
+        self._lag_up = 1.0 - math.exp(-self.dt_s / (params.rotor.tau_up_s * mm.motor_tau_scale))
+        self._lag_down = 1.0 - math.exp(-self.dt_s / (params.rotor.tau_down_s * mm.motor_tau_scale))
+        self._slew_step = params.servo.slew_rad_s * mm.servo_speed_scale * self.dt_s
 
         self.steps = 0
         self.time_s = 0.0
+        self.command: ActuatorCommand | None = None  # what the last step was driven with (after the ESCs)
         self._servo = vm.servo_from_fold(params, fold_rad)
         self._fold = fold_rad
         self._omega = [rotor_speed_rad_s] * 4  # nonzero: start from a hover snapshot
@@ -240,6 +241,11 @@ class Plant:
     @property
     def mass_kg(self) -> float:
         return self._mass
+
+    @property
+    def vehicle_mass_kg(self) -> float:
+        """The airframe's true mass without payload (nominal times `Mismatch.mass_scale`)."""
+        return self._vehicle_mass
 
     @property
     def cog_c_m(self) -> tuple[float, float, float]:
@@ -362,6 +368,7 @@ class Plant:
 
     def step(self, command: ActuatorCommand) -> None:
         """Advance one fixed step `dt_s` under `command` (held for the step)."""
+        self.command = command
         dt = self.dt_s
         cfg = self.config
         ae = cfg.aero

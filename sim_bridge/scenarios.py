@@ -25,6 +25,7 @@ from companion.flight import FlightConfig, FlightCore, FlightInputs
 from companion.messages import ActuatorCommand
 from companion.mission import Mission, load_mission
 from companion.mission.schema import Goto, Hover, Takeoff
+from companion.safety import Action
 from sim_bridge.config import PlantConfig
 from sim_bridge.faults import FaultInjector
 from sim_bridge.lockstep import LockstepSim, Observation
@@ -62,6 +63,7 @@ class ScenarioResult:
     wall_s: float
     metrics: dict
     log: ScenarioLog
+    watch: "FlightWatch | None" = None  # failsafes and disarms seen in flight
 
     def summary(self) -> dict:
         return {"scenario": self.scenario, "controller": self.controller, "seed": self.seed,
@@ -81,14 +83,53 @@ def load_scenario(name: str) -> tuple[Mission, WorldFile]:
 
 def _pre_roll(world: WorldFile) -> tuple[tuple[float, float, float], Mission]:
     """Where the vehicle waits on the floor, and the take-off that brings it to the start point."""
-    sx, sy, sz = world.start_position_m
     ground = world.ground_position_m()
+    return ground, pre_roll_mission(ground, world.start_position_m)
+
+
+def pre_roll_mission(ground_w_m, start_w_m, settle_s: float = SETTLE_S) -> Mission:
+    """Take off from `ground_w_m` (to at least 0.5 m), go to `start_w_m` and hover `settle_s` there."""
+    sx, sy, sz = start_w_m
     cruise = max(sz, 0.5)
     steps = [Takeoff(cruise, 0.5)]
-    if (ground[0], ground[1], cruise) != (sx, sy, sz):
+    if (ground_w_m[0], ground_w_m[1], cruise) != (sx, sy, sz):
         steps.append(Goto((sx, sy, sz), 0.4, 1.0))
-    steps.append(Hover(SETTLE_S))
-    return ground, Mission("pre-roll", tuple(steps))
+    steps.append(Hover(settle_s))
+    return Mission("pre-roll", tuple(steps))
+
+
+_ACTIONS = {action.label: action for action in Action}
+_AIRBORNE = ("takeoff", "mission", "hold", "land", "offboard", "descend")
+
+
+class FlightWatch:
+    """What went wrong in a flight, from the flight core's telemetry tick by tick: the worst
+    failsafe action (and its reasons, when it was first raised) and a disarm in the air
+    (terminate, kill, or a touchdown detector that fired)."""
+
+    def __init__(self) -> None:
+        self.worst = Action.NONE
+        self.worst_reasons: tuple[str, ...] = ()
+        self.worst_at_s = math.nan
+        self.disarmed_in_air_s: float | None = None
+        self._mode = "disarmed"
+
+    def update(self, telemetry) -> None:
+        action = _ACTIONS.get(telemetry.failsafe, Action.NONE)
+        if action > self.worst:
+            self.worst, self.worst_reasons, self.worst_at_s = action, telemetry.failsafe_reasons, telemetry.time_s
+        if telemetry.mode == "disarmed" and self._mode in _AIRBORNE and self.disarmed_in_air_s is None:
+            self.disarmed_in_air_s = telemetry.time_s
+        self._mode = telemetry.mode
+
+    @property
+    def failsafe(self) -> str:
+        return self.worst.label
+
+    def summary(self) -> dict:
+        return {"failsafe": self.worst.label, "failsafe_reasons": list(self.worst_reasons),
+                "failsafe_at_s": None if math.isnan(self.worst_at_s) else self.worst_at_s,
+                "disarmed_in_air_s": self.disarmed_in_air_s}
 
 
 # What the simulated Arduino reports in-process when no injector plays it: a healthy link and a charged 3S pack.
@@ -112,9 +153,11 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
     plant = Plant(params, dataclasses.replace(config, seed=seed), world.world(), position_w_m=ground, yaw_rad=world.start_yaw_rad)
     rows: list[tuple] = []
     state = {"phase": "converge", "t0": math.inf, "end": math.inf}
+    watch = FlightWatch()
 
     def fly(now: float, observation: Observation) -> ActuatorCommand:
         out = core.step(now, FlightInputs(observation.mocap, observation.imu, observation.links))
+        watch.update(out.telemetry)
         phase = state["phase"]
         if phase == "converge" and out.telemetry.estimate.converged:
             if core.command(now, Arm()).accepted and core.command(now, StartMission(pre_roll)).accepted:
@@ -149,7 +192,7 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
                       estimate_w_m=data[:, 16:19],
                       events=tuple((t - t0, e) for t, e in plant.events))
     metrics = METRICS[name](log, plant, world, params)
-    return ScenarioResult(name, controller, seed, float(plant.time_s), wall, metrics, log)
+    return ScenarioResult(name, controller, seed, float(plant.time_s), wall, metrics, log, watch)
 
 
 # --- metrics --------------------------------------------------------------------------
@@ -207,7 +250,7 @@ def _grasp(log, plant, world, params) -> dict:
     exy = np.linalg.norm(log.position_w_m[t >= 0.0, :2] - log.setpoint_w_m[t >= 0.0, :2], axis=1)
     metrics["max_xy_err_m"] = float(exy.max())
     if grasped is not None and released is not None:
-        true_mass = params.mass_kg + sum(p.mass_kg for p in world.payload)
+        true_mass = plant.vehicle_mass_kg + sum(p.mass_kg for p in world.payload)
         window = (t >= released - 5.0) & (t < released)
         metrics["mass_estimate_err"] = float(np.mean(np.abs(log.mass_estimate_kg[window] - true_mass)) / true_mass)
     else:
