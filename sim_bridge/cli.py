@@ -7,6 +7,8 @@
     mq-sim safety-report [--check] [--doc FILE]           fly every fault; write the measured table into deploy/SAFETY.md
     mq-sim plot LOG [--out FILE.png]                       the paper-style figure from a flight log
     mq-sim stack [--world FILE] [--port 8080]              make demo: simulator, daemon and panel together
+    mq-sim robustness [--n N] [--seed S] [--jobs J] [--out DIR] [--cases C,..]   the Monte Carlo campaign
+    mq-sim robustness --suite | --gains | --replay CASE:K    the step suite; one gain at a time; one draw again
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -135,6 +138,93 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _step_row(r: dict) -> str:
+    m = r["metrics"]
+
+    def num(key: str, scale: float = 1.0, digits: int = 1) -> str:
+        value = m.get(key)
+        return "–" if not isinstance(value, (int, float)) or isinstance(value, bool) else f"{value * scale:.{digits}f}"
+
+    return (f"| {r['step_case']} | {'yes' if r['success'] else 'NO'} | {'yes' if m.get('within_limits') else 'no'} | "
+            f"{num('final_err_m', 100)} | {num('overshoot_pct', digits=0)} | {num('speed_excess_pct', digits=0)} | "
+            f"{num('settle_s', digits=2) if m.get('settle_s') != 'inf' else 'inf'} | {num('max_height_m', digits=2)} | "
+            f"{r['cpu_s']:.2f} | {m.get('failure') or r['failure']} |")
+
+
+_STEP_HEADER = ("| step | success | within limits | final err cm | overshoot % | speed excess % | settle s | "
+                "max height m | CPU s | what went wrong |\n|---|---|---|---|---|---|---|---|---|---|")
+
+
+def cmd_robustness(args: argparse.Namespace) -> int:
+    from sim_bridge import robustness as rb
+    from sim_bridge.steps import STEP_CASES, step_case
+
+    out = Path(args.out)
+    try:
+        if not 1 <= args.jobs <= rb.MAX_JOBS:
+            raise ValueError(f"--jobs must be within 1 and {rb.MAX_JOBS}, got {args.jobs}")
+        cases = tuple(rb.check_case(c) for c in args.cases.split(",")) if args.cases else rb.CASES
+        steps = tuple(step_case(c) for c in args.steps.split(",")) if args.steps else tuple(STEP_CASES.values())
+        replay = rb.parse_replay(args.replay) if args.replay else None
+        if not 1 <= args.n <= rb.MAX_N:
+            raise ValueError(f"--n must be within 1 and {rb.MAX_N} draws per case, got {args.n}")
+    except ValueError as exc:
+        print(f"mq-sim robustness: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    if replay is not None:
+        record = rb.fly(rb.draw(replay[0], args.seed, replay[1]), args.controller)
+        print(json.dumps(record, indent=1))
+        return 0 if record["success"] else 1
+
+    def progress(record: dict) -> None:
+        name = record["step_case"] if args.suite or args.gains else record["label"] + (
+            f" ({record['step_case']})" if record["step_case"] else "")
+        gain = f"{record['gain']} ×{record['scale']:g} " if "gain" in record else ""
+        print(f"  {'ok  ' if record['success'] else 'FAIL'} {gain}{name} {record['cpu_s']:.1f} s CPU"
+              f"{': ' + record['failure'] if record['failure'] else ''}", flush=True)
+
+    if args.suite:
+        draws = [rb.dataclasses.replace(rb.nominal("steps", args.seed), step_case=c.name) for c in steps]
+        records = rb.run_many(draws, args.jobs, args.controller, progress=progress)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "steps.json").write_text(json.dumps({"seed": args.seed, "controller": args.controller, "flights": records}, indent=1))
+        ok = sum(r["success"] for r in records)
+        within = sum(bool(r["metrics"].get("within_limits")) for r in records)
+        text = (f"# Step suite, nominal airframe, {args.controller}, seed {args.seed}\n\n{ok}/{len(records)} succeed, "
+                f"{within}/{len(records)} within the limits (overshoot ≤ 10 %, speed ≤ limit + 10 %).\n\n"
+                + _STEP_HEADER + "\n" + "\n".join(_step_row(r) for r in records) + "\n")
+        (out / "steps.md").write_text(text)
+        print(text)
+        print(f"{len(records)} flights in {time.perf_counter() - start:.0f} s; {out / 'steps.md'}, {out / 'steps.json'}")
+        return 0 if within == len(records) else 1
+    if args.gains:
+        records = rb.gain_sweep(args.controller, steps, args.jobs, progress=progress)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "gains.json").write_text(json.dumps({"controller": args.controller, "flights": records}, indent=1))
+        lines = [f"# One gain at a time ×0.5 and ×2 over the step suite ({args.controller}, nominal airframe)", "",
+                 "| gain | flights | success | within limits | failing steps |", "|---|---|---|---|---|"]
+        for label in dict.fromkeys(r["gain"] for r in records):
+            rows = [r for r in records if r["gain"] == label]
+            name = label if label == "shipped" else f"{label} ×{rows[0]['scale']:g}"
+            failing = ", ".join(r["step_case"] for r in rows if not r["success"])
+            lines.append(f"| {name} | {len(rows)} | {sum(r['success'] for r in rows)} | "
+                         f"{sum(bool(r['metrics'].get('within_limits')) for r in rows)} | {failing} |")
+        text = "\n".join(lines) + "\n"
+        (out / "gains.md").write_text(text)
+        print(text)
+        print(f"{len(records)} flights in {time.perf_counter() - start:.0f} s; {out / 'gains.md'}, {out / 'gains.json'}")
+        return 0 if all(r["success"] for r in records) else 1
+    draws = rb.campaign_draws(cases, args.n, args.seed)
+    print(f"robustness: {len(draws)} flights ({args.n} per case: {', '.join(cases)}), seed {args.seed}, {args.jobs} job(s)")
+    records = rb.run_many(draws, args.jobs, args.controller, progress=progress)
+    summary = rb.write_report(records, out, args.seed)
+    print(rb.markdown(summary, records, "Robustness campaign", args.seed))
+    print(f"{len(records)} flights in {time.perf_counter() - start:.0f} s; "
+          f"{out / 'robustness.md'}, {out / 'robustness.json'}, {out / 'robustness.png'}")
+    return 0 if all(r["success"] for r in records) else 1
+
+
 def cmd_sitl(args: argparse.Namespace) -> int:
     from sim_bridge.faults import check_sitl, load_faults
     from sim_bridge.sitl import Sitl, SitlConfig, open_pty
@@ -235,8 +325,21 @@ def main(argv: list[str] | None = None) -> int:
     plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv)")
     plot.add_argument("log", help="a flight.csv written by mq-companion")
     plot.add_argument("--out", default="flight.png", help="the PNG to write (default flight.png)")
+    robust = sub.add_parser("robustness", help="Monte Carlo campaign over the experiments and the step suite (issue 11)")
+    robust.add_argument("--n", type=int, default=20, help="draws per case (default 20)")
+    robust.add_argument("--seed", type=int, default=0, help="campaign seed: draw K of seed S is always the same flight")
+    robust.add_argument("--jobs", type=int, default=1, help="flights in parallel processes (default 1)")
+    robust.add_argument("--out", default="artifacts/robustness", help="where the table, JSON and figure go")
+    robust.add_argument("--cases", help="comma-separated subset of: " + ", ".join(("hover-morph", "circle-morph", "grasp",
+                                                                                  "traverse-gap", "steps")))
+    robust.add_argument("--steps", help="comma-separated step cases for --suite / --gains (default: the whole suite)")
+    robust.add_argument("--controller", choices=CONTROLLERS, default="asmc")
+    mode = robust.add_mutually_exclusive_group()
+    mode.add_argument("--replay", metavar="CASE:K", help="fly draw K of CASE (with --seed) again and print it")
+    mode.add_argument("--suite", action="store_true", help="the step suite once, on the nominal airframe")
+    mode.add_argument("--gains", action="store_true", help="the step suite with each gain ×0.5 and ×2 in turn")
     args = parser.parse_args(argv)
-    commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot,
+    commands = {"robustness": cmd_robustness, "model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot,
                 "safety-report": cmd_safety_report, "stack": cmd_stack}
     return commands[args.command](args)
 
