@@ -4,6 +4,13 @@ A plain loop: step k is at time k·dt; sensors sample when due; the controller r
 own rate on the samples that arrived since its last tick and its command is held until the
 next tick; scheduled actions fire at their times. No sleeps, no threads, no clock: the same
 seed flies the same trajectory bit for bit, however fast the machine is.
+
+Two things of the real vehicle can be switched on in the plant's config (both off by default):
+the board's ESC outputs (`EscConfig`: refresh and pulse resolution, sim_bridge/actuation.py), and
+the flight computer's loop timing (`LoopTiming`: ticks late by up to a period, stalls during
+which the controller is not called and the board holds its last command — with an injector,
+its motor watchdog cuts the motors past 75 ms; the first tick after a stall gets every sample
+that queued up).
 """
 
 from __future__ import annotations
@@ -136,7 +143,7 @@ class LockstepSim:
         late_max = timing.late_max_s
         jitter = plant.noise("loop").uniform if late_max > 0.0 else None
         perturbed = bool(stalls) or jitter is not None
-        t_grid, k_tick = next_tick, 0  # ticks stay on the grid t_grid + k·period; lateness does not accumulate
+        t_grid, k_tick, stalled = next_tick, 0, False  # ticks stay on the grid t_grid + k·period; lateness does not accumulate
         due = next_tick + (late_max * jitter() if jitter is not None else 0.0)
         for _ in range(steps):
             now = plant.time_s
@@ -163,10 +170,13 @@ class LockstepSim:
                 tick = stall is None
                 if stall is not None:
                     due = stall.at_s + stall.duration_s  # the loop is stuck; it runs again when the stall ends
+                    stalled = True
                 else:
                     self.ticks.append(now)
-                    # The next tick: the next grid point after this one (ticks a stall missed are not made up).
-                    k_tick = max(k_tick + 1, int((now - t_grid) / tick_period + 1e-9) + 1)
+                    # The next tick: the next grid point; after a stall, the next one after now (the ticks
+                    # it missed are not made up).
+                    k_tick = int((now - t_grid) / tick_period + 1e-9) + 1 if stalled else k_tick + 1
+                    stalled = False
                     due = t_grid + k_tick * tick_period + (late_max * jitter() if jitter is not None else 0.0)
             if tick:
                 if injector is not None:

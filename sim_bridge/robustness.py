@@ -336,7 +336,9 @@ def summarise(records: list[dict]) -> dict:
             values = np.array([_number(r["metrics"].get(key)) for r in rows])
             values = values[~np.isnan(values)]
             if len(values):
-                errors[key] = {"p50": float(np.percentile(values, 50)), "p95": float(np.percentile(values, 95)),
+                # "nearest": an error that can be infinite (a settle time never reached) stays a value
+                errors[key] = {"p50": float(np.percentile(values, 50, method="nearest")),
+                               "p95": float(np.percentile(values, 95, method="nearest")),
                                "max": float(values.max())}
         out[case] = {"flights": len(rows), "success": ok, "success_rate": ok / len(rows),
                      "wall_s_mean": float(np.mean(walls)), "wall_s_max": float(np.max(walls)),
