@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-fast demo figures bench browser clean
+.PHONY: setup test test-fast demo figures bench robustness browser clean
 
 # The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
 CHROMIUM := /usr/bin/chromium
@@ -41,6 +41,13 @@ figures: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python tests/bench/run.py
+
+# Issue 11: the Monte Carlo campaign (N draws per case over the four experiments and the step
+# suite) and the step suite on the nominal airframe; tables, JSON and figures under artifacts/robustness.
+ROBUSTNESS_ARGS ?= --n 50 --jobs 2
+robustness: $(STAMP)
+	$(BIN)/mq-sim robustness --suite --jobs 2 --out artifacts/robustness; \
+	$(BIN)/mq-sim robustness $(ROBUSTNESS_ARGS) --out artifacts/robustness
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis artifacts

@@ -242,12 +242,23 @@ def test_one_gain_at_a_time_scales_only_that_gain():
 # --- the step suite, the campaign sample, the real board's ESC refresh --------------------------------
 
 
+_STEP_TEST = "test_step_lands_where_commanded_within_the_limits"
+
+
+@pytest.fixture(scope="module")
+def suite_flights(request) -> dict:
+    """The selected cases of the step suite on the nominal airframe (seed 0), flown two at a time."""
+    names = [item.callspec.params["case"].name for item in request.session.items
+             if getattr(item, "originalname", "") == _STEP_TEST]
+    draws = [dataclasses.replace(rb.nominal("steps"), step_case=name) for name in names]
+    return {record["step_case"]: record for record in rb.run_many(draws, jobs=2)}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("case", step_suite(), ids=lambda c: c.name)
-def test_step_lands_where_commanded_within_the_limits(case):
-    result = run_step(case)
-    m = result.metrics
-    assert m["success"], m["failure"]
+def test_step_lands_where_commanded_within_the_limits(case, suite_flights):
+    m = suite_flights[case.name]["metrics"]
+    assert suite_flights[case.name]["success"], suite_flights[case.name]["failure"]
     assert m["overshoot_pct"] <= MAX_OVERSHOOT_PCT, m["failure"]
     assert m["speed_excess_pct"] <= MAX_SPEED_EXCESS_PCT, m["failure"]
 
