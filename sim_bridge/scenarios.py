@@ -99,6 +99,7 @@ def pre_roll_mission(ground_w_m, start_w_m, settle_s: float = SETTLE_S) -> Missi
 
 
 _ACTIONS = {action.label: action for action in Action}
+_SERIOUS = ("emergency", "alert", "critical", "error", "warning")
 _AIRBORNE = ("takeoff", "mission", "hold", "land", "offboard", "descend")
 
 
@@ -112,9 +113,13 @@ class FlightWatch:
         self.worst_reasons: tuple[str, ...] = ()
         self.worst_at_s = math.nan
         self.disarmed_in_air_s: float | None = None
+        self.events: list[str] = []  # the first warnings and worse the core sent
         self._mode = "disarmed"
 
-    def update(self, telemetry) -> None:
+    def update(self, telemetry, events=()) -> None:
+        for event in events:
+            if event.severity in _SERIOUS and len(self.events) < 12:
+                self.events.append(f"{event.time_s:.2f} s {event.severity}: {event.text}")
         action = _ACTIONS.get(telemetry.failsafe, Action.NONE)
         if action > self.worst:
             self.worst, self.worst_reasons, self.worst_at_s = action, telemetry.failsafe_reasons, telemetry.time_s
@@ -129,7 +134,7 @@ class FlightWatch:
     def summary(self) -> dict:
         return {"failsafe": self.worst.label, "failsafe_reasons": list(self.worst_reasons),
                 "failsafe_at_s": None if math.isnan(self.worst_at_s) else self.worst_at_s,
-                "disarmed_in_air_s": self.disarmed_in_air_s}
+                "disarmed_in_air_s": self.disarmed_in_air_s, "events": list(self.events)}
 
 
 # What the simulated Arduino reports in-process when no injector plays it: a healthy link and a charged 3S pack.
@@ -157,7 +162,7 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
 
     def fly(now: float, observation: Observation) -> ActuatorCommand:
         out = core.step(now, FlightInputs(observation.mocap, observation.imu, observation.links))
-        watch.update(out.telemetry)
+        watch.update(out.telemetry, out.events)
         phase = state["phase"]
         if phase == "converge" and out.telemetry.estimate.converged:
             if core.command(now, Arm()).accepted and core.command(now, StartMission(pre_roll)).accepted:

@@ -194,7 +194,7 @@ def run_step(case: StepCase | str, controller: str = "asmc", seed: int = 0, *, p
     def fly(now: float, observation: Observation) -> ActuatorCommand:
         out = core.step(now, FlightInputs(observation.mocap, observation.imu, observation.links))
         tel = out.telemetry
-        watch.update(tel)
+        watch.update(tel, out.events)
         phase = state["phase"]
         if state["airborne"] == math.inf and plant.centre_position()[2] > ground_z + 0.1:
             state["airborne"] = now
