@@ -177,7 +177,12 @@ def cmd_robustness(args: argparse.Namespace) -> int:
         print(json.dumps(record, indent=1))
         return 0 if record["success"] else 1
 
+    out.mkdir(parents=True, exist_ok=True)
+    partial = (out / "flights.jsonl").open("w")  # each flight as it lands: an interrupted campaign keeps them
+
     def progress(record: dict) -> None:
+        partial.write(json.dumps(record) + "\n")
+        partial.flush()
         name = record["step_case"] if args.suite or args.gains else record["label"] + (
             f" ({record['step_case']})" if record["step_case"] else "")
         gain = f"{record['gain']} ×{record['scale']:g} " if "gain" in record else ""

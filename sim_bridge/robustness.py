@@ -264,7 +264,8 @@ def run_many(draws: list[Draw], jobs: int = 1, controller: str = "asmc", gains: 
 def campaign_draws(cases: tuple[str, ...], n: int, seed: int) -> list[Draw]:
     if not 1 <= n <= MAX_N:
         raise ValueError(f"--n must be within 1 and {MAX_N} draws per case, got {n}")
-    return [draw(check_case(case), seed, k) for case in cases for k in range(n)]
+    # Draw-major: an interrupted campaign has flown every case about equally often.
+    return [draw(check_case(case), seed, k) for k in range(n) for case in cases]
 
 
 def parse_replay(text: str) -> tuple[str, int]:
@@ -326,7 +327,7 @@ def _number(value) -> float:
 def summarise(records: list[dict]) -> dict:
     """Per case: flights, successes, rate, wall time per flight, and p50/p95 of its errors."""
     out = {}
-    for case in dict.fromkeys(r["case"] for r in records):
+    for case in sorted(dict.fromkeys(r["case"] for r in records), key=CASES.index):
         rows = [r for r in records if r["case"] == case]
         ok = sum(r["success"] for r in rows)
         walls = [r["wall_s"] for r in rows]
