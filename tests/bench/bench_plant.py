@@ -7,6 +7,7 @@ plain-float hot path buys on this machine, whatever its speed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -14,7 +15,7 @@ import numpy as np
 
 from companion import vehicle as vm
 from companion.messages import ActuatorCommand
-from sim_bridge.config import AeroConfig, PlantConfig
+from sim_bridge.config import AeroConfig, EscConfig, LoopTiming, PlantConfig
 from sim_bridge.lockstep import LockstepSim, hold_command
 from sim_bridge.plant import Plant
 from sim_bridge.world import PayloadSpec, World, wall_with_gap
@@ -115,6 +116,13 @@ def run() -> list[tuple[str, str]]:
     sim.run(5.0)
     wall = time.perf_counter() - start
     rows.append(("lockstep runner (plant + mocap + IMU + log, open loop)", f"{5.0 / wall:5.1f}× real time"))
+    # The robustness campaign's path: the board's 50 Hz ESC frames with 1 µs pulses and loop jitter (issue 11).
+    perturbed = dataclasses.replace(_every_effect(), esc=EscConfig(50.0, 1.0), loop=LoopTiming(late_max_s=0.0025))
+    plant = Plant(PARAMS, perturbed, _world(), position_w_m=(0.0, 0.0, 1.0), on_ground=False, rotor_speed_rad_s=HOVER)
+    sim = LockstepSim(plant, hold_command(ActuatorCommand((HOVER,) * 4, 0.0, True)))
+    start = time.perf_counter()
+    sim.run(5.0)
+    rows.append(("lockstep runner with 50 Hz ESC frames, 1 µs pulses and loop jitter", f"{5.0 / (time.perf_counter() - start):5.1f}× real time"))
     baseline = min(baselines)  # interleaved with the headline runs: the same machine, the same minute
     rows.append(("baseline: textbook numpy RK4, rigid body only (timed between the headline runs)", f"{baseline:6.1f} µs a step"))
     rows.append(("ratio: baseline / our plant with every effect on", f"{baseline / main_us:5.2f}×"))
