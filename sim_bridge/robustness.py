@@ -396,6 +396,8 @@ def figure(summary: dict, records: list[dict], path: Path, title: str) -> None:
     rates = [summary[c]["success_rate"] * 100 for c in cases]
     ax.bar(range(len(cases)), rates, color=["tab:green" if r == 100 else "tab:red" for r in rates])
     ax.set_xticks(range(len(cases)), cases, rotation=30, ha="right", fontsize=8)
+    for x, case in enumerate(cases):
+        ax.text(x, 2, f"{summary[case]['success']}/{summary[case]['flights']}", ha="center", fontsize=8, color="white")
     ax.set_ylim(0, 105)
     ax.set_ylabel("success %")
     ax.set_title("success rate")
@@ -405,7 +407,13 @@ def figure(summary: dict, records: list[dict], path: Path, title: str) -> None:
         a = axes[1 + index // cols][index % cols]
         values = np.array([_number(r["metrics"].get(key)) for r in records if r["case"] == case])
         values = values[np.isfinite(values)]
-        a.hist(values, bins=min(30, max(5, len(values) // 3)), color="tab:blue")
+        bins = min(30, max(5, len(values) // 3))
+        positive = values[values > 0.0]
+        if len(positive) == len(values) and len(values) and positive.max() > 30.0 * positive.min():
+            # errors over decades (a crash among millimetres): log bins, so both show
+            a.set_xscale("log")
+            bins = np.geomspace(positive.min(), positive.max() * 1.0001, bins + 1)
+        a.hist(values, bins=bins, color="tab:blue")
         for k, _, bound in BOUNDS.get(case, ()):
             if k == key:
                 a.axvline(bound, color="tab:red", ls="--", label="bound")
