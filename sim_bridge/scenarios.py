@@ -188,7 +188,8 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
     sim.run(60.0 + world.duration_s, until=lambda: state["phase"] == "done")
     wall = time.perf_counter() - start
     if state["phase"] != "done":
-        raise RuntimeError(f"scenario '{name}' did not finish (phase {state['phase']} at {plant.time_s:.1f} s)")
+        worst = f"; worst failsafe {watch.failsafe}: {'; '.join(watch.worst_reasons)}" if watch.worst > Action.WARN else ""
+        raise RuntimeError(f"scenario '{name}' did not finish (phase {state['phase']} at {plant.time_s:.1f} s{worst})")
     data = np.array(rows)
     t0 = state["t0"]
     log = ScenarioLog(time_s=data[:, 0] - t0, position_w_m=data[:, 1:4], setpoint_w_m=data[:, 4:7],
