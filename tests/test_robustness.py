@@ -293,14 +293,15 @@ def test_robustness_refuses_bad_arguments_with_what_and_the_limit(argv, message,
 
 
 def test_robustness_writes_its_table_json_and_figure_and_replays_a_draw(tmp_path, capsys):
-    main(["robustness", "--cases", "traverse-gap", "--n", "2", "--seed", "3", "--out", str(tmp_path)])
+    main(["robustness", "--cases", "steps", "--n", "2", "--seed", "3", "--out", str(tmp_path)])
     data = json.loads((tmp_path / "robustness.json").read_text())
-    assert [r["label"] for r in data["flights"]] == ["traverse-gap:0", "traverse-gap:1"]
-    assert data["summary"]["traverse-gap"]["flights"] == 2
-    assert "| traverse-gap | 2 |" in (tmp_path / "robustness.md").read_text()
+    assert [r["label"] for r in data["flights"]] == ["steps:0", "steps:1"]
+    assert data["summary"]["steps"]["flights"] == 2
+    assert "| steps | 2 |" in (tmp_path / "robustness.md").read_text()
     assert (tmp_path / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len((tmp_path / "flights.jsonl").read_text().splitlines()) == 2
     capsys.readouterr()
-    main(["robustness", "--seed", "3", "--replay", "traverse-gap:1"])
+    main(["robustness", "--seed", "3", "--replay", "steps:1"])
     replayed = json.loads(capsys.readouterr().out)
     assert replayed["metrics"] == data["flights"][1]["metrics"]
     assert replayed["draw"] == data["flights"][1]["draw"]
