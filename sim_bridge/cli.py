@@ -207,15 +207,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
         records = rb.gain_sweep(args.controller, steps, args.jobs, progress=progress)
         out.mkdir(parents=True, exist_ok=True)
         (out / "gains.json").write_text(json.dumps({"controller": args.controller, "flights": records}, indent=1))
-        lines = [f"# One gain at a time ×0.5 and ×2 over the step suite ({args.controller}, nominal airframe)", "",
-                 "| gain | flights | success | within limits | failing steps |", "|---|---|---|---|---|"]
-        for label in dict.fromkeys(r["gain"] for r in records):
-            rows = [r for r in records if r["gain"] == label]
-            name = label if label == "shipped" else f"{label} ×{rows[0]['scale']:g}"
-            failing = ", ".join(r["step_case"] for r in rows if not r["success"])
-            lines.append(f"| {name} | {len(rows)} | {sum(r['success'] for r in rows)} | "
-                         f"{sum(bool(r['metrics'].get('within_limits')) for r in rows)} | {failing} |")
-        text = "\n".join(lines) + "\n"
+        text = rb.gains_markdown(records, args.controller)
         (out / "gains.md").write_text(text)
         print(text)
         print(f"{len(records)} flights in {time.perf_counter() - start:.0f} s; {out / 'gains.md'}, {out / 'gains.json'}")

@@ -313,6 +313,18 @@ def gain_sweep(controller: str, cases: tuple[StepCase, ...], jobs: int, progress
     return records
 
 
+def gains_markdown(records: list[dict], controller: str) -> str:
+    """One row per gain and scale: flights, successes, within the limits, the steps that failed."""
+    lines = [f"# One gain at a time ×0.5 and ×2 over the step suite ({controller}, nominal airframe)", "",
+             "| gain | flights | success | within limits | failing steps (why) |", "|---|---|---|---|---|"]
+    for label, scale in dict.fromkeys((r["gain"], r["scale"]) for r in records):
+        rows = [r for r in records if r["gain"] == label and r["scale"] == scale]
+        failing = "; ".join(f"{r['step_case']} ({r['failure'].split(';')[0]})" for r in rows if not r["success"])
+        lines.append(f"| {label if label == 'shipped' else f'{label} ×{scale:g}'} | {len(rows)} | "
+                     f"{sum(r['success'] for r in rows)} | {sum(bool(r['metrics'].get('within_limits')) for r in rows)} | {failing} |")
+    return "\n".join(lines) + "\n"
+
+
 # --- the report ---------------------------------------------------------------------------------
 
 
