@@ -66,6 +66,7 @@ BOUNDS = {
     "traverse-gap": (("contacts", "max", 0), ("min_clearance_m", "min", 0.03)),
 }
 FLAGS = {"grasp": ("grasped", "released"), "traverse-gap": ("passed",)}
+LOW_IS_BAD = ("min_clearance_m",)
 # The errors whose distribution the report shows, per case.
 ERRORS = {
     "hover-morph": ("max_pos_err_m", "rms_pos_err_m"), "circle-morph": ("max_track_err_m", "rms_track_err_m"),
@@ -350,9 +351,11 @@ def summarise(records: list[dict]) -> dict:
             values = values[~np.isnan(values)]
             if len(values):
                 # "nearest": an error that can be infinite (a settle time never reached) stays a value
+                # For a clearance the bad tail is the low one: its "p95" is the value 95 % of flights kept.
+                tail = 5 if key in LOW_IS_BAD else 95
                 errors[key] = {"p50": float(np.percentile(values, 50, method="nearest")),
-                               "p95": float(np.percentile(values, 95, method="nearest")),
-                               "max": float(values.max())}
+                               "p95": float(np.percentile(values, tail, method="nearest")),
+                               "max": float(values.min() if key in LOW_IS_BAD else values.max())}
         out[case] = {"flights": len(rows), "success": ok, "success_rate": ok / len(rows),
                      "wall_s_mean": float(np.mean(walls)), "wall_s_max": float(np.max(walls)),
                      "cpu_s_mean": float(np.mean(cpus)), "cpu_s_max": float(np.max(cpus)), "errors": errors}
@@ -367,7 +370,8 @@ def _fmt(value: float) -> str:
 
 def markdown(summary: dict, records: list[dict], title: str, seed: int) -> str:
     lines = [f"# {title}", "", f"Seed {seed}; {len(records)} flights. Replay a draw: `mq-sim robustness --seed {seed} "
-             "--replay CASE:K`.", "", "| case | flights | success | rate | CPU s/flight (max) | errors p50 / p95 (max) |",
+             "--replay CASE:K`.", "", "| case | flights | success | rate | CPU s/flight (max) | errors p50 / p95 (max; for a clearance: p50 / the "
+             "value 95 % of flights kept (min)) |",
              "|---|---|---|---|---|---|"]
     for case, s in summary.items():
         errs = "; ".join(f"{k} {_fmt(v['p50'])} / {_fmt(v['p95'])} ({_fmt(v['max'])})" for k, v in s["errors"].items())
