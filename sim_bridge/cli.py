@@ -9,6 +9,9 @@
     mq-sim plot LOG [--out FILE.png]                       the paper-style figure from a flight log
     mq-sim stack [--world FILE] [--port 8080] [--firmware]  make demo: simulator, daemon and panel together
     mq-sim margins [--fold-deg A …] [--esc-hz HZ …] [--gains FILE] [--json]   loop margins around hover
+    mq-sim stack [--world FILE] [--port 8080]              make demo: simulator, daemon and panel together
+    mq-sim robustness [--n N] [--seed S] [--jobs J] [--out DIR] [--cases C,..]   the Monte Carlo campaign
+    mq-sim robustness --suite | --gains | --replay CASE:K    the step suite; one gain at a time; one draw again
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -137,6 +141,90 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         if args.plot:
             print(f"  figure: {args.plot}")
     return 0
+
+
+def _step_row(r: dict) -> str:
+    m = r["metrics"]
+
+    def num(key: str, scale: float = 1.0, digits: int = 1) -> str:
+        value = m.get(key)
+        return "–" if not isinstance(value, (int, float)) or isinstance(value, bool) else f"{value * scale:.{digits}f}"
+
+    return (f"| {r['step_case']} | {'yes' if r['success'] else 'NO'} | {'yes' if m.get('within_limits') else 'no'} | "
+            f"{num('final_err_m', 100)} | {num('overshoot_pct', digits=0)} | {num('speed_excess_pct', digits=0)} | "
+            f"{num('settle_s', digits=2) if m.get('settle_s') != 'inf' else 'inf'} | {num('max_height_m', digits=2)} | "
+            f"{r['cpu_s']:.2f} | {m.get('failure') or r['failure']} |")
+
+
+_STEP_HEADER = ("| step | success | within limits | final err cm | overshoot % | speed excess % | settle s | "
+                "max height m | CPU s | what went wrong |\n|---|---|---|---|---|---|---|---|---|---|")
+
+
+def cmd_robustness(args: argparse.Namespace) -> int:
+    from sim_bridge import robustness as rb
+    from sim_bridge.steps import STEP_CASES, step_case
+
+    out = Path(args.out)
+    try:
+        if not 1 <= args.jobs <= rb.MAX_JOBS:
+            raise ValueError(f"--jobs must be within 1 and {rb.MAX_JOBS}, got {args.jobs}")
+        cases = tuple(rb.check_case(c) for c in args.cases.split(",")) if args.cases else rb.CASES
+        steps = tuple(step_case(c) for c in args.steps.split(",")) if args.steps else tuple(STEP_CASES.values())
+        replay = rb.parse_replay(args.replay) if args.replay else None
+        if not 1 <= args.n <= rb.MAX_N:
+            raise ValueError(f"--n must be within 1 and {rb.MAX_N} draws per case, got {args.n}")
+    except ValueError as exc:
+        print(f"mq-sim robustness: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    if replay is not None:
+        record = rb.fly(rb.draw(replay[0], args.seed, replay[1]), args.controller)
+        print(json.dumps(record, indent=1))
+        return 0 if record["success"] else 1
+
+    out.mkdir(parents=True, exist_ok=True)
+    partial = (out / "flights.jsonl").open("w")  # each flight as it lands: an interrupted campaign keeps them
+
+    def progress(record: dict) -> None:
+        partial.write(json.dumps(record) + "\n")
+        partial.flush()
+        name = record["step_case"] if args.suite or args.gains else record["label"] + (
+            f" ({record['step_case']})" if record["step_case"] else "")
+        gain = f"{record['gain']} ×{record['scale']:g} " if "gain" in record else ""
+        print(f"  {'ok  ' if record['success'] else 'FAIL'} {gain}{name} {record['cpu_s']:.1f} s CPU"
+              f"{': ' + record['failure'] if record['failure'] else ''}", flush=True)
+
+    if args.suite:
+        draws = [rb.dataclasses.replace(rb.nominal("steps", args.seed), step_case=c.name) for c in steps]
+        records = rb.run_many(draws, args.jobs, args.controller, progress=progress)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "steps.json").write_text(json.dumps({"seed": args.seed, "controller": args.controller, "flights": records}, indent=1))
+        ok = sum(r["success"] for r in records)
+        within = sum(bool(r["metrics"].get("within_limits")) for r in records)
+        text = (f"# Step suite, nominal airframe, {args.controller}, seed {args.seed}\n\n{ok}/{len(records)} succeed, "
+                f"{within}/{len(records)} within the limits (overshoot ≤ 10 %, speed ≤ limit + 10 %).\n\n"
+                + _STEP_HEADER + "\n" + "\n".join(_step_row(r) for r in records) + "\n")
+        (out / "steps.md").write_text(text)
+        print(text)
+        print(f"{len(records)} flights in {time.perf_counter() - start:.0f} s; {out / 'steps.md'}, {out / 'steps.json'}")
+        return 0 if within == len(records) else 1
+    if args.gains:
+        records = rb.gain_sweep(args.controller, steps, args.jobs, progress=progress)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "gains.json").write_text(json.dumps({"controller": args.controller, "flights": records}, indent=1))
+        text = rb.gains_markdown(records, args.controller)
+        (out / "gains.md").write_text(text)
+        print(text)
+        print(f"{len(records)} flights in {time.perf_counter() - start:.0f} s; {out / 'gains.md'}, {out / 'gains.json'}")
+        return 0 if all(r["success"] for r in records) else 1
+    draws = rb.campaign_draws(cases, args.n, args.seed)
+    print(f"robustness: {len(draws)} flights ({args.n} per case: {', '.join(cases)}), seed {args.seed}, {args.jobs} job(s)")
+    records = rb.run_many(draws, args.jobs, args.controller, progress=progress)
+    summary = rb.write_report(records, out, args.seed)
+    print(rb.markdown(summary, records, "Robustness campaign", args.seed))
+    print(f"{len(records)} flights in {time.perf_counter() - start:.0f} s; "
+          f"{out / 'robustness.md'}, {out / 'robustness.json'}, {out / 'robustness.png'}")
+    return 0 if all(r["success"] for r in records) else 1
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:
@@ -347,9 +435,23 @@ def main(argv: list[str] | None = None) -> int:
                               "instead of K_p2/sigma1, K_zeta2/sigma2)")
     margins.add_argument("--check", action="store_true", help="exit 1 if a loop misses the goals")
     margins.add_argument("--json", action="store_true", help="one JSON object")
+    robust = sub.add_parser("robustness", help="Monte Carlo campaign over the experiments and the step suite (issue 11)")
+    robust.add_argument("--n", type=int, default=20, help="draws per case (default 20)")
+    robust.add_argument("--seed", type=int, default=0, help="campaign seed: draw K of seed S is always the same flight")
+    robust.add_argument("--jobs", type=int, default=1, help="flights in parallel processes (default 1)")
+    robust.add_argument("--out", default="artifacts/robustness", help="where the table, JSON and figure go")
+    robust.add_argument("--cases", help="comma-separated subset of: " + ", ".join(("hover-morph", "circle-morph", "grasp",
+                                                                                  "traverse-gap", "steps")))
+    robust.add_argument("--steps", help="comma-separated step cases for --suite / --gains (default: the whole suite)")
+    robust.add_argument("--controller", choices=CONTROLLERS, default="asmc")
+    mode = robust.add_mutually_exclusive_group()
+    mode.add_argument("--replay", metavar="CASE:K", help="fly draw K of CASE (with --seed) again and print it")
+    mode.add_argument("--suite", action="store_true", help="the step suite once, on the nominal airframe")
+    mode.add_argument("--gains", action="store_true", help="the step suite with each gain ×0.5 and ×2 in turn")
     args = parser.parse_args(argv)
     commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot,
-                "safety-report": cmd_safety_report, "stack": cmd_stack, "margins": cmd_margins}
+                "safety-report": cmd_safety_report, "stack": cmd_stack, "margins": cmd_margins,
+                "robustness": cmd_robustness}
     return commands[args.command](args)
 
 
