@@ -101,6 +101,7 @@ def pre_roll_mission(ground_w_m, start_w_m, settle_s: float = SETTLE_S) -> Missi
 _ACTIONS = {action.label: action for action in Action}
 _SERIOUS = ("emergency", "alert", "critical", "error", "warning")
 _AIRBORNE = ("takeoff", "mission", "hold", "land", "offboard", "descend")
+_TOUCHDOWNS = ("landed", "touched down")  # the core's disarm events on the floor (companion/flight.py)
 
 
 class FlightWatch:
@@ -123,8 +124,9 @@ class FlightWatch:
         action = _ACTIONS.get(telemetry.failsafe, Action.NONE)
         if action > self.worst:
             self.worst, self.worst_reasons, self.worst_at_s = action, telemetry.failsafe_reasons, telemetry.time_s
-        if telemetry.mode == "disarmed" and self._mode in _AIRBORNE and self.disarmed_in_air_s is None:
-            self.disarmed_in_air_s = telemetry.time_s
+        if telemetry.mode == "disarmed" and self._mode in _AIRBORNE and self.disarmed_in_air_s is None \
+                and not any(event.text.startswith(_TOUCHDOWNS) for event in events):
+            self.disarmed_in_air_s = telemetry.time_s  # not a touchdown the core detected: terminate or kill
         self._mode = telemetry.mode
 
     @property
