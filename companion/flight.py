@@ -310,6 +310,11 @@ class FlightCore:
 
     # --- commands ------------------------------------------------------------------------
 
+    @property
+    def mission(self) -> Mission | None:
+        """The mission flying or paused (None: none), read-only: what a ground tool downloads."""
+        return self._mission
+
     def check_mission(self, mission: Mission) -> list[MissionError]:
         """Every reason this vehicle cannot fly `mission` here (empty: it can)."""
         return validate(mission, self.envelope)

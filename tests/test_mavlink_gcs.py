@@ -83,7 +83,7 @@ class Bench:
             mocap = (MocapPose(t - 0.01, POSITION, _pose_q()),) if self.k % 4 == 0 else ()
             imu = (ImuSample(t, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0)),)
             self.out = self.core.step(t, FlightInputs(mocap, imu, LinkStatus(0.0, False, 12.4, None, 0.0, True)))
-            self.gcs.observe(self.out.telemetry)
+            self.gcs.observe(self.out.telemetry, self.core)
             self.now = t
             got += self.parse(self.link.service(t, self.out.telemetry, self.out.events, self.core))
             self.k += 1
@@ -114,6 +114,11 @@ class Bench:
         self.tick(400)  # 1 s: 100 poses
         assert self.out.telemetry.estimate.converged
         return self
+
+
+def mavutil_mode(heartbeat) -> str:
+    from pymavlink import mavutil
+    return mavutil.mode_string_v10(heartbeat)
 
 
 def _acks(msgs) -> list[tuple[int, int]]:
@@ -260,7 +265,9 @@ def test_heartbeat_identity_and_modes_follow_the_core() -> None:
     assert (h.get_srcSystem(), h.get_srcComponent()) == (1, COMPONENT_ID) and COMPONENT_ID == 1
     assert (h.type, h.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
     assert not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and h.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert px4_mode_of(h.custom_mode) == (4, 1)  # AUTO.READY
+    assert px4_mode_of(h.custom_mode) == (4, 3)  # AUTO.LOITER: Hold on the ground, as a PX4 without a stick
+    assert h.base_mode == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # disarmed: neither guided nor auto
+    assert mavutil_mode(h) == "LOITER"  # pymavlink's name (AUTO.READY would be UNKNOWN)
     assert h.system_status == mavlink.MAV_STATE_STANDBY
     beats = [m for m in b.tick(800) if m.get_type() == "HEARTBEAT"]
     assert len(beats) == 2  # 1 Hz over 2 s
@@ -269,6 +276,10 @@ def test_heartbeat_identity_and_modes_follow_the_core() -> None:
     beats = [m for m in b.tick(401) if m.get_type() == "HEARTBEAT"]
     assert beats[-1].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert px4_mode_of(beats[-1].custom_mode) == (4, 2)  # AUTO.TAKEOFF
+    flags = beats[-1].base_mode
+    assert flags & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED and flags & mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    assert not flags & mavlink.MAV_MODE_FLAG_AUTO_ENABLED  # AUTO only while flying a mission
+    assert mavutil_mode(beats[-1]) == "TAKEOFF"
     assert px4_custom_mode(*MODE_TO_PX4["offboard"]) == 6 << 16 and set(MODE_TO_PX4) == {
         "disarmed", "idle", "takeoff", "mission", "hold", "land", "offboard", "descend"}
 
@@ -399,7 +410,7 @@ def test_commands_are_acknowledged_with_the_true_result() -> None:
     assert _acks(b.command(C.MAV_CMD_DO_SET_MODE, 0, 0, 0))[0][1] == C.MAV_RESULT_DENIED  # no custom mode flag
     msgs = b.command(C.MAV_CMD_MISSION_START)
     assert _acks(msgs) == [(C.MAV_CMD_MISSION_START, C.MAV_RESULT_DENIED)]  # no mission loaded, and it says so
-    assert any("no mission loaded" in t for t in _texts(msgs))
+    assert any("no mission (upload one" in t for t in _texts(msgs))
     assert _acks(b.command(MAV_CMD_FOLD, 35.0, math.nan))[0][1] == C.MAV_RESULT_ACCEPTED
     b.tick(400)
     assert math.degrees(b.out.telemetry.fold_command_rad) == pytest.approx(35.0, abs=0.1)

@@ -65,9 +65,9 @@ class MavlinkConfig:
     links: tuple[MavlinkLinkConfig, ...] = (MavlinkLinkConfig(),)
     params_file: str = ""  # parameters set over MAVLink (TOML overlay); empty: <logs.directory>/../params.toml
     geodetic_origin: bool = False  # true: the world origin is at origin_lat_deg/origin_lon_deg/origin_alt_m (GLOBAL_POSITION_INT, HOME_POSITION)
-    origin_lat_deg: float = 0.0
-    origin_lon_deg: float = 0.0
-    origin_alt_m: float = 0.0  # AMSL of world z = 0 (the lab floor)
+    origin_lat_deg: float = 0.0  # WGS84 latitude of world x = y = 0 (±89°)
+    origin_lon_deg: float = 0.0  # WGS84 longitude (±180°)
+    origin_alt_m: float = 0.0  # AMSL of world z = 0 (the lab floor); SET_GPS_GLOBAL_ORIGIN may set all three while disarmed
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +125,14 @@ def _check(doc: TomlDocument, config: DaemonConfig) -> None:
     for key, ok, message in rules:
         if not ok:
             raise doc.error(key, message)
+    if config.mavlink.geodetic_origin:
+        from companion.links.geodesy import check_origin
+        m = config.mavlink
+        for key, problem in zip(("origin_lat_deg", "origin_lon_deg", "origin_alt_m"),
+                                (check_origin(m.origin_lat_deg, 0.0, 0.0), check_origin(0.0, m.origin_lon_deg, 0.0),
+                                 check_origin(0.0, 0.0, m.origin_alt_m))):
+            if problem:
+                raise doc.error(f"mavlink.{key}", problem[0])
     for key, value in (("flight.max_speed_m_s", config.flight.max_speed_m_s), ("flight.gap_margin_m", config.flight.gap_margin_m)):
         if not (math.isfinite(value) and value > 0.0):
             raise doc.error(key, f"must be positive, got {value}")

@@ -10,7 +10,9 @@ One non-blocking UDP socket per ``[[mavlink.links]]`` entry (deploy/MAVLINK.md):
 Each tick (``service``, on the loop thread, after the core stepped) it drains every socket
 without blocking, hands each datagram to the link (``companion/links/mavlink_gcs.py``), which
 acts on the flight core, and sends what the link returns plus what is due. Every frame in and
-out goes to the run's tlog. Parameters set over MAVLink are written atomically to the overlay
+out of a link goes to that link's own tlog in the run's folder (``gcs-<name>.tlog``, deploy/LOGS.md),
+so each tlog is what a ground station on that link would have recorded: every vehicle frame once,
+in sequence (pymavlink's mavloss, mavflightmodes and mavsummarize read it as one link). Parameters set over MAVLink are written atomically to the overlay
 file (``[mavlink] params_file``) and applied at start-up. A reboot request
 (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, disarmed only) re-initialises the FlightCore in place from
 its current settings — a fresh estimator, controller and failsafe state, like an autopilot
@@ -31,7 +33,9 @@ from pathlib import Path
 
 from companion.config_file import ConfigError
 from companion.daemon.config import MavlinkConfig
-from companion.links.mavlink_gcs import GcsLink, GeoOrigin, MavlinkGcs, crc32_uid, load_signing_key
+from companion.daemon.logs import TlogWriter
+from companion.links.geodesy import GeodesyError, GeoOrigin
+from companion.links.mavlink_gcs import GcsLink, MavlinkGcs, crc32_uid, load_signing_key
 from companion.params import GroundParams, build_registry, load_overlay, overlay_text
 
 PEER_TIMEOUT_S = 30.0
@@ -68,6 +72,7 @@ class _Endpoint:
     target: tuple[str, int] | None  # udpout's fixed peer
     peers: dict = field(default_factory=dict)  # udpin: address → daemon time last heard
     send_errors: int = 0
+    tlog: TlogWriter | None = None  # this link's frames in and out
 
     def destinations(self, now: float) -> list:
         if self.target is not None:
@@ -102,8 +107,11 @@ class MavlinkShell:
             result = core.apply_settings(0.0, settings)
             if not result.accepted:
                 raise MavlinkShellError(f"parameter overlay {self.params_path}: {result.reason}")
-        origin = GeoOrigin(config.origin_lat_deg, config.origin_lon_deg, config.origin_alt_m) \
-            if config.geodetic_origin else None
+        try:
+            origin = GeoOrigin(config.origin_lat_deg, config.origin_lon_deg, config.origin_alt_m) \
+                if config.geodetic_origin else None
+        except GeodesyError as exc:
+            raise MavlinkShellError(f"mavlink.origin: {exc}") from None
         self.gcs = MavlinkGcs(registry, system_id=config.system_id, uid=crc32_uid(daemon.config.vehicle_id),
                               ground=ground, origin=origin, mission=daemon.mission)
         self.gcs.overlay = dict(overlay)
@@ -146,7 +154,13 @@ class MavlinkShell:
                     sock.close()
                     raise MavlinkShellError(f"{where}: cannot open {link_config.url}: {exc.strerror or exc}") from None
                 sock.setblocking(False)
-                self.endpoints.append(_Endpoint(link, sock, kind, target))
+                endpoint = _Endpoint(link, sock, kind, target)
+                self.endpoints.append(endpoint)
+                try:
+                    endpoint.tlog = TlogWriter(Path(daemon.run_dir) / tlog_name(link_config.name),
+                                               daemon.config.logs.flush_s)
+                except OSError as exc:
+                    raise MavlinkShellError(f"{where}: cannot open its tlog: {exc.strerror or exc}") from None
         except BaseException:
             self.close(quiet=True)
             raise
@@ -171,11 +185,11 @@ class MavlinkShell:
 
     # --- the tick -------------------------------------------------------------------------
 
-    def _tlog(self, now: float, frame: bytes) -> None:
+    def _tlog(self, now: float, ep: _Endpoint, frame: bytes) -> None:
         t = now + self.daemon.tlog_epoch_s
-        if t >= 0.0:
+        if t >= 0.0 and ep.tlog is not None:
             try:
-                self.daemon.tlog.write(t, frame)
+                ep.tlog.write(t, frame)
             except (ValueError, OSError):
                 pass
 
@@ -187,8 +201,7 @@ class MavlinkShell:
         core = daemon.core
         telemetry = outputs.telemetry
         gcs = self.gcs
-        gcs.mission = daemon.mission
-        gcs.observe(telemetry)
+        gcs.observe(telemetry, core)
         for ep in self.endpoints:
             link = ep.link
             for _ in range(MAX_DATAGRAMS_PER_TICK):
@@ -198,7 +211,7 @@ class MavlinkShell:
                     break
                 except OSError:  # ICMP port unreachable from a vanished peer, and the like
                     continue
-                self._tlog(now, data)
+                self._tlog(now, ep, data)
                 before = link.stats.frames_in - link.stats.unsigned_rejected - link.stats.bad_signature - link.stats.replayed
                 replies = link.receive(now, data, core)
                 after = link.stats.frames_in - link.stats.unsigned_rejected - link.stats.bad_signature - link.stats.replayed
@@ -221,7 +234,7 @@ class MavlinkShell:
             return
         destinations = ep.destinations(now)
         for frame in frames:
-            self._tlog(now, frame)
+            self._tlog(now, ep, frame)
             for address in destinations:
                 try:
                     ep.sock.sendto(frame, address)
@@ -255,9 +268,19 @@ class MavlinkShell:
                 ep.sock.close()
             except OSError:
                 pass
+            if ep.tlog is not None:
+                try:
+                    ep.tlog.close()
+                except OSError:
+                    pass
             if not quiet:
                 self.daemon.log(f"mavlink {ep.link.name}: {ep.link.stats.summary()} send_errors={ep.send_errors}")
         self.endpoints = []
 
 
-__all__ = ["MavlinkShell", "MavlinkShellError", "parse_url"]
+def tlog_name(link_name: str) -> str:
+    """The tlog of one ground link in the run's folder: ``gcs-<name>.tlog`` (odd characters as ``_``)."""
+    return "gcs-" + "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in link_name) + ".tlog"
+
+
+__all__ = ["MavlinkShell", "MavlinkShellError", "parse_url", "tlog_name"]

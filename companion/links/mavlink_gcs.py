@@ -35,8 +35,9 @@ from __future__ import annotations
 import hashlib
 import math
 import struct
+import unicodedata
 import zlib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -52,16 +53,27 @@ from companion.links.frames import (
     flu_to_frd,
     ned_to_enu,
 )
+from companion.links.geodesy import GeodesyError, GeoOrigin, check_origin, geodetic_from_ned, ned_from_geodetic, \
+    to_deg_e7
+from companion.links.mavlink_mission import (MissionItem, MissionTransfer, Plan, PlanRejected, Site, command_name,
+                                             items_from_mission, mission_from_items, step_of_error)
 from companion.messages import SEVERITIES, Event
+from companion.mission.schema import DEFAULT_ACCEL_M_S2, DEFAULT_SPEED_M_S, Goto, Mission
 from companion.params import INT32, GroundParams, ParamError, ParamRegistry
 from companion.quaternion import quat_rotate
+from companion.safety import (check_battery, check_estimator, check_geofence, check_imu_fresh, check_mocap_consistent,
+                              check_mocap_fresh, check_serial_link)
 
 # --- identity -------------------------------------------------------------------------------
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1: MAVSDK only finds an autopilot on component 1
 AUTOPILOT = mavlink.MAV_AUTOPILOT_PX4
 VEHICLE_TYPE = mavlink.MAV_TYPE_QUADROTOR
-FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 0  # 0.1.0, type dev (PX4's major.minor.patch.type layout)
+# The PX4 release whose MAVLink interface this vehicle follows: 1.15.0, type official (PX4's
+# major << 24 | minor << 16 | patch << 8 | type layout, FIRMWARE_VERSION_TYPE_OFFICIAL = 255). QGroundControl
+# warns below 1.4.1. The project's own version travels in flight_custom_version (8 ASCII bytes).
+FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
+PROJECT_VERSION = "0.1.0"  # pyproject.toml [project] version (a test keeps the two equal)
 
 # PX4 custom modes (PX4 src/modules/commander/px4_custom_mode.h): main mode in bits 16-23,
 # sub mode in bits 24-31 of HEARTBEAT.custom_mode.
@@ -69,10 +81,11 @@ PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO = 1, 2, 3, 4
 PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD, PX4_MAIN_STABILIZED = 5, 6, 7
 PX4_SUB_READY, PX4_SUB_TAKEOFF, PX4_SUB_LOITER, PX4_SUB_MISSION, PX4_SUB_RTL, PX4_SUB_LAND = 1, 2, 3, 4, 5, 6
 
-#: The core's modes (companion/flight.py MODES) as PX4 (main, sub) modes.
+#: The core's modes (companion/flight.py MODES) as PX4 (main, sub) modes. On the ground the vehicle
+#: is in Hold, as a PX4 multicopter without a stick: AUTO.READY has no name in pymavlink (UNKNOWN).
 MODE_TO_PX4: dict[str, tuple[int, int]] = {
-    "disarmed": (PX4_MAIN_AUTO, PX4_SUB_READY),
-    "idle": (PX4_MAIN_AUTO, PX4_SUB_READY),
+    "disarmed": (PX4_MAIN_AUTO, PX4_SUB_LOITER),
+    "idle": (PX4_MAIN_AUTO, PX4_SUB_LOITER),
     "takeoff": (PX4_MAIN_AUTO, PX4_SUB_TAKEOFF),
     "mission": (PX4_MAIN_AUTO, PX4_SUB_MISSION),
     "hold": (PX4_MAIN_AUTO, PX4_SUB_LOITER),
@@ -107,7 +120,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 10.0,
     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 5.0,  # the fold state: FOLD_DEG and FOLD_CMD
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.0,  # only with a geodetic origin (default rate then 10 Hz)
-    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.0,
+    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.0,  # sent when it is set or changes, and on request
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,  # as PX4; and at once when the current item changes
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 0.0,
 }
 GLOBAL_RATE_HZ = 10.0
@@ -132,6 +146,12 @@ DO_SET_ACTUATOR_FOLD = 0  # DO_SET_ACTUATOR actuator 1 (param1, param7 = 0) is t
 GRIPPER_RELEASE, GRIPPER_GRAB = mavlink.GRIPPER_ACTION_RELEASE, mavlink.GRIPPER_ACTION_GRAB
 
 _SEVERITY = {name: i for i, name in enumerate(SEVERITIES)}  # MAV_SEVERITY values are this order
+_MISSION_MESSAGES = frozenset((mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+                               mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+                               mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
+                               mavlink.MAVLINK_MSG_ID_MISSION_ACK, mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL))
+_GLOBAL_COMMAND_FRAMES = frozenset((mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
+                                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
 _STATUSTEXT_LEN = 50
 _V1, _V2 = 0xFE, 0xFD
 _SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
@@ -181,18 +201,45 @@ class Vehicle(Protocol):
     @property
     def settings(self) -> Any: ...
 
+    @property
+    def mission(self) -> Any: ...
+
     def command(self, now: float, cmd: cmds.Command) -> CommandResult: ...
 
     def apply_settings(self, now: float, settings: Any) -> CommandResult: ...
 
+    def health(self, now: float) -> Any: ...
 
-@dataclass(frozen=True, slots=True)
-class GeoOrigin:
-    """Where the lab's world origin is on the Earth, for HOME_POSITION and GLOBAL_POSITION_INT."""
+    def arming_report(self, now: float) -> tuple[str, ...]: ...
 
-    latitude_deg: float
-    longitude_deg: float
-    altitude_m: float  # AMSL of world z = 0
+    def check_mission(self, mission: Any) -> list: ...
+
+
+_ASCII = {"°": " deg", "−": "-", "–": "-", "—": "-", "…": "...", "×": "x", "·": "*", "≥": ">=", "≤": "<=",
+          "±": "+/-", "²": "^2", "³": "^3", "µ": "u", "μ": "u", "α": "alpha", "γ": "gamma", "Γ": "Gamma",
+          "ω": "omega", "Δ": "delta", "→": "->", "←": "<-", "↔": "<->", "‘": "'", "’": "'", "“": '"', "”": '"',
+          "⁻¹": "^-1", "⁻": "^-", "¹": "^1", "≈": "~", "≠": "!=", "∞": "inf"}
+
+
+def ascii_text(text: str) -> str:
+    """``text`` in plain ASCII for STATUSTEXT (MAVLink's char[50] is ASCII; tools print UTF-8 as garbage):
+    units spelled out (``°`` → `` deg``), typography simplified, accents dropped, anything else ``?``."""
+    if text.isascii():
+        return text
+    out = []
+    for ch in text:
+        if ch.isascii():
+            out.append(ch)
+        elif ch in _ASCII:
+            out.append(_ASCII[ch])
+        else:
+            plain = unicodedata.normalize("NFKD", ch).encode("ascii", "ignore").decode()
+            out.append(plain or "?")
+    return "".join(out).replace("  deg", " deg")
+
+
+MISSION_ID_PREFIX = "mavlink-plan-"  # mission ids of plans uploaded over MAVLink (MavlinkGcs.plan_id)
+REPOSITION_ID = "mavlink-reposition"  # a DO_REPOSITION flight: reported as Hold, as PX4 does
 
 
 @dataclass(slots=True)
@@ -251,6 +298,22 @@ class MavlinkGcs:
         self.home_w_m: tuple[float, float, float] | None = None
         self._armed = False
         self.reboot_requested = False
+        # The mission protocol (companion/links/mavlink_mission.py): the plan uploaded over MAVLink,
+        # the item a start begins at, and what the flying mission's progress looks like as items.
+        self.plan: Plan | None = None
+        self.plan_count = 0  # uploads accepted so far: the plan's mission id is MISSION_ID_PREFIX + this
+        self.start_seq = 0
+        self.active: Plan | None = None  # the plan of the mission flying now (uploaded, or mapped from the core's)
+        self.active_offset = 0  # the step of ``active`` the flight started at
+        self.current_seq = 0
+        self.mission_state = mavlink.MISSION_STATE_NO_MISSION
+        self.reached: tuple[int, ...] = ()  # items reached this tick (every link sends MISSION_ITEM_REACHED)
+        self.current_changed = False
+        self.finished_plan: Plan | None = None
+        self._last_step = -1
+        self._was_flying = False
+        self._mapped: tuple[Any, Plan] | None = None
+        self.vehicle_fold: tuple[float, float] = (0.0, math.radians(70.0))
 
     def link(self, name: str = "gcs", *, signing_key: bytes | None = None, signing_link_id: int = 0,
              unix_offset_s: float = 0.0) -> GcsLink:
@@ -259,13 +322,105 @@ class MavlinkGcs:
         self.links.append(link)
         return link
 
-    def observe(self, telemetry: Any) -> None:
-        """Track home once per tick: where the estimate is while disarmed, frozen at arming (PX4)."""
+    def observe(self, telemetry: Any, vehicle: Vehicle | None = None) -> None:
+        """Once per tick: home (where the estimate is while disarmed, frozen at arming, as PX4) and
+        the flying mission's progress as items (MISSION_CURRENT, MISSION_ITEM_REACHED)."""
         armed = bool(telemetry.armed)
         est = telemetry.estimate
         if not armed and est.converged:
             self.home_w_m = est.position_w_m
         self._armed = armed
+        if vehicle is not None:
+            frame = vehicle.settings.vehicle.frame
+            self.vehicle_fold = (frame.fold_min_rad, frame.fold_max_rad)
+            self._progress(telemetry, vehicle)
+
+    def site(self) -> Site:
+        return Site(self.origin, self.home_w_m, self.vehicle_fold[0], self.vehicle_fold[1])
+
+    def _plan_of(self, mission: Any, mission_id: str) -> Plan | None:
+        """The items of a mission the core flies: the uploaded plan's, or the mission mapped (cached)."""
+        if mission is None or mission_id == REPOSITION_ID:
+            return None
+        if self.plan is not None and mission_id == MISSION_ID_PREFIX + str(self.plan_count):
+            return self.plan
+        if self._mapped is None or self._mapped[0] is not mission:
+            self._mapped = (mission, items_from_mission(mission, self.site()))
+        return self._mapped[1]
+
+    def _progress(self, t: Any, vehicle: Vehicle) -> None:
+        """MISSION_CURRENT / MISSION_ITEM_REACHED from the core's mission step (telemetry.step_index)."""
+        self.reached = ()
+        flying = t.mode == "mission" and t.mission_id != REPOSITION_ID and t.step_index >= 0
+        if flying:
+            plan = self._plan_of(vehicle.mission, t.mission_id)
+            if plan is not None and plan is not self.active:
+                self.active, self._last_step = plan, -1
+                # a plan started at an item (MISSION_SET_CURRENT) flies the steps from there: offset
+                self.active_offset = max(0, len(plan.mission.steps) - t.step_count) if t.step_count else 0
+        plan = self.active
+        if plan is None:
+            state = mavlink.MISSION_STATE_NOT_STARTED if self.plan_items() else mavlink.MISSION_STATE_NO_MISSION
+            self._set_state(state, self.start_seq)
+            return
+        owners = plan.step_items
+        if flying:
+            self._was_flying = True
+            step = min(t.step_index + self.active_offset, len(owners) - 1)
+            if self._last_step >= 0 and step > self._last_step:
+                self.reached += tuple(owners[k][-1] for k in range(self._last_step, step) if owners[k])
+            self._last_step = step
+            if t.mission_finished:
+                self._finish(plan)
+            else:
+                self._set_state(mavlink.MISSION_STATE_ACTIVE, owners[step][0] if owners[step] else self.current_seq)
+            return
+        if not self._was_flying:
+            return
+        if t.mode == "hold" and vehicle.mission is not None:  # paused: Resume (or AUTO.MISSION) continues
+            self._set_state(mavlink.MISSION_STATE_PAUSED, self.current_seq)
+        elif self._last_step == len(owners) - 1 and t.failsafe in ("none", "warn") and (t.mission_finished
+                                                                                       or t.landed):
+            self._finish(plan)  # the last step completed: hovering at its end, or landed by it
+        else:  # aborted (land, kill, failsafe): nothing more is reached; the plan stays
+            self.active, self._was_flying, self._last_step = None, False, -1
+            self._set_state(mavlink.MISSION_STATE_NOT_STARTED, self.current_seq)
+
+    def _finish(self, plan: Plan) -> None:
+        last = plan.step_items[-1]
+        if last and last[-1] not in self.reached:
+            self.reached += (last[-1],)
+        self.active, self._was_flying, self._last_step = None, False, -1
+        self.finished_plan = plan
+        self._set_state(mavlink.MISSION_STATE_COMPLETE, len(plan.items))
+
+    def _set_state(self, state: int, seq: int) -> None:
+        if self.mission_state == mavlink.MISSION_STATE_COMPLETE and state == mavlink.MISSION_STATE_NOT_STARTED:
+            return  # a completed plan stays complete until it is uploaded again, cleared or restarted
+        if (state, seq) != (self.mission_state, self.current_seq):
+            self.mission_state, self.current_seq = state, seq
+            self.current_changed = True
+
+    def plan_items(self) -> tuple[MissionItem, ...]:
+        """What a mission download sends: the mission flying (as items), else the uploaded plan, else the
+        daemon's --mission as items; empty when there is none."""
+        if self.active is not None:
+            return self.active.items
+        if self.plan is not None:
+            return self.plan.items
+        if self.mission is not None:
+            plan = self._plan_of(self.mission, "")
+            return plan.items if plan is not None else ()
+        return ()
+
+    def total_items(self) -> int:
+        return len(self.active.items) if self.active is not None else len(self.plan_items())
+
+    def set_origin(self, origin: GeoOrigin) -> None:
+        self.origin = origin
+        self._mapped = None
+        for link in self.links:
+            link.origin_set()
 
     # --- parameters ---------------------------------------------------------------------------
 
@@ -321,6 +476,11 @@ class GcsLink:
         self._param_cursor: int | None = None
         self._statustext_id = 0
         self._last_command: tuple[tuple[int, int, int], float, int] | None = None  # (source+cmd, time, result)
+        self._cmd_frame = mavlink.MAV_FRAME_GLOBAL  # the frame of the command being handled (COMMAND_INT's)
+        self._last_mode, self._last_mission_id = "", ""
+        self._ctx: tuple[float, Any] = (0.0, None)  # (now, vehicle) of the message being handled
+        self.missions = MissionTransfer(self.gcs.plan_items, self._plan_uploaded, self._plan_cleared,
+                                        lambda text: self.statustext("warning", text))
 
     def _defaults(self) -> dict[int, float]:
         rates = dict(DEFAULT_RATES_HZ)
@@ -490,8 +650,15 @@ class GcsLink:
                 self._command(now, msg, msg.command, params, msg.confirmation, vehicle)
         elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_INT:
             if self._for_us(msg.target_system, msg.target_component):
-                params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-                self._command(now, msg, msg.command, params, 0, vehicle)
+                x, y = float(msg.x), float(msg.y)
+                if msg.frame in _GLOBAL_COMMAND_FRAMES:
+                    x, y = x / 1e7, y / 1e7  # degrees × 10⁷ → degrees, as COMMAND_LONG carries them
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z)
+                self._cmd_frame = msg.frame
+                try:
+                    self._command(now, msg, msg.command, params, 0, vehicle)
+                finally:
+                    self._cmd_frame = mavlink.MAV_FRAME_GLOBAL
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._for_us(msg.target_system, msg.target_component):
                 self._param_cursor = 0
@@ -507,6 +674,17 @@ class GcsLink:
         elif mid == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
             if self._for_us(msg.target_system, msg.target_component):
                 self._setpoint(now, msg, vehicle)
+        elif mid in _MISSION_MESSAGES:
+            if self._for_us(msg.target_system, msg.target_component):
+                self._ctx = (now, vehicle)
+                for reply in self.missions.handle(now, msg, (msg.get_srcSystem(), msg.get_srcComponent())):
+                    self._emit(reply)
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT:
+            if self._for_us(msg.target_system, msg.target_component):
+                self._set_current(now, int(msg.seq), vehicle)
+        elif mid == mavlink.MAVLINK_MSG_ID_SET_GPS_GLOBAL_ORIGIN:
+            if self._for_us(msg.target_system, None):
+                self._set_origin(msg, vehicle)
         else:
             self.stats.ignored += 1
 
@@ -566,6 +744,12 @@ class GcsLink:
             return run(cmds.Resume() if p[0] == 1.0 else cmds.Hold()), None
         if command == c.MAV_CMD_MISSION_START:
             return self._mission_start(now, vehicle), None
+        if command == c.MAV_CMD_DO_SET_MISSION_CURRENT:
+            if not math.isfinite(p[0]) or p[0] < -1:
+                return self._refuse(f"set mission current: param1 must be an item number, got {p[0]}"), None
+            return self._set_current(now, int(p[0]) if p[0] >= 0 else self.gcs.current_seq, vehicle), None
+        if command == c.MAV_CMD_DO_REPOSITION:
+            return self._reposition(now, p, vehicle), None
         if command == c.MAV_CMD_DO_SET_MODE:
             return self._set_mode(now, p, vehicle), None
         if command == c.MAV_CMD_DO_FLIGHTTERMINATION:
@@ -609,9 +793,165 @@ class GcsLink:
         return home_z + self.gcs.ground.takeoff_altitude_m
 
     def _mission_start(self, now: float, vehicle: Vehicle) -> int:
-        if self.gcs.mission is None:
-            return self._refuse("mission start refused: no mission loaded (mq-companion --mission FILE)")
-        return self._result(vehicle.command(now, cmds.StartMission(self.gcs.mission, "mavlink")))
+        """Fly the uploaded plan (else the daemon's --mission) from the current item (MISSION_SET_CURRENT)."""
+        gcs = self.gcs
+        if gcs.plan is not None:
+            plan, mission_id = gcs.plan, MISSION_ID_PREFIX + str(gcs.plan_count)
+        elif gcs.mission is not None:
+            plan, mission_id = gcs._plan_of(gcs.mission, "mavlink-file"), "mavlink-file"
+        else:
+            return self._refuse("mission start refused: no mission (upload one, or mq-companion --mission FILE)")
+        mission = plan.mission
+        first = next((k for k, owners in enumerate(plan.step_items) if owners and owners[-1] >= gcs.start_seq), 0)
+        if first > 0:
+            mission = replace(mission, steps=tuple(replace(step, at_s=None) for step in mission.steps[first:]))
+        result = vehicle.command(now, cmds.StartMission(mission, mission_id))
+        if result.accepted:
+            gcs.active, gcs.mission_state = None, mavlink.MISSION_STATE_NOT_STARTED
+        return self._result(result)
+
+    def _set_current(self, now: float, seq: int, vehicle: Vehicle) -> int:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: the item a start begins at; in a mission, a jump."""
+        gcs = self.gcs
+        total = len(gcs.plan_items())
+        if not 0 <= seq < total:
+            self._emit(self._mission_current())
+            return self._refuse(f"set mission current: no item {seq} (the plan has {total})")
+        gcs.start_seq = seq
+        result = mavlink.MAV_RESULT_ACCEPTED
+        if vehicle.mode == "mission" and gcs.active is not None:
+            vehicle.command(now, cmds.Hold())
+            result = self._mission_start(now, vehicle)
+        elif gcs.mission_state in (mavlink.MISSION_STATE_COMPLETE, mavlink.MISSION_STATE_NOT_STARTED,
+                                   mavlink.MISSION_STATE_PAUSED):
+            gcs.mission_state, gcs.current_seq = mavlink.MISSION_STATE_NOT_STARTED, seq
+            gcs.active = None if vehicle.mode != "hold" else gcs.active
+        for link in gcs.links:
+            link._emit(link._mission_current())
+        return result
+
+    def _plan_uploaded(self, items: tuple[MissionItem, ...], partner: tuple[int, int]) -> int:
+        """A completed upload: a morphquad mission checked by the envelope, or the reasons it is not."""
+        now, vehicle = self._ctx
+        gcs = self.gcs
+        if vehicle is None:
+            return mavlink.MAV_MISSION_ERROR
+        if vehicle.mode == "mission" and gcs.active is not None:
+            self.statustext("warning", "mission upload refused: a mission is flying (hold or land first)")
+            return mavlink.MAV_MISSION_DENIED
+        try:
+            plan = mission_from_items(items, gcs.site(), f"MAVLink plan {gcs.plan_count + 1}")
+        except PlanRejected as exc:
+            for reason in exc.reasons:
+                self.statustext("warning", f"mission rejected: {reason}")
+            text = " ".join(exc.reasons)
+            if "not supported by this vehicle" in text:
+                return mavlink.MAV_MISSION_UNSUPPORTED
+            if "frame" in text:
+                return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+            return mavlink.MAV_MISSION_INVALID
+        errors = vehicle.check_mission(plan.mission)
+        if errors:
+            for error in errors:
+                k = step_of_error(error.field)
+                seq = plan.step_items[k][-1] if k is not None and k < len(plan.step_items) and plan.step_items[k] \
+                    else None
+                where = f"item {seq} ({command_name(items[seq].command)})" if seq is not None else "plan"
+                self.statustext("warning", f"mission rejected: {where}: {error.message}")
+            return mavlink.MAV_MISSION_INVALID
+        gcs.plan_count += 1
+        gcs.plan, gcs.start_seq, gcs.active = plan, 0, None
+        gcs.mission_state, gcs.current_seq = mavlink.MISSION_STATE_NOT_STARTED, 0
+        for link in gcs.links:
+            link._emit(link._mission_current())
+        self.statustext("info", f"mission plan accepted: {len(items)} items, {len(plan.mission.steps)} steps")
+        return mavlink.MAV_MISSION_ACCEPTED
+
+    def _plan_cleared(self, partner: tuple[int, int]) -> int:
+        now, vehicle = self._ctx
+        gcs = self.gcs
+        if vehicle is not None and vehicle.mode == "mission" and gcs.active is not None:
+            self.statustext("warning", "mission clear refused: a mission is flying (hold or land first)")
+            return mavlink.MAV_MISSION_DENIED
+        gcs.plan, gcs.mission, gcs.start_seq, gcs.active = None, None, 0, None
+        gcs.mission_state, gcs.current_seq = mavlink.MISSION_STATE_NO_MISSION, 0
+        return mavlink.MAV_MISSION_ACCEPTED
+
+    def _mission_current(self) -> mavlink.MAVLink_message:
+        gcs = self.gcs
+        mode = 1 if self._last_mode == "mission" else 2 if self._last_mode else 0  # 1: in mission mode, 2: not
+        return mavlink.MAVLink_mission_current_message(min(gcs.current_seq, _UINT16_MAX), gcs.total_items(),
+                                                       gcs.mission_state, mode)
+
+    def _reposition(self, now: float, p: tuple, vehicle: Vehicle) -> int:
+        """MAV_CMD_DO_REPOSITION: fly to a latitude/longitude/altitude and hold there (PX4's Hold)."""
+        gcs = self.gcs
+        if gcs.origin is None:
+            return self._refuse("reposition refused: no geodetic origin ([mavlink] geodetic_origin or "
+                                "SET_GPS_GLOBAL_ORIGIN)")
+        if vehicle.mode not in ("hold", "mission") or (vehicle.mode == "mission"
+                                                        and self._last_mission_id != REPOSITION_ID):
+            return self._refuse(f"reposition refused: the vehicle is in {vehicle.mode} (reposition from hold)")
+        telemetry = getattr(self, "_last_telemetry", None)
+        here = telemetry.setpoint_w_m if telemetry is not None else gcs.home_w_m or (0.0, 0.0, 0.0)
+        lat, lon, alt = p[4], p[5], p[6]
+        try:
+            if not (math.isfinite(lat) and math.isfinite(lon)):
+                lat, lon, _ = geodetic_from_ned(gcs.origin, *enu_to_ned(here))
+            if not math.isfinite(alt):
+                z = here[2]
+            elif self._cmd_frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                z = (gcs.home_w_m[2] if gcs.home_w_m is not None else 0.0) + alt
+            else:
+                z = alt - gcs.origin.altitude_m
+            north, east, _ = ned_from_geodetic(gcs.origin, lat, lon, gcs.origin.altitude_m)
+        except GeodesyError as exc:
+            return self._refuse(f"reposition refused: {exc}")
+        x, y, _ = ned_to_enu((north, east, 0.0))
+        speed = p[0] if math.isfinite(p[0]) and p[0] > 0.0 else DEFAULT_SPEED_M_S
+        yaw = euler_zyx_from_quat(attitude_from_euler_ned_frd(0.0, 0.0, math.radians(p[3])))[2] \
+            if math.isfinite(p[3]) else None
+        mission = Mission("reposition", (Goto((x, y, z), speed, DEFAULT_ACCEL_M_S2, yaw),))
+        errors = vehicle.check_mission(mission)
+        if errors:
+            return self._refuse("reposition refused: " + "; ".join(e.message for e in errors))
+        if vehicle.mode == "mission":
+            vehicle.command(now, cmds.Hold())
+        return self._result(vehicle.command(now, cmds.StartMission(mission, REPOSITION_ID)))
+
+    def _set_origin(self, msg: mavlink.MAVLink_message, vehicle: Vehicle) -> None:
+        """SET_GPS_GLOBAL_ORIGIN (degrees × 10⁷, mm AMSL): on the ground only; answered with GPS_GLOBAL_ORIGIN."""
+        lat, lon, alt = msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0
+        problems = check_origin(lat, lon, alt)
+        if problems:
+            self.stats.rejected_values += 1
+            self.statustext("warning", "set origin refused: " + "; ".join(problems))
+        elif vehicle.mode != "disarmed":
+            self.statustext("warning", "set origin refused: armed (the origin moves only on the ground)")
+        else:
+            self.gcs.set_origin(GeoOrigin(lat, lon, alt))
+            self.statustext("info", f"geodetic origin set: {lat:.7f}, {lon:.7f}, {alt:.3f} m AMSL")
+            return
+        reply = self._origin_message(0.0)
+        if reply is not None:
+            self._emit(reply)
+
+    def _origin_message(self, now: float) -> mavlink.MAVLink_message | None:
+        origin = self.gcs.origin
+        if origin is None:
+            return None
+        return mavlink.MAVLink_gps_global_origin_message(to_deg_e7(origin.latitude_deg), to_deg_e7(origin.longitude_deg),
+                                                         int(round(origin.altitude_m * 1000.0)),
+                                                         int(now * 1e6) & 0xFFFFFFFFFFFFFFFF)
+
+    def origin_set(self) -> None:
+        """The origin was set or moved: tell this link's tool, and start global position if it was off."""
+        reply = self._origin_message(0.0)
+        if reply is not None:
+            self._emit(reply)
+        stream = self._streams[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
+        if stream.interval_s == 0.0:
+            stream.interval_s, stream.due_s, self._next_due = 1.0 / GLOBAL_RATE_HZ, 0.0, -math.inf
 
     def _set_mode(self, now: float, p: tuple, vehicle: Vehicle) -> int:
         base = int(p[0])
@@ -620,8 +960,8 @@ class GcsLink:
         main, sub = int(p[1]), int(p[2])
         run = lambda cmd: self._result(vehicle.command(now, cmd))  # noqa: E731
         if main == PX4_MAIN_AUTO and sub == PX4_SUB_LOITER:
-            if vehicle.mode == "hold":
-                return mavlink.MAV_RESULT_ACCEPTED
+            if vehicle.mode in ("hold", "disarmed", "idle"):
+                return mavlink.MAV_RESULT_ACCEPTED  # on the ground the vehicle is in Hold already
             return run(cmds.Hold())
         if main == PX4_MAIN_AUTO and sub == PX4_SUB_LAND:
             return run(cmds.Land())
@@ -773,7 +1113,7 @@ class GcsLink:
     def statustext(self, severity: str, text: str) -> None:
         """Queue ``text``, in 50-byte chunks with a shared id when longer (the STATUSTEXT rules)."""
         level = _SEVERITY.get(severity, mavlink.MAV_SEVERITY_INFO)
-        data = text.encode("utf-8", "replace")
+        data = ascii_text(text).encode("ascii", "replace")
         if len(data) <= _STATUSTEXT_LEN:
             self._emit(mavlink.MAVLink_statustext_message(level, data, 0, 0))
             return
@@ -797,6 +1137,14 @@ class GcsLink:
         self._tick_signing(now)
         for event in events:
             self.statustext(event.severity, event.text)
+        gcs = self.gcs
+        for seq in gcs.reached:
+            self._emit(mavlink.MAVLink_mission_item_reached_message(seq))
+        self._last_mode, self._last_mission_id = telemetry.mode, telemetry.mission_id
+        if gcs.current_changed:
+            self._emit(self._mission_current())
+        for msg in self.missions.service(now):
+            self._emit(msg)
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + HEARTBEAT_PERIOD_S if now - self._next_heartbeat > HEARTBEAT_PERIOD_S \
                 else self._next_heartbeat + HEARTBEAT_PERIOD_S
@@ -846,13 +1194,20 @@ class GcsLink:
 
     def heartbeat(self, telemetry: Any) -> mavlink.MAVLink_message:
         self._last_telemetry = telemetry
-        main, sub = MODE_TO_PX4.get(telemetry.mode, (PX4_MAIN_AUTO, PX4_SUB_READY))
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED \
-            | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-        if main == PX4_MAIN_AUTO:
-            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        mode = telemetry.mode
+        repositioning = mode == "mission" and telemetry.mission_id == REPOSITION_ID
+        main, sub = (PX4_MAIN_AUTO, PX4_SUB_LOITER) if repositioning else MODE_TO_PX4.get(mode, (PX4_MAIN_AUTO,
+                                                                                                 PX4_SUB_LOITER))
+        # base_mode says what is true (deploy/MAVLINK.md): GUIDED whenever armed (the vehicle has no
+        # manual mode: armed, it always flies itself), STABILIZE while the controller flies it, AUTO only
+        # while it flies a mission.
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if telemetry.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+            if mode not in ("disarmed", "idle"):
+                base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if mode == "mission" and not repositioning:
+                base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
         failsafe = telemetry.failsafe
         if failsafe == "terminate":
             state = mavlink.MAV_STATE_EMERGENCY
@@ -868,8 +1223,10 @@ class GcsLink:
         c = mavlink
         caps = (c.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | c.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | c.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | c.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | c.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | c.MAV_PROTOCOL_CAPABILITY_GRIPPER)
-        return c.MAVLink_autopilot_version_message(caps, FLIGHT_SW_VERSION, 0, 0, 0, bytes(8), bytes(8), bytes(8),
+                | c.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | c.MAV_PROTOCOL_CAPABILITY_GRIPPER
+                | c.MAV_PROTOCOL_CAPABILITY_MISSION_INT | c.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT)
+        custom = PROJECT_VERSION.encode("ascii")[:8].ljust(8, b"\0")
+        return c.MAVLink_autopilot_version_message(caps, FLIGHT_SW_VERSION, 0, 0, 0, custom, bytes(8), bytes(8),
                                                    0, 0, self.gcs.uid, bytes(18))
 
     def encode(self, now: float, mid: int, t: Any, vehicle: Vehicle) -> mavlink.MAVLink_message | None:
@@ -902,7 +1259,9 @@ class GcsLink:
                                               p, q, r, unknown, unknown, 0, c.MAV_ESTIMATOR_TYPE_AUTOPILOT,
                                               100 if est.converged else 0)
         if mid == c.MAVLINK_MSG_ID_SYS_STATUS:
-            return self._sys_status(t)
+            return self._sys_status(now, t, vehicle)
+        if mid == c.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self._mission_current()
         if mid == c.MAVLINK_MSG_ID_BATTERY_STATUS:
             volts = t.battery_v
             cells = [_UINT16_MAX] * 10
@@ -946,53 +1305,63 @@ class GcsLink:
             return c.MAVLink_global_position_int_message(ms, lat, lon, alt, int((est.position_w_m[2] - home_z) * 1000.0),
                                                          clip(vn), clip(ve), clip(vd), heading)
         if mid == c.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-            if self.gcs.origin is None:
-                return None
-            lat, lon, alt = self._geodetic((0.0, 0.0, 0.0))
-            return c.MAVLink_gps_global_origin_message(lat, lon, alt, int(now * 1e6) & 0xFFFFFFFFFFFFFFFF)
+            return self._origin_message(now)
         if mid == c.MAVLINK_MSG_ID_SYSTEM_TIME:
             unix_us = int((now + self._unix_offset_s) * 1e6)
             return c.MAVLink_system_time_message(max(0, unix_us) & 0xFFFFFFFFFFFFFFFF, ms)
         return None
 
     def _geodetic(self, p_w_m: tuple[float, float, float]) -> tuple[int, int, int]:
-        """Lat, lon (degE7) and altitude AMSL (mm) of a world point: a local tangent plane at the
-        origin (flat Earth, WGS84 radii), exact to millimetres over a lab. (0, 0, 0) without one."""
+        """Lat, lon (degE7) and altitude AMSL (mm) of a world point (companion/links/geodesy.py); 0s without an origin."""
         origin = self.gcs.origin
         if origin is None:
             return 0, 0, 0
-        north, east, down = enu_to_ned(p_w_m)
-        a, e2 = 6378137.0, 6.69437999014e-3
-        lat0 = math.radians(origin.latitude_deg)
-        s = math.sin(lat0)
-        r_meridian = a * (1.0 - e2) / (1.0 - e2 * s * s) ** 1.5
-        r_normal = a / math.sqrt(1.0 - e2 * s * s)
-        lat = origin.latitude_deg + math.degrees(north / r_meridian)
-        lon = origin.longitude_deg + math.degrees(east / (r_normal * math.cos(lat0)))
-        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((origin.altitude_m - down) * 1000.0))
+        lat, lon, alt = geodetic_from_ned(origin, *enu_to_ned(p_w_m))
+        return to_deg_e7(lat), to_deg_e7(lon), int(round(alt * 1000.0))
 
-    def _sys_status(self, t: Any) -> mavlink.MAVLink_message:
+    def _sys_status(self, now: float, t: Any, vehicle: Vehicle) -> mavlink.MAVLink_message:
+        """Present / enabled / healthy bits that are true (deploy/MAVLINK.md, "Health"): each health bit
+        is the arming check of that part, so PREARM_CHECK is healthy exactly when the vehicle may arm."""
         c = mavlink
-        s = c.MAV_SYS_STATUS_SENSOR_3D_GYRO | c.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-        mocap = c.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+        h = vehicle.health(now)
+        cfg = vehicle.settings.flight.safety
+        imu = c.MAV_SYS_STATUS_SENSOR_3D_GYRO | c.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        # no magnetometer and no GNSS: the heading and the global position both come from the mocap
+        # (with the lab origin), reported in the bits ground tools read for them (MAVSDK, QGC)
+        mocap = c.MAV_SYS_STATUS_SENSOR_VISION_POSITION | c.MAV_SYS_STATUS_SENSOR_3D_MAG
+        gps = c.MAV_SYS_STATUS_SENSOR_GPS if self.gcs.origin is not None else 0
         control = (c.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | c.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                    | c.MAV_SYS_STATUS_SENSOR_YAW_POSITION | c.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-                   | c.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | c.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-        present = s | mocap | control | c.MAV_SYS_STATUS_SENSOR_BATTERY | c.MAV_SYS_STATUS_AHRS
+                   | c.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+        present = (imu | mocap | gps | control | c.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | c.MAV_SYS_STATUS_SENSOR_BATTERY
+                   | c.MAV_SYS_STATUS_AHRS | c.MAV_SYS_STATUS_GEOFENCE | c.MAV_SYS_STATUS_PREARM_CHECK)
         enabled = present
-        reasons = " ".join(t.failsafe_reasons)
         health = 0
-        if t.imu_age_s < 0.1:
-            health |= s
-        if t.mocap_age_s < 0.3 and "mocap" not in reasons:
-            health |= mocap
-        if t.estimate.converged:
+        if check_imu_fresh(h, cfg) is None:
+            health |= imu
+        estimator_ok = check_estimator(h, cfg) is None
+        mocap_ok = check_mocap_fresh(h, cfg) is None and check_mocap_consistent(h, cfg) is None
+        if mocap_ok:
+            health |= c.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+        if mocap_ok and estimator_ok:
+            health |= c.MAV_SYS_STATUS_SENSOR_3D_MAG | gps
+        if estimator_ok:
             health |= c.MAV_SYS_STATUS_AHRS
         if t.failsafe in ("none", "warn"):
             health |= control
-        volts = t.battery_v
-        if math.isfinite(volts) and "battery" not in reasons:
+        if check_serial_link(h, cfg) is None:
+            health |= c.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        if check_battery(h, cfg) is None and "battery_critical" not in t.failsafe_rules:
             health |= c.MAV_SYS_STATUS_SENSOR_BATTERY
+        if check_geofence(h, cfg) is None and not {"geofence", "geofence_hard"} & set(t.failsafe_rules):
+            health |= c.MAV_SYS_STATUS_GEOFENCE
+        if t.armed:  # armed: "could arm" means the flight is not in a failsafe above a warning
+            prearm = t.failsafe in ("none", "warn")
+        else:
+            prearm = not vehicle.arming_report(now)
+        if prearm:
+            health |= c.MAV_SYS_STATUS_PREARM_CHECK
+        volts = t.battery_v
         millivolts = min(int(volts * 1000.0), _UINT16_MAX - 1) if math.isfinite(volts) else _UINT16_MAX
         remaining = int(round(t.battery_remaining * 100.0)) if math.isfinite(t.battery_remaining) else -1
         bad = self.stats.bad_frames + self.stats.bad_signature + self.stats.replayed + self.stats.unsigned_rejected
@@ -1008,6 +1377,7 @@ def crc32_uid(text: str) -> int:
     return (zlib.crc32(data) << 32) | zlib.crc32(data[::-1])
 
 
-__all__ = ["AUTOPILOT", "COMPONENT_ID", "DEFAULT_RATES_HZ", "FOLD_COMMAND_NAME", "FOLD_NAME", "GcsLink", "GeoOrigin",
+__all__ = ["AUTOPILOT", "COMPONENT_ID", "DEFAULT_RATES_HZ", "FLIGHT_SW_VERSION", "FOLD_COMMAND_NAME", "FOLD_NAME",
+           "GcsLink", "GeoOrigin", "MISSION_ID_PREFIX", "PROJECT_VERSION", "REPOSITION_ID", "ascii_text",
            "LinkStats", "MAV_CMD_FOLD", "MODE_TO_PX4", "MavlinkGcs", "VEHICLE_TYPE", "crc32_uid", "int_to_param_float",
            "load_signing_key", "param_float_to_int", "px4_custom_mode", "px4_mode_of", "signing_timestamp"]
