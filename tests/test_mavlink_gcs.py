@@ -75,12 +75,13 @@ class Bench:
         self.k = 0
         self.now = 0.0
         self.out = None
+        self.mocap_on = True
 
     def tick(self, n: int = 1) -> list:
         got = []
         for _ in range(n):
             t = self.k * DT
-            mocap = (MocapPose(t - 0.01, POSITION, _pose_q()),) if self.k % 4 == 0 else ()
+            mocap = (MocapPose(t - 0.01, POSITION, _pose_q()),) if self.k % 4 == 0 and self.mocap_on else ()
             imu = (ImuSample(t, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0)),)
             self.out = self.core.step(t, FlightInputs(mocap, imu, LinkStatus(0.0, False, 12.4, None, 0.0, True)))
             self.gcs.observe(self.out.telemetry, self.core)

@@ -312,8 +312,8 @@ class MavlinkGcs:
         self.finished_plan: Plan | None = None
         self._last_step = -1
         self._was_flying = False
-        self._mapped: tuple[Any, Plan] | None = None
-        self.vehicle_fold: tuple[float, float] = (0.0, math.radians(70.0))
+        self._mapped: tuple[Any, Plan, Site] | None = None
+        self.vehicle_fold: tuple[float, float, float] = (0.0, math.radians(70.0), math.radians(50.0))
 
     def link(self, name: str = "gcs", *, signing_key: bytes | None = None, signing_link_id: int = 0,
              unix_offset_s: float = 0.0) -> GcsLink:
@@ -331,12 +331,12 @@ class MavlinkGcs:
             self.home_w_m = est.position_w_m
         self._armed = armed
         if vehicle is not None:
-            frame = vehicle.settings.vehicle.frame
-            self.vehicle_fold = (frame.fold_min_rad, frame.fold_max_rad)
+            params = vehicle.settings.vehicle
+            self.vehicle_fold = (params.frame.fold_min_rad, params.frame.fold_max_rad, params.servo.servo_max_rad)
             self._progress(telemetry, vehicle)
 
     def site(self) -> Site:
-        return Site(self.origin, self.home_w_m, self.vehicle_fold[0], self.vehicle_fold[1])
+        return Site(self.origin, self.home_w_m, *self.vehicle_fold)
 
     def _plan_of(self, mission: Any, mission_id: str) -> Plan | None:
         """The items of a mission the core flies: the uploaded plan's, or the mission mapped (cached)."""
@@ -344,8 +344,9 @@ class MavlinkGcs:
             return None
         if self.plan is not None and mission_id == MISSION_ID_PREFIX + str(self.plan_count):
             return self.plan
-        if self._mapped is None or self._mapped[0] is not mission:
-            self._mapped = (mission, items_from_mission(mission, self.site()))
+        site = self.site()
+        if self._mapped is None or self._mapped[0] is not mission or (self._mapped[2] != site and not self._armed):
+            self._mapped = (mission, items_from_mission(mission, site), site)  # home is frozen once armed
         return self._mapped[1]
 
     def _progress(self, t: Any, vehicle: Vehicle) -> None:
@@ -360,7 +361,8 @@ class MavlinkGcs:
                 self.active_offset = max(0, len(plan.mission.steps) - t.step_count) if t.step_count else 0
         plan = self.active
         if plan is None:
-            state = mavlink.MISSION_STATE_NOT_STARTED if self.plan_items() else mavlink.MISSION_STATE_NO_MISSION
+            state = mavlink.MISSION_STATE_NOT_STARTED if self.plan is not None or self.mission is not None \
+                else mavlink.MISSION_STATE_NO_MISSION
             self._set_state(state, self.start_seq)
             return
         owners = plan.step_items
@@ -844,12 +846,7 @@ class GcsLink:
         except PlanRejected as exc:
             for reason in exc.reasons:
                 self.statustext("warning", f"mission rejected: {reason}")
-            text = " ".join(exc.reasons)
-            if "not supported by this vehicle" in text:
-                return mavlink.MAV_MISSION_UNSUPPORTED
-            if "frame" in text:
-                return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
-            return mavlink.MAV_MISSION_INVALID
+            return exc.result
         errors = vehicle.check_mission(plan.mission)
         if errors:
             for error in errors:
@@ -970,7 +967,8 @@ class GcsLink:
         if main == PX4_MAIN_AUTO and sub == PX4_SUB_MISSION:
             if vehicle.mode == "mission":
                 return mavlink.MAV_RESULT_ACCEPTED
-            resumed = vehicle.command(now, cmds.Resume()) if vehicle.mode == "hold" else None
+            resumed = vehicle.command(now, cmds.Resume()) if vehicle.mode == "hold" and vehicle.mission is not None \
+                else None
             if resumed is not None and resumed.accepted:
                 return mavlink.MAV_RESULT_ACCEPTED
             return self._mission_start(now, vehicle)

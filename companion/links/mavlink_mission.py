@@ -99,6 +99,7 @@ class Site:
     home_w_m: tuple[float, float, float] | None
     fold_min_rad: float
     fold_max_rad: float
+    servo_max_rad: float  # the servo angle that folds fully (a morph given as a servo angle)
 
     @property
     def home_z_m(self) -> float:
@@ -106,11 +107,21 @@ class Site:
 
 
 class PlanRejected(Exception):
-    """An uploaded plan that cannot become a mission: every reason, each naming its item."""
+    """An uploaded plan that cannot become a mission: every reason, each naming its item, and the
+    MAV_MISSION_RESULT of the first (UNSUPPORTED, UNSUPPORTED_FRAME or INVALID)."""
 
-    def __init__(self, reasons: list[str]) -> None:
+    def __init__(self, reasons: list[str], result: int = C.MAV_MISSION_INVALID) -> None:
         super().__init__("; ".join(reasons))
         self.reasons = tuple(reasons)
+        self.result = result
+
+
+class _Unsupported(ValueError):
+    result = C.MAV_MISSION_UNSUPPORTED
+
+
+class _BadFrame(ValueError):
+    result = C.MAV_MISSION_UNSUPPORTED_FRAME
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,7 +147,7 @@ def item_position_w_m(item: MissionItem, site: Site) -> tuple[float, float, floa
     if item.frame in LOCAL_FRAMES:
         return ned_to_enu((item.x / 1e4, item.y / 1e4, item.z))
     if item.frame not in GLOBAL_FRAMES | RELATIVE_FRAMES:
-        raise ValueError(f"frame {item.frame} is not supported (global, global relative-altitude or local NED)")
+        raise _BadFrame(f"frame {item.frame} is not supported (global, global relative-altitude or local NED)")
     if site.origin is None:
         raise ValueError("global frames need the lab's geodetic origin ([mavlink] geodetic_origin, or "
                          "SET_GPS_GLOBAL_ORIGIN)")
@@ -155,7 +166,7 @@ def _altitude_w_m(item: MissionItem, site: Site) -> float:
         if site.origin is None:
             raise ValueError("an AMSL altitude needs the lab's geodetic origin")
         return item.z - site.origin.altitude_m
-    raise ValueError(f"frame {item.frame} is not supported")
+    raise _BadFrame(f"frame {item.frame} is not supported")
 
 
 def _yaw_w_rad(heading_deg: float) -> float | None:
@@ -192,6 +203,7 @@ def mission_from_items(items: tuple[MissionItem, ...], site: Site, name: str = "
     reasons: list[str] = []
     speed = DEFAULT_SPEED_M_S
     z = site.home_z_m
+    result = C.MAV_MISSION_INVALID
 
     def add(step, seq: int) -> None:
         steps.append(step)
@@ -271,15 +283,16 @@ def mission_from_items(items: tuple[MissionItem, ...], site: Site, name: str = "
                 else:
                     raise ValueError(f"param2 must be 0 (release) or 1 (grab), got {item.param2:g}")
             elif cmd in (MAV_CMD_GRASP, MAV_CMD_GAP):
-                raise ValueError("grasp and gap steps need their object or gap: send such missions over Zenoh")
+                raise _Unsupported("grasp and gap steps need their object or gap: send such missions over Zenoh")
             else:
-                raise ValueError("not supported by this vehicle (deploy/MAVLINK.md lists the mission items)")
+                raise _Unsupported("not supported by this vehicle (deploy/MAVLINK.md lists the mission items)")
         except (ValueError, GeodesyError) as exc:
             reasons.append(f"{where}: {exc}")
+            result = result if reasons[:-1] else getattr(exc, "result", C.MAV_MISSION_INVALID)
     if not steps and not reasons:
         reasons.append("the plan has no flight item")
     if reasons:
-        raise PlanRejected(reasons)
+        raise PlanRejected(reasons, result)
     if pending:
         owners[-1].extend(pending)
     return Plan(tuple(items), Mission(name, tuple(steps)), tuple(tuple(o) for o in owners))
@@ -343,16 +356,14 @@ def items_from_mission(mission: Mission, site: Site) -> Plan:
             else:
                 seqs.append(add(C.MAV_CMD_NAV_DELAY, step.duration_s, -1.0, -1.0, -1.0))
         elif isinstance(step, Morph):
-            fold = step.target_fold_rad(site.fold_min_rad, site.fold_max_rad, site.fold_max_rad) \
-                if step.servo_rad is None else None
-            if fold is not None and step.rate_rad_s is None and not step.parallel:
+            fold = step.target_fold_rad(site.fold_min_rad, site.fold_max_rad, site.servo_max_rad)
+            if step.rate_rad_s is None and not step.parallel:
                 seqs.append(add(C.MAV_CMD_DO_SET_ACTUATOR, actuator_from_fold(fold, site), math.nan, math.nan,
                                 math.nan))
                 items[-1] = replace(items[-1], z=0.0)
             else:
-                angle = step.fold_rad if step.fold_rad is not None else (fold if fold is not None else math.nan)
                 rate = math.degrees(step.rate_rad_s) if step.rate_rad_s is not None else 0.0
-                seqs.append(add(MAV_CMD_FOLD, math.degrees(angle), rate, 1.0 if step.parallel else 0.0))
+                seqs.append(add(MAV_CMD_FOLD, math.degrees(fold), rate, 1.0 if step.parallel else 0.0))
         elif isinstance(step, Circle):
             seqs += set_speed(step.speed_m_s)
             radius = step.radius_m if step.direction is Direction.CW else -step.radius_m
