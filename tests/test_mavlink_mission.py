@@ -202,6 +202,7 @@ def test_upload_becomes_a_morphquad_mission_and_downloads_as_uploaded() -> None:
     current = [m for m in b.tick(400) if m.get_type() == "MISSION_CURRENT"]
     assert current and (current[-1].seq, current[-1].total, current[-1].mission_state) == (
         0, len(plan), C.MISSION_STATE_NOT_STARTED)
+    assert len(current) <= 2  # 1 Hz (and on a change), not every tick
     # set-current answers MISSION_CURRENT; clear empties the list
     msgs = b.send(C.MAVLink_mission_set_current_message(1, 1, 2))
     assert [m.seq for m in msgs if m.get_type() == "MISSION_CURRENT"] == [2]

@@ -44,7 +44,7 @@ class MocapConfig:
 
 @dataclass(frozen=True, slots=True)
 class LogConfig:
-    directory: str = "logs"  # one folder per run: flight.csv and mavlink.tlog
+    directory: str = "logs"  # one folder per run: flight.csv, gcs-<link>.tlog per ground link, mavlink.tlog (mocap)
     flush_s: float = 1.0  # a kill -9 loses at most this much
 
 

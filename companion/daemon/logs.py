@@ -2,9 +2,10 @@
 
 Each run gets its own folder (`open_run_logs`) holding two files (deploy/LOGS.md documents them):
 
-- ``mavlink.tlog``: every MAVLink frame in and out, each as ``struct.pack(">Q", time_us) +
+- ``mavlink.tlog``: the motion capture's MAVLink frames, each as ``struct.pack(">Q", time_us) +
   raw_frame``, the format MAVProxy writes and `mavlogdump.py` / `mavutil.mavlink_connection`
-  read (`TlogWriter`);
+  read (`TlogWriter`); the MAVLink shell opens one more `TlogWriter` per ground link
+  (``gcs-<link>.tlog``, every frame in and out of that link);
 - ``flight.csv``: one row per control tick, header first (`FlightLogWriter`, columns in
   `FLIGHT_LOG_COLUMNS`).
 

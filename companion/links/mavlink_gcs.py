@@ -352,6 +352,7 @@ class MavlinkGcs:
     def _progress(self, t: Any, vehicle: Vehicle) -> None:
         """MISSION_CURRENT / MISSION_ITEM_REACHED from the core's mission step (telemetry.step_index)."""
         self.reached = ()
+        self.current_changed = False
         flying = t.mode == "mission" and t.mission_id != REPOSITION_ID and t.step_index >= 0
         if flying:
             plan = self._plan_of(vehicle.mission, t.mission_id)
