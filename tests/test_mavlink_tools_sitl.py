@@ -1,11 +1,16 @@
 """Issue 14: the tools a lab already has, unchanged, against the real daemon in SITL.
 
-`mq-sim sitl --realtime` plays the vehicle, `mq-companion` runs deploy/config/sitl.toml (the lab origin
-at PX4 SITL's home) with two MAVLink links: "qgc" for pymavlink (a QGroundControl .plan uploaded with
+`mq-sim sitl --lockstep` plays the vehicle and `mq-companion` runs deploy/config/sitl.toml as shipped
+(lockstep on the simulator's clock, the lab origin at PX4 SITL's home) with two MAVLink links: "qgc" for pymavlink (a QGroundControl .plan uploaded with
 the mission protocol, then flown) and "api" for a MAVSDK script in the style of the SDK's examples.
 The simulator's mocap reaches the daemon through a relay in this test, so the test can unplug it.
 Afterwards pymavlink's own tools read the link's tlog. Every MAVSDK call is wrapped in
 asyncio.wait_for; nothing here asserts timing.
+
+Lockstep, because a loaded machine cannot starve it into a failsafe (the daemon's clock is the
+simulator's). It runs faster than the wall clock on which the ground tools send their 1 Hz
+heartbeats, so the ground-link timeout FS_GCS_TO is raised (parameter overlay) — it is not what
+these tests are about; tests/test_mavlink_sitl.py flies MAVSDK in real time.
 """
 
 from __future__ import annotations
@@ -14,9 +19,8 @@ import asyncio
 import json
 import math
 import re
-import socket
+import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 
@@ -24,8 +28,8 @@ import pandas as pd
 import pytest
 from pymavlink.dialects.v20 import common as C
 
-from tests.test_mavlink_sitl import (BIN, ROOT, Sim, daemon_config, first, free_udp_port, mavutil_link, run_dir,
-                                     start_daemon, stop_daemon)
+from tests.test_mavlink_sitl import (BIN, ROOT, WORLD, Sim, _hardware_priority, daemon_config, first, free_udp_port,
+                                     mavutil_link, run_dir, start_daemon, stop_daemon)
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
@@ -51,34 +55,57 @@ def latlon(north_m: float, east_m: float) -> tuple[float, float]:
     return LAT0 + math.degrees(north_m / m), LON0 + math.degrees(east_m / (n * math.cos(math.radians(LAT0))))
 
 
+RELAY = """
+import os, signal, socket, sys
+on = [True]
+signal.signal(signal.SIGUSR1, lambda *a: on.__setitem__(0, False))
+signal.signal(signal.SIGUSR2, lambda *a: on.__setitem__(0, True))
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+to = ("127.0.0.1", int(sys.argv[1]))
+while True:
+    try:
+        data = s.recv(2048)
+    except InterruptedError:
+        continue
+    if on[0]:
+        s.sendto(data, to)
+"""
+
+
 class Relay:
-    """UDP from the simulator's mocap to the daemon's mocap port, until `unplug()`."""
+    """UDP from the simulator's mocap to the daemon's mocap port, in a process of its own (at the
+    simulator's priority, so it adds no delay in lockstep), until `unplug()` (SIGUSR1)."""
 
     def __init__(self, to_port: int) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
-        self.to = ("127.0.0.1", to_port)
-        self.on = threading.Event()
-        self.on.set()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
+        self.proc = subprocess.Popen([str(BIN / "python"), "-c", RELAY, str(to_port)], stdout=subprocess.PIPE,
+                                     text=True, preexec_fn=_hardware_priority)
+        self.port = int(self.proc.stdout.readline())
 
-    def _run(self) -> None:
-        while not self.stop.is_set():
-            try:
-                data = self.sock.recv(2048)
-            except (TimeoutError, OSError):
-                continue
-            if self.on.is_set():
-                self.sock.sendto(data, self.to)
+    def unplug(self) -> None:
+        self.proc.send_signal(signal.SIGUSR1)
+
+    def plug(self) -> None:
+        self.proc.send_signal(signal.SIGUSR2)
 
     def close(self) -> None:
-        self.stop.set()
-        self.thread.join(timeout=2)
-        self.sock.close()
+        self.proc.kill()
+        self.proc.wait(timeout=10)
+
+
+class LockstepSim(Sim):
+    """`mq-sim sitl --lockstep` as a child process (tests/test_mavlink_sitl.py's Sim, on the simulator's clock)."""
+
+    def __init__(self, tmp: Path, duration_s: float, port: int) -> None:
+        self.truth = tmp / "truth.csv"
+        self.proc = subprocess.Popen(
+            [str(BIN / "mq-sim"), "sitl", "--lockstep", "--world", str(WORLD), "--duration", str(duration_s),
+             "--mocap-port", str(port), "--truth-log", str(self.truth)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_hardware_priority)
+        line = self.proc.stdout.readline()
+        assert line.startswith("serial: "), line + self.proc.stderr.read()
+        self.pty = line.split(": ", 1)[1].strip()
 
 
 @pytest.fixture(scope="module")
@@ -87,9 +114,11 @@ def sitl(tmp_path_factory):
     mocap, api, qgc = free_udp_port(), free_udp_port(), free_udp_port()
     config = daemon_config(tmp, [{"name": "api", "url": f"udpout:127.0.0.1:{api}"},
                                  {"name": "qgc", "url": f"udpout:127.0.0.1:{qgc}"}])
+    config.write_text(config.read_text().replace('clock = "wall"', 'clock = "sensor"'))  # sitl.toml's own clock
     assert "geodetic_origin = true" in config.read_text()  # the SITL config's origin, as shipped
+    (tmp / "params.toml").write_text("FS_GCS_TO = 600.0\n")  # see the module docstring
     relay = Relay(mocap)
-    sim = Sim(tmp, 260.0, relay.port)
+    sim = LockstepSim(tmp, 900.0, relay.port)
     daemon = start_daemon(config, sim.pty, mocap)
     state = {"tmp": tmp, "sim": sim, "daemon": daemon, "api": api, "qgc": qgc, "relay": relay}
     yield state
@@ -107,10 +136,14 @@ class Ground:
         self.conn = mavutil_link(port)
         self.texts: list[str] = []
         self.seen: list = []
+        self.beat = 0.0
 
     def recv(self, types: tuple[str, ...], timeout: float = 10.0, keep: tuple[str, ...] = ()):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
+            if time.monotonic() > self.beat:  # a ground station's 1 Hz heartbeat
+                self.beat = time.monotonic() + 1.0
+                self.conn.mav.heartbeat_send(C.MAV_TYPE_GCS, C.MAV_AUTOPILOT_INVALID, 0, 0, C.MAV_STATE_ACTIVE)
             m = self.conn.recv_msg()
             if m is None:
                 time.sleep(0.005)
@@ -340,10 +373,10 @@ def test_a_mavsdk_script_flies_takeoff_goto_offboard_and_missions_and_health_fol
             await first(tel.subscribe_armed(), lambda a: not a, 10)
 
             # unplug the mocap: the health flags fall, and rise again when it is back
-            sitl["relay"].on.clear()
+            sitl["relay"].unplug()
             report["mocap_lost"] = await first(tel.subscribe_health(), lambda h: not h.is_global_position_ok, 10)
             report["all_ok_lost"] = await first(tel.subscribe_health_all_ok(), lambda ok: not ok, 10)
-            sitl["relay"].on.set()
+            sitl["relay"].plug()
             report["all_ok_back"] = await first(tel.subscribe_health_all_ok(), lambda ok: ok, 30)
             collector.cancel()
 

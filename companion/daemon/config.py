@@ -46,6 +46,7 @@ class MocapConfig:
 class LogConfig:
     directory: str = "logs"  # one folder per run: flight.csv, gcs-<link>.tlog per ground link, mavlink.tlog (mocap)
     flush_s: float = 1.0  # a kill -9 loses at most this much
+    formats: tuple[str, ...] = ("csv", "ulog")  # the flight log: flight.csv, flight.ulg (PX4's ULog), or both
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +115,9 @@ def _check(doc: TomlDocument, config: DaemonConfig) -> None:
         ("mocap.latency_s", 0.0 <= config.mocap.latency_s < 0.1, "must be within 0–0.1 s (the estimator keeps 0.1 s of history)"),
         ("mocap.timeout_s", config.mocap.timeout_s > 0.0, "must be positive"),
         ("logs.flush_s", 0.0 < config.logs.flush_s <= 1.0, "must be within (0, 1] s: a kill -9 may lose at most a second"),
+        ("logs.formats", bool(config.logs.formats) and set(config.logs.formats) <= {"csv", "ulog"}
+         and len(set(config.logs.formats)) == len(config.logs.formats),
+         f"must be one or both of \"csv\", \"ulog\", got {list(config.logs.formats)}"),
         ("flight.controller", config.flight.controller in CONTROLLER_NAMES,
          f"must be one of {', '.join(CONTROLLER_NAMES)}, got {config.flight.controller!r}"),
         ("vehicle_id", config.vehicle_id.replace("-", "").replace("_", "").isalnum(), "letters, digits, - and _ only (it is a Zenoh key)"),

@@ -7,7 +7,10 @@ Each run gets its own folder (`open_run_logs`) holding two files (deploy/LOGS.md
   read (`TlogWriter`); the MAVLink shell opens one more `TlogWriter` per ground link
   (``gcs-<link>.tlog``, every frame in and out of that link);
 - ``flight.csv``: one row per control tick, header first (`FlightLogWriter`, columns in
-  `FLIGHT_LOG_COLUMNS`).
+  `FLIGHT_LOG_COLUMNS`);
+- ``flight.ulg``: the same ticks in PX4's ULog format (`UlogFlightWriter`, topics in
+  `ULOG_TOPICS`, encoded by companion/links/ulog.py), which pyulog, PlotJuggler and PX4 Flight
+  Review open. ``[logs] formats`` chooses which of the two a run writes (default both).
 
 Both writers keep the rows of the current flush period in memory and hand them to the OS in
 one write when `flush_s` of *log time* (the times the caller passes in; a writer never reads
@@ -25,10 +28,14 @@ import struct
 import time
 from pathlib import Path
 
-from companion.flight import Telemetry
+from companion.flight import MODES, Telemetry
+from companion.links.frames import enu_flu_to_ned_frd, enu_to_ned
+from companion.links.ulog import Topic, UlogEncoder
 
 TLOG_NAME = "mavlink.tlog"
 FLIGHT_LOG_NAME = "flight.csv"
+ULOG_NAME = "flight.ulg"
+LOG_FORMATS = ("csv", "ulog")
 
 #: The flight log's columns, in file order (units and meanings: deploy/LOGS.md).
 FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
@@ -183,14 +190,117 @@ class FlightLogWriter(_LogFile):
         self._append(t.time_s, _TEMPLATES[c is not None, truth is not None] % values)
 
 
+FAILSAFE_ACTIONS = ("none", "warn", "hold", "land", "descend", "terminate")  # companion/safety.py Action, in order
+
+#: The ULog topics (deploy/LOGS.md): ours, in the core's frames (world ENU z up, body FLU) with the
+#: CSV's column names, and two of PX4's (NED/FRD, converted by companion/links/frames.py) so that
+#: Flight Review and PX4 tools plot position and attitude as they do for PX4.
+ULOG_TOPICS: tuple[Topic, ...] = (
+    Topic.of("mq_state", "float x_m;float y_m;float z_m;float vx_m_s;float vy_m_s;float vz_m_s;float[4] q_wxyz;"
+                         "float p_rad_s;float q_rad_s;float r_rad_s;float sp_x_m;float sp_y_m;float sp_z_m;"
+                         "float sp_vx_m_s;float sp_vy_m_s;float sp_vz_m_s;float fold_deg;float fold_cmd_deg;"
+                         "int16_t step_index;uint8_t mode;bool armed;uint8_t failsafe"),
+    Topic.of("mq_links", "float mocap_age_s;float imu_age_s;float serial_age_s;float ground_link_age_s;float battery_v"),
+    Topic.of("mq_control", "float mass_est_kg;float[3] fd_n;float[3] td_nm;float[4] rotor_rad_s;float[4] thrust_n;"
+                           "bool saturated"),
+    Topic.of("mq_truth", "float x_m;float y_m;float z_m;float fold_deg"),
+    Topic.of("vehicle_local_position", "float x;float y;float z;float vx;float vy;float vz"),
+    Topic.of("vehicle_attitude", "float[4] q"),
+)
+_MODE_INDEX = {m: i for i, m in enumerate(MODES)}
+_FAILSAFE_INDEX = {a: i for i, a in enumerate(FAILSAFE_ACTIONS)}
+_INF32 = 3.4e38
+
+
+def _f32(v: float) -> float:
+    """An age or a value as a float32 can hold it (inf stays inf; a huge finite age becomes inf)."""
+    return v if -_INF32 < v < _INF32 or v != v else (math.inf if v > 0 else -math.inf)
+
+
+class UlogFlightWriter(_LogFile):
+    """The controller's internals per tick as ULog (`ULOG_TOPICS`), with the same flush guarantee as
+    the CSV: whole messages reach the OS every `flush_s` of log time, so a killed run's file ends
+    on a whole message. Events become ULog logged strings (their severity as the level). The header
+    and definitions go out with the first tick (ULog's start time is that tick's time)."""
+
+    def __init__(self, path: str | os.PathLike, flush_s: float = 1.0, *, fsync: bool = False,
+                 info: dict[str, str] | None = None) -> None:
+        super().__init__(path, flush_s, fsync)
+        self._enc = UlogEncoder(ULOG_TOPICS)
+        self._info = {"sys_name": "morphquad", "ver_sw": "0.1.0",
+                      "mq_modes": ",".join(MODES), "mq_failsafes": ",".join(FAILSAFE_ACTIONS)} | (info or {})
+        self._started = False
+
+    def write(self, telemetry: Telemetry, truth: tuple[float, float, float, float] | None = None,
+              events: tuple = ()) -> None:
+        """Log one tick (the arguments of `FlightLogWriter.write`)."""
+        t, est, c = telemetry, telemetry.estimate, telemetry.control
+        us = max(0, int(t.time_s * 1e6 + 0.5))
+        enc = self._enc
+        p, v = est.position_w_m, est.velocity_w_m_s
+        if not self._started:
+            self._started = True
+            self._file.write(enc.start(us, self._info))
+            self._file.flush()
+        parts = [
+            enc.data("mq_state", us, p + v + (est.attitude_wxyz,) + est.rate_b_rad_s + t.setpoint_w_m
+                     + t.setpoint_velocity_w_m_s + (t.fold_rad * _DEG, t.fold_command_rad * _DEG,
+                                                    max(-32768, min(32767, t.step_index)), _MODE_INDEX.get(t.mode, 255),
+                                                    bool(t.armed), _FAILSAFE_INDEX.get(t.failsafe, 255))),
+            enc.data("mq_links", us, (_f32(t.mocap_age_s), _f32(t.imu_age_s), _f32(t.serial_age_s),
+                                      _f32(t.ground_link_age_s), t.battery_v)),
+            enc.data("vehicle_local_position", us, enu_to_ned(p) + enu_to_ned(v)),
+            enc.data("vehicle_attitude", us, (enu_flu_to_ned_frd(est.attitude_wxyz),)),
+        ]
+        if c is not None:
+            parts.append(enc.data("mq_control", us, (c.mass_estimate_kg, c.force_disturbance_w_n,
+                                                     c.torque_disturbance_b_nm, c.rotor_speed_rad_s, c.rotor_thrust_n,
+                                                     bool(c.saturated))))
+        if truth is not None:
+            parts.append(enc.data("mq_truth", us, (truth[0], truth[1], truth[2], truth[3] * _DEG)))
+        for e in events:
+            parts.append(enc.text(e.severity, us, e.text))
+        self._append(t.time_s, b"".join(parts))
+
+
+class FlightLogs:
+    """The flight log in every format a run writes (`[logs] formats`): one `write` per tick to each."""
+
+    def __init__(self, writers: list) -> None:
+        self.writers = writers
+
+    def write(self, telemetry: Telemetry, truth=None, events: tuple = ()) -> None:
+        for w in self.writers:
+            w.write(telemetry, truth, events)
+
+    def flush(self) -> None:
+        for w in self.writers:
+            w.flush()
+
+    def close(self) -> None:
+        for w in self.writers:
+            w.close()
+
+    @property
+    def closed(self) -> bool:
+        return all(w.closed for w in self.writers)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def run_label(time_s: float, vehicle_id: str) -> str:
     """A run folder's name from a Unix time (UTC) and the vehicle: ``2026-12-12T10-00-00_mq1``."""
     return time.strftime("%Y-%m-%dT%H-%M-%S", time.gmtime(time_s)) + "_" + vehicle_id
 
 
 def open_run_logs(directory: str | os.PathLike, now_label: str, flush_s: float = 1.0, *,
-                  fsync: bool = False) -> tuple[TlogWriter, FlightLogWriter, Path]:
-    """Make a new folder ``directory/now_label`` (``-2``, ``-3``, … appended if taken) and open both logs in it.
+                  fsync: bool = False, formats: tuple[str, ...] = LOG_FORMATS) -> tuple[TlogWriter, FlightLogs, Path]:
+    """Make a new folder ``directory/now_label`` (``-2``, ``-3``, … appended if taken) and open the logs in it:
+    the tlog, and the flight log in each of `formats` ("csv": flight.csv, "ulog": flight.ulg).
 
     Nothing is ever overwritten: the folder is created exclusively, and so are the files.
     """
@@ -206,10 +316,20 @@ def open_run_logs(directory: str | os.PathLike, now_label: str, flush_s: float =
         except FileExistsError:
             n += 1
             run_dir = base / f"{now_label}-{n}"
+    unknown = [f for f in formats if f not in LOG_FORMATS]
+    if unknown or not formats:
+        raise ValueError(f"log formats must be some of {', '.join(LOG_FORMATS)}, got {formats!r}")
     tlog = TlogWriter(run_dir / TLOG_NAME, flush_s, fsync=fsync)
+    writers: list = []
     try:
-        flight = FlightLogWriter(run_dir / FLIGHT_LOG_NAME, flush_s, fsync=fsync)
+        if "csv" in formats:
+            writers.append(FlightLogWriter(run_dir / FLIGHT_LOG_NAME, flush_s, fsync=fsync))
+        if "ulog" in formats:
+            writers.append(UlogFlightWriter(run_dir / ULOG_NAME, flush_s, fsync=fsync,
+                                            info={"mq_run": now_label}))
     except BaseException:
         tlog.close()
+        for w in writers:
+            w.close()
         raise
-    return tlog, flight, run_dir
+    return tlog, FlightLogs(writers), run_dir

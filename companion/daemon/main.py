@@ -98,7 +98,8 @@ class Daemon:
         unclean = not self.restart_reason.startswith(("first start", "restart after a clean"))
         core.notify("warning" if unclean else "info", f"companion {self.restart_reason}: disarmed")
         label = run_label(time.time(), config.vehicle_id)
-        self.tlog, self.flight_log, self.run_dir = open_run_logs(state_dir, label, config.logs.flush_s)
+        self.tlog, self.flight_log, self.run_dir = open_run_logs(state_dir, label, config.logs.flush_s,
+                                                                 formats=config.logs.formats)
         # tlog times are Unix time on the vehicle (real dates in mavlogdump and QGroundControl);
         # on the simulator's clock they are simulated seconds.
         self.tlog_epoch_s = 0.0 if self.sensor_clock else time.time() - time.monotonic()

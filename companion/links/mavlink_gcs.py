@@ -312,6 +312,7 @@ class MavlinkGcs:
         self.finished_plan: Plan | None = None
         self._last_step = -1
         self._was_flying = False
+        self._reached_seq = -1
         self._mapped: tuple[Any, Plan, Site] | None = None
         self.vehicle_fold: tuple[float, float, float] = (0.0, math.radians(70.0), math.radians(50.0))
 
@@ -357,7 +358,7 @@ class MavlinkGcs:
         if flying:
             plan = self._plan_of(vehicle.mission, t.mission_id)
             if plan is not None and plan is not self.active:
-                self.active, self._last_step = plan, -1
+                self.active, self._last_step, self._reached_seq = plan, -1, -1
                 # a plan started at an item (MISSION_SET_CURRENT) flies the steps from there: offset
                 self.active_offset = max(0, len(plan.mission.steps) - t.step_count) if t.step_count else 0
         plan = self.active
@@ -371,7 +372,8 @@ class MavlinkGcs:
             self._was_flying = True
             step = min(t.step_index + self.active_offset, len(owners) - 1)
             if self._last_step >= 0 and step > self._last_step:
-                self.reached += tuple(owners[k][-1] for k in range(self._last_step, step) if owners[k])
+                for k in range(self._last_step, step):
+                    self._reach(owners[k])
             self._last_step = step
             if t.mission_finished:
                 self._finish(plan)
@@ -389,11 +391,15 @@ class MavlinkGcs:
             self.active, self._was_flying, self._last_step = None, False, -1
             self._set_state(mavlink.MISSION_STATE_NOT_STARTED, self.current_seq)
 
+    def _reach(self, items: tuple[int, ...]) -> None:
+        """A step is done: its last item is reached (once: an item that made two steps, once)."""
+        if items and items[-1] > self._reached_seq:
+            self._reached_seq = items[-1]
+            self.reached += (items[-1],)
+
     def _finish(self, plan: Plan) -> None:
-        last = plan.step_items[-1]
-        if last and last[-1] not in self.reached:
-            self.reached += (last[-1],)
-        self.active, self._was_flying, self._last_step = None, False, -1
+        self._reach(plan.step_items[-1])
+        self.active, self._was_flying, self._last_step, self._reached_seq = None, False, -1, -1
         self.finished_plan = plan
         self._set_state(mavlink.MISSION_STATE_COMPLETE, len(plan.items))
 

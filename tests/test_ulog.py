@@ -1,0 +1,121 @@
+"""flight.ulg, PX4's ULog format written by our own code (companion/links/ulog.py, companion/daemon/logs.py),
+read back by PX4's reader pyulog and by our own (which `mq-sim plot` uses), against flight.csv of the
+same ticks from a real FlightCore; the flush guarantee; the cost and size against the CSV."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+from pyulog import ULog
+
+from companion.daemon.logs import (FAILSAFE_ACTIONS, FLIGHT_LOG_NAME, ULOG_NAME, ULOG_TOPICS, FlightLogWriter,
+                                   UlogFlightWriter, open_run_logs)
+from companion.flight import MODES, FlightCore, FlightInputs
+from companion.links import frames
+from companion.links.ulog import Topic, UlogEncoder, UlogError, read_ulog
+from companion.messages import Event, ImuSample, LinkStatus, MocapPose
+from companion.vehicle import VehicleParams
+
+
+def _ticks(n: int, armed_at: int | None = 400):
+    core = FlightCore(VehicleParams())
+    for k in range(n):
+        t = 10.0 + k * 0.0025
+        mocap = (MocapPose(t - 0.01, (0.2, -0.1, 0.05), (1.0, 0.0, 0.0, 0.0)),) if k % 4 == 0 else ()
+        out = core.step(t, FlightInputs(mocap, (ImuSample(t, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0)),),
+                                        LinkStatus(0.0, False, 12.4, None, 0.0, True)))
+        if k == armed_at:
+            from companion.commands import Arm, Takeoff
+            core.command(t, Arm())
+            core.command(t, Takeoff(1.0))
+        yield out
+
+
+def test_pyulog_reads_every_topic_and_field_as_the_csv_has_them(tmp_path) -> None:
+    csv_path, ulg = tmp_path / FLIGHT_LOG_NAME, tmp_path / ULOG_NAME
+    with FlightLogWriter(csv_path) as c, UlogFlightWriter(ulg) as u:
+        for out in _ticks(1200):
+            truth = out.telemetry.estimate.position_w_m + (0.0,)
+            c.write(out.telemetry, truth, out.events)
+            u.write(out.telemetry, truth, out.events + ((Event(out.telemetry.time_s, "warning", "tilted 25°"),)
+                                                        if out.telemetry.time_s == 11.0 else ()))
+    log = ULog(str(ulg))
+    topics = {d.name: d for d in log.data_list}
+    assert set(topics) == {t.name for t in ULOG_TOPICS}
+    for t in ULOG_TOPICS:
+        assert set(topics[t.name].data) == {"timestamp"} | {
+            f"{name}[{i}]" if n else name for _, name, n in t.fields for i in range(max(n, 1))}
+    csv = pd.read_csv(csv_path)
+    state = topics["mq_state"].data
+    assert len(state["timestamp"]) == len(csv) == 1200
+    assert state["timestamp"] == pytest.approx((csv.time_s * 1e6).round().to_numpy(), abs=1)
+    for col in ("x_m", "y_m", "z_m", "vz_m_s", "sp_z_m", "fold_deg", "p_rad_s"):
+        assert state[col] == pytest.approx(csv[col].to_numpy(), abs=1e-5, rel=1e-6), col
+    assert state["q_wxyz[0]"] == pytest.approx(csv.qw.to_numpy(), abs=1e-6)
+    assert [MODES[m] for m in state["mode"]] == list(csv["mode"])
+    assert [FAILSAFE_ACTIONS[f] for f in state["failsafe"]] == list(csv["failsafe"])
+    control = topics["mq_control"].data
+    flying = csv[csv.mass_est_kg.notna()]
+    assert len(control["timestamp"]) == len(flying) > 100
+    assert control["rotor_rad_s[2]"] == pytest.approx(flying.rotor2_rad_s.to_numpy(), rel=1e-6)
+    lp = topics["vehicle_local_position"].data  # PX4's topic, NED
+    assert lp["x"] == pytest.approx(csv.y_m.to_numpy(), abs=1e-6) and lp["z"] == pytest.approx(-csv.z_m.to_numpy(), abs=1e-6)
+    q = topics["vehicle_attitude"].data
+    k = 900
+    assert tuple(q[f"q[{i}]"][k] for i in range(4)) == pytest.approx(
+        frames.enu_flu_to_ned_frd(tuple(csv.loc[k, c] for c in ("qw", "qx", "qy", "qz"))), abs=1e-6)
+    texts = [m.message for m in log.logged_messages]
+    assert "armed" in texts and "tilted 25°" in texts
+    assert log.msg_info_dict["sys_name"] == "morphquad" and log.msg_info_dict["mq_modes"] == ",".join(MODES)
+    assert log.start_timestamp == state["timestamp"][0]
+    # our own reader (mq-sim plot) agrees with pyulog
+    columns, own_texts, info = read_ulog(ulg.read_bytes())
+    assert columns["mq_state"]["z_m"] == pytest.approx(list(state["z_m"]))
+    assert [t for _, _, t in own_texts] == texts and info["mq_modes"] == ",".join(MODES)
+
+
+def test_a_killed_writer_leaves_whole_messages_and_the_run_folder_has_both(tmp_path) -> None:
+    code = f"""
+import sys, time
+sys.path.insert(0, {str(os.getcwd())!r})
+from companion.daemon.logs import open_run_logs
+from tests.test_ulog import _ticks
+tlog, log, run = open_run_logs({str(tmp_path)!r}, "killed", flush_s=0.5)
+print(run, flush=True)
+for out in _ticks(100000, armed_at=None):
+    log.write(out.telemetry, None, out.events)
+    time.sleep(0.0002)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    run = proc.stdout.readline().strip()
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    data = open(os.path.join(run, ULOG_NAME), "rb").read()
+    columns, _, _ = read_ulog(data)
+    n = len(columns["mq_state"]["timestamp"])
+    assert n > 200
+    log = ULog(os.path.join(run, ULOG_NAME))  # pyulog opens the cut file too
+    assert len(log.get_dataset("mq_state").data["timestamp"]) == n
+    csv = pd.read_csv(os.path.join(run, FLIGHT_LOG_NAME))
+    assert abs(len(csv) - n) <= 1  # both logs flushed on the same schedule
+
+
+def test_bad_definitions_and_files_are_refused() -> None:
+    with pytest.raises(UlogError, match="bad field"):
+        Topic.of("x", "float 1bad")
+    with pytest.raises(UlogError, match="not a ULog"):
+        read_ulog(b"PK\x03\x04" + bytes(20))
+    enc = UlogEncoder((Topic.of("t", "float a"),))
+    data = enc.start(5) + enc.data("t", 6, (1.5,)) + enc.data("t", 7, (2.5,))[:-2]  # torn last message
+    assert read_ulog(data)[0]["t"] == {"timestamp": [6], "a": [1.5]}
+    with pytest.raises(ValueError, match="log formats"):
+        open_run_logs("/nonexistent-never-created", "x", formats=("json",))
