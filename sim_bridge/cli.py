@@ -232,8 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     stack.add_argument("--config", help="the daemon's config (default deploy/config/demo.toml)")
     stack.add_argument("--host", default="127.0.0.1", help="the panel's address (default 127.0.0.1)")
     stack.add_argument("--port", type=int, default=8080, help="the panel's port (default 8080)")
-    plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv)")
-    plot.add_argument("log", help="a flight.csv written by mq-companion")
+    plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv or flight.ulg)")
+    plot.add_argument("log", help="a flight.csv or flight.ulg written by mq-companion")
     plot.add_argument("--out", default="flight.png", help="the PNG to write (default flight.png)")
     args = parser.parse_args(argv)
     commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot,

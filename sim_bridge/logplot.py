@@ -1,12 +1,14 @@
-"""A flight log (``flight.csv``, deploy/LOGS.md) drawn in the manner of the paper's figures.
+"""A flight log (``flight.csv`` or ``flight.ulg``, deploy/LOGS.md) drawn in the manner of the paper's figures.
 
     python -m sim_bridge.logplot logs/2026-12-12T10-00-00_mq1/flight.csv flight.png
+    mq-sim plot logs/2026-12-12T10-00-00_mq1/flight.ulg --out flight.png
 
 Three panels against time since the log's start: the position error (estimate − setpoint)
 per axis while the controller flies, the fold angle, and the mass estimate m̂; the instants
 where the fold command starts to move are marked t1, t2, … on every panel. The same plot for
 a flight in the lab and one in simulation (which also draws the true fold angle).
-The CSV is read with the csv module; matplotlib is imported only when a figure is drawn.
+The CSV is read with the csv module, the ULog with companion/links/ulog.py (its topics become the
+CSV's columns); matplotlib is imported only when a figure is drawn.
 """
 
 from __future__ import annotations
@@ -17,15 +19,48 @@ import sys
 
 import numpy as np
 
+from companion.links.ulog import MAGIC, read_ulog
+
 _TEXT_COLUMNS = ("mode", "phase", "failsafe", "events")
 _GROUNDED = ("disarmed", "idle")
+
+
+def _ulog_columns(data: bytes) -> dict[str, np.ndarray]:
+    """A flight.ulg as flight.csv's columns: mq_state per tick, mq_control / mq_truth matched by time (NaN else)."""
+    topics, _, info = read_ulog(data)
+    state = topics.get("mq_state")
+    if state is None:
+        raise ValueError("no mq_state topic: not a morphquad flight log")
+    stamps = np.array(state["timestamp"], dtype=np.int64)
+    out: dict[str, np.ndarray] = {"time_s": stamps / 1e6}
+    for name, values in state.items():
+        if name != "timestamp" and name not in ("mode", "failsafe"):
+            out[name] = np.array(values, dtype=np.float64)
+    modes = info.get("mq_modes", "").split(",")
+    out["mode"] = np.array([modes[m] if m < len(modes) else "?" for m in state["mode"]], dtype=str)
+    for topic, fields in (("mq_control", {"mass_est_kg": "mass_est_kg"}), ("mq_truth", {"fold_deg": "true_fold_deg"})):
+        for field, column in fields.items():
+            col = np.full(len(stamps), np.nan)
+            rows = topics.get(topic)
+            if rows and rows["timestamp"]:
+                at = np.searchsorted(stamps, np.array(rows["timestamp"], dtype=np.int64))
+                ok = (at < len(stamps)) & (stamps[np.minimum(at, len(stamps) - 1)] == np.array(rows["timestamp"]))
+                col[at[ok]] = np.array(rows[field], dtype=np.float64)[ok]
+            out[column] = col
+    return out
 
 
 def load_flight_log(csv_path: str | os.PathLike) -> dict[str, np.ndarray]:
     """The log's columns by name: text columns as str arrays, the others as floats (empty → NaN).
 
-    A last row cut short by a crash is left out.
+    A flight.ulg (by its ULog magic) gives the same columns the plot needs. A last row cut short by a
+    crash is left out.
     """
+    with open(csv_path, "rb") as f:
+        head = f.read(len(MAGIC))
+    if head == MAGIC:
+        with open(csv_path, "rb") as f:
+            return _ulog_columns(f.read())
     with open(csv_path, newline="", encoding="utf-8") as f:
         reader = csv.reader(f)
         header = next(reader)

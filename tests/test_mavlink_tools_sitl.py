@@ -281,8 +281,11 @@ def test_a_mavsdk_script_flies_takeoff_goto_offboard_and_missions_and_health_fol
                 if p.total > 0 and p.current == p.total:
                     return
         await w(follow(), timeout)
-        assert await w(mission_plugin.is_mission_finished())
-        return progress
+        for _ in range(20):  # as a script polls it
+            if await w(mission_plugin.is_mission_finished()):
+                return progress
+            await asyncio.sleep(0.1)
+        raise AssertionError(f"progress reached the end, but the mission is not finished: {progress}")
 
     async def scenario() -> None:
         async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as m:

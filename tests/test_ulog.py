@@ -119,3 +119,21 @@ def test_bad_definitions_and_files_are_refused() -> None:
     assert read_ulog(data)[0]["t"] == {"timestamp": [6], "a": [1.5]}
     with pytest.raises(ValueError, match="log formats"):
         open_run_logs("/nonexistent-never-created", "x", formats=("json",))
+
+
+def test_mq_sim_plot_reads_the_ulog_as_it_reads_the_csv(tmp_path) -> None:
+    from sim_bridge.logplot import load_flight_log
+
+    csv_path, ulg = tmp_path / FLIGHT_LOG_NAME, tmp_path / ULOG_NAME
+    with FlightLogWriter(csv_path) as c, UlogFlightWriter(ulg) as u:
+        for out in _ticks(1000):
+            c.write(out.telemetry, (0.0, 0.0, 0.0, 0.1), out.events)
+            u.write(out.telemetry, (0.0, 0.0, 0.0, 0.1), out.events)
+    a, b = load_flight_log(csv_path), load_flight_log(ulg)
+    for col in ("time_s", "x_m", "sp_z_m", "fold_deg", "fold_cmd_deg", "mass_est_kg", "true_fold_deg"):
+        assert np.allclose(a[col], b[col], rtol=1e-6, atol=1e-5, equal_nan=True), col
+    assert list(a["mode"]) == list(b["mode"])
+    done = subprocess.run([os.path.join(os.path.dirname(sys.executable), "mq-sim"), "plot", str(ulg), "--out",
+                           str(tmp_path / "f.png")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "f.png").stat().st_size > 10_000

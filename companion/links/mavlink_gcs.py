@@ -378,7 +378,8 @@ class MavlinkGcs:
             if t.mission_finished:
                 self._finish(plan)
             else:
-                self._set_state(mavlink.MISSION_STATE_ACTIVE, owners[step][0] if owners[step] else self.current_seq)
+                # the step's own item (a speed change before a waypoint is done at once, as in PX4)
+                self._set_state(mavlink.MISSION_STATE_ACTIVE, owners[step][-1] if owners[step] else self.current_seq)
             return
         if not self._was_flying:
             return
@@ -1143,11 +1144,11 @@ class GcsLink:
         for event in events:
             self.statustext(event.severity, event.text)
         gcs = self.gcs
+        self._last_mode, self._last_mission_id = telemetry.mode, telemetry.mission_id
+        if gcs.current_changed:  # first, so that a client sees COMPLETE by the time it sees the last item reached
+            self._emit(self._mission_current())
         for seq in gcs.reached:
             self._emit(mavlink.MAVLink_mission_item_reached_message(seq))
-        self._last_mode, self._last_mission_id = telemetry.mode, telemetry.mission_id
-        if gcs.current_changed:
-            self._emit(self._mission_current())
         for msg in self.missions.service(now):
             self._emit(msg)
         if now >= self._next_heartbeat:

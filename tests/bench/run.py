@@ -8,14 +8,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from tests.bench import bench_daemon, bench_faults, bench_flight, bench_mavlink, bench_plant, bench_zenoh  # noqa: E402
+from tests.bench import bench_daemon, bench_faults, bench_flight, bench_logs, bench_mavlink, bench_plant, bench_zenoh  # noqa: E402
 
 SECTIONS = [("Simulated airframe (issue 2)", bench_plant.run),
             ("Flight core and the four experiments (issue 3)", bench_flight.run),
             ("The daemon in SITL real time (issue 4)", bench_daemon.run),
             ("MAVLink for ground tools (issue 5)", bench_mavlink.run),
             ("Zenoh: missions, telemetry and the panel (issue 6)", bench_zenoh.run),
-            ("Fault detection and reaction per fault (issue 7)", bench_faults.run)]
+            ("Fault detection and reaction per fault (issue 7)", bench_faults.run),
+            ("Flight logs: ULog against CSV (issue 14)", bench_logs.run)]
 
 
 def main() -> int:
