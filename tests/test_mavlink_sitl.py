@@ -260,7 +260,7 @@ def test_mavsdk_flies_and_tunes_while_mavutil_fetches_the_parameters(sitl) -> No
             report["landed"] = await first(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 30)
             report["armed2"] = await first(tel.subscribe_armed(), lambda a: not a, 10)
             await asyncio.wait_for(action.disarm(), 10)  # disarmed on touchdown already: accepted, stays so
-            report["mode_end"] = await first(tel.subscribe_flight_mode(), lambda f: f == FlightMode.READY)
+            report["mode_end"] = await first(tel.subscribe_flight_mode(), lambda f: f == FlightMode.HOLD)
             collector.cancel()
 
     try:
@@ -272,7 +272,7 @@ def test_mavsdk_flies_and_tunes_while_mavutil_fetches_the_parameters(sitl) -> No
     pv, euler, battery, truth = report["ground"]
     assert (pv.position.north_m, pv.position.east_m, pv.position.down_m) == pytest.approx(
         (truth.y_m.mean(), truth.x_m.mean(), -truth.z_m.mean()), abs=0.02)
-    assert truth.armed.max() == 0 and report["armed0"] is False and report["mode0"] == FlightMode.READY
+    assert truth.armed.max() == 0 and report["armed0"] is False and report["mode0"] == FlightMode.HOLD  # Hold on the ground, as PX4
     # Attitude against the simulator's truth, through the ENU/FLU → NED/FRD conversion (MAVROS's):
     # roll_NED = roll_ENU, pitch_NED = −pitch_ENU, yaw_NED = 90° − yaw_ENU.
     qw, qx, qy, qz = (truth[c].mean() for c in ("qw", "qx", "qy", "qz"))
@@ -302,7 +302,7 @@ def test_mavsdk_flies_and_tunes_while_mavutil_fetches_the_parameters(sitl) -> No
     assert (pv.position.north_m, pv.position.east_m, pv.position.down_m) == pytest.approx(
         (truth.y_m.mean(), truth.x_m.mean(), -truth.z_m.mean()), abs=0.04)
     assert report["mode_land"] == FlightMode.LAND and report["landed"] == LandedState.ON_GROUND
-    assert report["armed2"] is False and report["mode_end"] == FlightMode.READY
+    assert report["armed2"] is False and report["mode_end"] == FlightMode.HOLD
     assert sim.truth_rows().iloc[-20:].armed.max() == 0
 
     # The core used the gain: with Γ1⁻¹ = 0 its mass estimate never moves in flight (at 0.8 it adapts).
@@ -368,8 +368,8 @@ def test_reboot_rebuilds_the_core_and_parameters_survive_a_restart(sitl) -> None
     assert counters["bad_frames"] > 500 and counters["frames_in"] > 0  # the fuzz was counted, not fatal
     api = link_counters(err, "api")
     assert api["commands_accepted"] >= 5 and api["param_sets"] >= 2
-    # every frame in and out is in the run's tlog: MAVSDK's arm and the vehicle's answer
-    tlog = mavutil_file(run_dir(sitl["tmp"]) / "mavlink.tlog")
+    # every frame in and out of the link is in its tlog: MAVSDK's arm and the vehicle's answer
+    tlog = mavutil_file(run_dir(sitl["tmp"]) / "gcs-api.tlog")
     seen = set()
     while (msg := tlog.recv_match(type=["COMMAND_LONG", "COMMAND_ACK", "PARAM_SET", "PARAM_VALUE"])) is not None:
         if msg.get_type() in ("COMMAND_LONG", "COMMAND_ACK") and msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:

@@ -9,8 +9,9 @@ asyncio.wait_for; nothing here asserts timing.
 
 Lockstep, because a loaded machine cannot starve it into a failsafe (the daemon's clock is the
 simulator's). It runs faster than the wall clock on which the ground tools send their 1 Hz
-heartbeats, so the ground-link timeout FS_GCS_TO is raised (parameter overlay) — it is not what
-these tests are about; tests/test_mavlink_sitl.py flies MAVSDK in real time.
+heartbeats and MAVSDK re-sends its offboard setpoint, so the ground-link and offboard timeouts
+(FS_GCS_TO, FS_OFFB_TO) are raised in the parameter overlay — they are not what these tests are
+about (tests/test_safety.py is); tests/test_mavlink_sitl.py flies MAVSDK in real time.
 """
 
 from __future__ import annotations
@@ -116,7 +117,7 @@ def sitl(tmp_path_factory):
                                  {"name": "qgc", "url": f"udpout:127.0.0.1:{qgc}"}])
     config.write_text(config.read_text().replace('clock = "wall"', 'clock = "sensor"'))  # sitl.toml's own clock
     assert "geodetic_origin = true" in config.read_text()  # the SITL config's origin, as shipped
-    (tmp / "params.toml").write_text("FS_GCS_TO = 600.0\n")  # see the module docstring
+    (tmp / "params.toml").write_text("FS_GCS_TO = 600.0\nFS_OFFB_TO = 10.0\n")  # see the module docstring
     relay = Relay(mocap)
     sim = LockstepSim(tmp, 900.0, relay.port)
     daemon = start_daemon(config, sim.pty, mocap)
@@ -448,10 +449,16 @@ def test_pymavlink_tools_read_the_tlog_of_each_link_right(sitl) -> None:
     logged = [names[m] for m in flight["mode"]]
     expected = [m for k, m in enumerate(logged) if k == 0 or m != logged[k - 1]]
     # a mode shorter than a heartbeat period (1 s) may fall between two beats; the goto flies as Hold
+    modes = [m for k, m in enumerate(modes) if k == 0 or m != modes[k - 1]]  # the tool repeats a mode at times
     assert "UNKNOWN" not in modes and modes[0] == "LOITER"
     it = iter(expected)
     assert all(m in it for m in modes), (modes, expected)  # the tlog's modes, in the core's order
     assert {"TAKEOFF", "MISSION", "OFFBOARD", "LAND"} <= set(modes)
+    spent = {name: int(h) * 3600 + int(m) * 60 + int(sec)
+             for name, h, m, sec in re.findall(r"^(\w+)\s+(\d+):(\d\d):(\d\d) ", out, re.M)}
+    dt = flight.time_s.diff().fillna(0.0)
+    for core_mode, name in (("takeoff", "TAKEOFF"), ("offboard", "OFFBOARD"), ("land", "LAND")):
+        assert spent[name] == pytest.approx(dt[flight["mode"] == core_mode].sum(), abs=2.0), (name, out)
     # mavsummarize: "autonomous" (GUIDED or AUTO) time is the armed time, nothing while disarmed
     out = _tool("mavsummarize.py", tlog)
     auto = re.search(r"Autonomous time \(mm:ss\):\s+(\d+):(\d+)", out)
@@ -460,6 +467,18 @@ def test_pymavlink_tools_read_the_tlog_of_each_link_right(sitl) -> None:
     assert int(auto.group(1)) * 60 + int(auto.group(2)) == pytest.approx(armed_s, abs=3.0), (out, armed_s)
     assert re.search(r"Autonomous sections: 2", out), out  # the plan flight and the MAVSDK flight
     assert "mavlink qgc:" in err
+    # the flight's ULog opens in PX4's reader with the documented topics, tick for tick with flight.csv
+    from pyulog import ULog
+
+    from companion.daemon.logs import ULOG_TOPICS
+    ulog = ULog(str(folder / "flight.ulg"))
+    topics = {d.name: d.data for d in ulog.data_list}
+    assert {t.name for t in ULOG_TOPICS} - {"mq_truth"} == set(topics)  # no truth on a daemon
+    state = topics["mq_state"]
+    assert len(state["timestamp"]) == len(flight)
+    assert state["timestamp"][-1] == round(flight.time_s.iloc[-1] * 1e6)
+    assert list(state) >= ["timestamp", "x_m", "y_m", "z_m"] and "rotor_rad_s[3]" in topics["mq_control"]
+    assert any(m.message == "armed" for m in ulog.logged_messages)
 
 
 def _armed_seconds(flight: pd.DataFrame) -> float:
