@@ -22,8 +22,8 @@ import pytest
 from pymavlink.dialects.v20 import common
 
 from companion import vehicle as vm
-from companion.daemon.logs import (FLIGHT_LOG_COLUMNS, FLIGHT_LOG_NAME, TLOG_NAME, FlightLogWriter, TlogWriter,
-                                   open_run_logs, run_label)
+from companion.daemon.logs import (FLIGHT_LOG_COLUMNS, FLIGHT_LOG_NAME, TLOG_NAME, ULOG_NAME, FlightLogWriter,
+                                   TlogWriter, open_run_logs, run_label)
 from companion.commands import Arm, StartMission
 from companion.messages import LinkStatus
 from companion.flight import FlightCore, FlightInputs, Telemetry
@@ -308,7 +308,7 @@ def test_open_run_logs_never_overwrites(tmp_path):
         first_log.write(fly_still(1)[0])
         first_tlog.write(T0, mavlink_frames()[0][1])
     before = {p.name: p.read_bytes() for p in first.iterdir()}
-    assert sorted(before) == [FLIGHT_LOG_NAME, TLOG_NAME] and first == tmp_path / "logs" / label
+    assert sorted(before) == sorted([FLIGHT_LOG_NAME, ULOG_NAME, TLOG_NAME]) and first == tmp_path / "logs" / label
     dirs = [first]
     for _ in range(2):
         tlog, log, run_dir = open_run_logs(tmp_path / "logs", label)
