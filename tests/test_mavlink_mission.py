@@ -280,3 +280,22 @@ def test_a_file_mission_downloads_as_the_items_it_maps_to() -> None:
     assert (c2.radius_m, c2.laps, c2.direction) == (pytest.approx(circle.radius_m), circle.laps, circle.direction)
     assert c2.period_s == pytest.approx(circle.period_s, rel=1e-6)
     assert c2.centre_w_m == pytest.approx(circle.centre_w_m, abs=0.006)
+
+
+def test_reposition_and_takeoff_in_global_terms_are_checked_and_refused_with_reasons() -> None:
+    b = Bench(origin=ORIGIN).converge()
+    lat, lon = latlon_of(1.0, 1.0)
+    msgs = b.send(C.MAVLink_command_int_message(1, 1, C.MAV_FRAME_GLOBAL_INT, C.MAV_CMD_DO_REPOSITION, 0, 0,
+                                                -1.0, 0, 0, math.nan, lat, lon, 489.0))
+    assert _acks(msgs) == [(C.MAV_CMD_DO_REPOSITION, C.MAV_RESULT_DENIED)]
+    assert any("reposition refused: the vehicle is in disarmed" in t for t in _texts(msgs))
+    b.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    # take-off to an AMSL altitude above the geofence (2.5 m): refused by the core, with its reason
+    msgs = b.command(C.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, ORIGIN.altitude_m + 3.0)
+    assert _acks(msgs) == [(C.MAV_CMD_NAV_TAKEOFF, C.MAV_RESULT_DENIED)]
+    assert any("takeoff refused" in t and "geofence" in t for t in _texts(msgs + b.tick(2))), _texts(msgs)
+    assert b.core.mode == "idle"
+    b2 = Bench().converge()  # no origin: a global command cannot be placed
+    msgs = b2.send(C.MAVLink_command_int_message(1, 1, C.MAV_FRAME_GLOBAL_INT, C.MAV_CMD_DO_REPOSITION, 0, 0,
+                                                 -1.0, 0, 0, math.nan, lat, lon, 489.0))
+    assert any("no geodetic origin" in t for t in _texts(msgs))

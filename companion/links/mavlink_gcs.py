@@ -827,9 +827,14 @@ class GcsLink:
         if not 0 <= seq < total:
             self._emit(self._mission_current())
             return self._refuse(f"set mission current: no item {seq} (the plan has {total})")
+        flying = vehicle.mode == "mission" and gcs.active is not None
+        if flying and gcs.active is not gcs.plan and not (gcs.plan is None and gcs.mission is vehicle.mission):
+            self._emit(self._mission_current())
+            return self._refuse("set mission current refused: the mission flying did not come over MAVLink "
+                                "(hold, then start the plan)")
         gcs.start_seq = seq
         result = mavlink.MAV_RESULT_ACCEPTED
-        if vehicle.mode == "mission" and gcs.active is not None:
+        if flying:  # a jump: hold, then fly the plan from that item
             vehicle.command(now, cmds.Hold())
             result = self._mission_start(now, vehicle)
         elif gcs.mission_state in (mavlink.MISSION_STATE_COMPLETE, mavlink.MISSION_STATE_NOT_STARTED,

@@ -54,7 +54,7 @@ def _telemetry() -> list[tuple[str, str]]:
         mocap = (MocapPose(t - 0.01, (0.0, 0.0, 0.05), (1.0, 0.0, 0.0, 0.0)),) if k % 4 == 0 else ()
         out = core.step(t, FlightInputs(mocap, (ImuSample(t, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0)),),
                                         LinkStatus(0.0, False, 12.4, None, 0.0, True)))
-        gcs.observe(out.telemetry)
+        gcs.observe(out.telemetry, core)
         start = time.perf_counter()
         frames = link.service(t, out.telemetry, out.events, core)
         costs.append(time.perf_counter() - start)
