@@ -299,3 +299,21 @@ def test_reposition_and_takeoff_in_global_terms_are_checked_and_refused_with_rea
     msgs = b2.send(C.MAVLink_command_int_message(1, 1, C.MAV_FRAME_GLOBAL_INT, C.MAV_CMD_DO_REPOSITION, 0, 0,
                                                  -1.0, 0, 0, math.nan, lat, lon, 489.0))
     assert any("no geodetic origin" in t for t in _texts(msgs))
+
+
+def test_a_mission_started_elsewhere_downloads_as_its_items_while_it_flies() -> None:
+    from companion.commands import StartMission
+    from companion.mission.schema import Goto, Land, Mission, Morph, Takeoff
+
+    b = Bench(origin=ORIGIN).converge()
+    _, msgs = upload(b, fold_plan())  # a plan is stored, but the flight comes from elsewhere
+    mission = Mission("zenoh-hop", (Takeoff(1.0), Goto((0.5, 0.5, 1.0)), Morph(fold_rad=math.radians(35.0)), Land()))
+    b.command(C.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert b.core.command(b.now, StartMission(mission, "zenoh-7")).accepted  # as companion/daemon/zenoh_shell.py does
+    current = [m for m in b.tick(20) if m.get_type() == "MISSION_CURRENT"]
+    assert (current[-1].seq, current[-1].total, current[-1].mission_state) == (0, 4, C.MISSION_STATE_ACTIVE)
+    got = download(b)
+    names = [C.enums["MAV_CMD"][m.command].name.removeprefix("MAV_CMD_") for m in got]
+    assert names == ["NAV_TAKEOFF", "NAV_WAYPOINT", "DO_SET_ACTUATOR", "NAV_LAND"]
+    assert (got[1].x, got[1].y) == latlon_of(0.5, 0.5) and got[1].z == pytest.approx(1.0 - POSITION[2], abs=1e-3)
+    assert got[2].param1 == pytest.approx(0.0)  # 35° of the 0–70° range: the middle of −1 … +1
