@@ -317,3 +317,19 @@ def test_a_mission_started_elsewhere_downloads_as_its_items_while_it_flies() -> 
     assert names == ["NAV_TAKEOFF", "NAV_WAYPOINT", "DO_SET_ACTUATOR", "NAV_LAND"]
     assert (got[1].x, got[1].y) == latlon_of(0.5, 0.5) and got[1].z == pytest.approx(1.0 - POSITION[2], abs=1e-3)
     assert got[2].param1 == pytest.approx(0.0)  # 35° of the 0–70° range: the middle of −1 … +1
+
+
+def test_the_config_origin_is_checked_with_file_line_and_key(tmp_path) -> None:
+    from companion.daemon.config import ConfigError, load_daemon_config
+
+    text = (ROOT / "deploy" / "config" / "sitl.toml").read_text()
+    config = load_daemon_config(ROOT / "deploy" / "config" / "sitl.toml")
+    m = config.mavlink
+    assert m.geodetic_origin and (m.origin_lat_deg, m.origin_lon_deg, m.origin_alt_m) == (47.397742, 8.545594, 488.0)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("origin_lat_deg = 47.397742", "origin_lat_deg = 95.0"))
+    with pytest.raises(ConfigError, match=r"bad\.toml:\d+: mavlink\.origin_lat_deg: latitude must be within"):
+        load_daemon_config(bad)
+    bad.write_text(text.replace('formats = ["csv", "ulog"]', 'formats = ["csv", "json"]'))
+    with pytest.raises(ConfigError, match=r"logs\.formats: must be one or both"):
+        load_daemon_config(bad)
