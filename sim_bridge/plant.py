@@ -135,7 +135,7 @@ class Plant:
         self._ground_reach = max(float(np.max(np.linalg.norm(fp, axis=1))) for fp, _ in self._contact_points) + 0.05
         self._pads = _gripper_pads(params)
         self._rotor_radius = frame.prop_diameter_m / 2.0
-        self._noise = streams(config.seed, ("turbulence", "wind", "mocap", "imu", "misc"))
+        self._noise = streams(config.seed, ("turbulence", "wind", "mocap", "imu", "misc", "esc", "loop"))
         spread = config.aero.interaction_spread
         misc = self._noise["misc"]
         self._rotor_severity = [1.0 + spread * (2.0 * misc.uniform() - 1.0) for _ in range(4)]
@@ -145,12 +145,13 @@ class Plant:
         self._turb_a, self._turb_b = aero.gauss_markov_coefficients(self.dt_s, config.aero.interaction_corner_hz)
         self._gust = [0.0, 0.0, 0.0]
         self._gust_a, self._gust_b = aero.gauss_markov_coefficients(self.dt_s, config.aero.wind_gust_corner_hz)
-        self._lag_up = 1.0 - math.exp(-self.dt_s / params.rotor.tau_up_s)
-        self._lag_down = 1.0 - math.exp(-self.dt_s / params.rotor.tau_down_s)
-        self._slew_step = params.servo.slew_rad_s * self.dt_s
+        self._lag_up = 1.0 - math.exp(-self.dt_s / (params.rotor.tau_up_s * mm.motor_tau_scale))
+        self._lag_down = 1.0 - math.exp(-self.dt_s / (params.rotor.tau_down_s * mm.motor_tau_scale))
+        self._slew_step = params.servo.slew_rad_s * mm.servo_speed_scale * self.dt_s
 
         self.steps = 0
         self.time_s = 0.0
+        self.command: ActuatorCommand | None = None  # what the last step was driven with (after the ESCs)
         self._servo = vm.servo_from_fold(params, fold_rad)
         self._fold = fold_rad
         self._omega = [rotor_speed_rad_s] * 4  # nonzero: start from a hover snapshot
@@ -174,6 +175,9 @@ class Plant:
         # of its thrust and of its drag torque at a given speed.
         self.servo_stalled = False
         self.rotor_thrust_scale: tuple[float, float, float, float] | None = None
+        # A force on the CoG (world frame, N) added to the wrench of every step; None: none. The
+        # loop-margin tool (sim_bridge/margins.py) injects through it where tilt becomes force.
+        self.external_force_w_n: tuple[float, float, float] | None = None
         self.events: list[tuple[float, str]] = []
         half_yaw = 0.5 * yaw_rad
         self._q = [math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)]
@@ -240,6 +244,11 @@ class Plant:
     @property
     def mass_kg(self) -> float:
         return self._mass
+
+    @property
+    def vehicle_mass_kg(self) -> float:
+        """The airframe's true mass without payload (nominal times `Mismatch.mass_scale`)."""
+        return self._vehicle_mass
 
     @property
     def cog_c_m(self) -> tuple[float, float, float]:
@@ -362,6 +371,7 @@ class Plant:
 
     def step(self, command: ActuatorCommand) -> None:
         """Advance one fixed step `dt_s` under `command` (held for the step)."""
+        self.command = command
         dt = self.dt_s
         cfg = self.config
         ae = cfg.aero
@@ -492,6 +502,9 @@ class Plant:
             ty -= kd * mz * bx
             tz -= kd * (mx * by - my * bx)
 
+        ext = self.external_force_w_n
+        if ext is not None:
+            fwx, fwy, fwz = fwx + ext[0], fwy + ext[1], fwz + ext[2]
         self._integrate(fx, fy, fz, fwx, fwy, fwz - self._mass * vm.GRAVITY_M_S2, tx, ty, tz)
         self.steps += 1
         self.time_s = self.steps * dt  # k·dt, never a running sum: no drift over long runs

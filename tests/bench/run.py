@@ -8,7 +8,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from tests.bench import bench_daemon, bench_faults, bench_flight, bench_logs, bench_mavlink, bench_plant, bench_zenoh  # noqa: E402
+from tests.bench import (bench_daemon, bench_faults, bench_firmware, bench_flight, bench_logs, bench_mavlink,  # noqa: E402
+                         bench_plant, bench_zenoh)
 
 SECTIONS = [("Simulated airframe (issue 2)", bench_plant.run),
             ("Flight core and the four experiments (issue 3)", bench_flight.run),
@@ -16,6 +17,7 @@ SECTIONS = [("Simulated airframe (issue 2)", bench_plant.run),
             ("MAVLink for ground tools (issue 5)", bench_mavlink.run),
             ("Zenoh: missions, telemetry and the panel (issue 6)", bench_zenoh.run),
             ("Fault detection and reaction per fault (issue 7)", bench_faults.run),
+            ("The Nano firmware at its pins, in the emulated ATmega328P (issue 12)", bench_firmware.run),
             ("Flight logs: ULog against CSV (issue 14)", bench_logs.run)]
 
 
