@@ -412,8 +412,8 @@ def main(argv: list[str] | None = None) -> int:
     stack.add_argument("--port", type=int, default=8080, help="the panel's port (default 8080)")
     stack.add_argument("--firmware", nargs="?", const=str(FIRMWARE_ELF), metavar="ELF",
                        help="the board is the built sketch in an emulated ATmega328P (make firmware)")
-    plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv)")
-    plot.add_argument("log", help="a flight.csv written by mq-companion")
+    plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv or flight.ulg)")
+    plot.add_argument("log", help="a flight.csv or flight.ulg written by mq-companion")
     plot.add_argument("--out", default="flight.png", help="the PNG to write (default flight.png)")
     margins = sub.add_parser("margins", help="gain, phase and delay margins of every loop around hover, at fold 0/35/70°")
     margins.add_argument("--fold-deg", type=float, nargs="+", default=[0.0, 35.0, 70.0], metavar="A",

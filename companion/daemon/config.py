@@ -44,8 +44,9 @@ class MocapConfig:
 
 @dataclass(frozen=True, slots=True)
 class LogConfig:
-    directory: str = "logs"  # one folder per run: flight.csv and mavlink.tlog
+    directory: str = "logs"  # one folder per run: flight.csv, gcs-<link>.tlog per ground link, mavlink.tlog (mocap)
     flush_s: float = 1.0  # a kill -9 loses at most this much
+    formats: tuple[str, ...] = ("csv", "ulog")  # the flight log: flight.csv, flight.ulg (PX4's ULog), or both
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,9 +66,9 @@ class MavlinkConfig:
     links: tuple[MavlinkLinkConfig, ...] = (MavlinkLinkConfig(),)
     params_file: str = ""  # parameters set over MAVLink (TOML overlay); empty: <logs.directory>/../params.toml
     geodetic_origin: bool = False  # true: the world origin is at origin_lat_deg/origin_lon_deg/origin_alt_m (GLOBAL_POSITION_INT, HOME_POSITION)
-    origin_lat_deg: float = 0.0
-    origin_lon_deg: float = 0.0
-    origin_alt_m: float = 0.0  # AMSL of world z = 0 (the lab floor)
+    origin_lat_deg: float = 0.0  # WGS84 latitude of world x = y = 0 (±89°)
+    origin_lon_deg: float = 0.0  # WGS84 longitude (±180°)
+    origin_alt_m: float = 0.0  # AMSL of world z = 0 (the lab floor); SET_GPS_GLOBAL_ORIGIN may set all three while disarmed
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +115,9 @@ def _check(doc: TomlDocument, config: DaemonConfig) -> None:
         ("mocap.latency_s", 0.0 <= config.mocap.latency_s < 0.1, "must be within 0–0.1 s (the estimator keeps 0.1 s of history)"),
         ("mocap.timeout_s", config.mocap.timeout_s > 0.0, "must be positive"),
         ("logs.flush_s", 0.0 < config.logs.flush_s <= 1.0, "must be within (0, 1] s: a kill -9 may lose at most a second"),
+        ("logs.formats", bool(config.logs.formats) and set(config.logs.formats) <= {"csv", "ulog"}
+         and len(set(config.logs.formats)) == len(config.logs.formats),
+         f"must be one or both of \"csv\", \"ulog\", got {list(config.logs.formats)}"),
         ("flight.controller", config.flight.controller in CONTROLLER_NAMES,
          f"must be one of {', '.join(CONTROLLER_NAMES)}, got {config.flight.controller!r}"),
         ("vehicle_id", config.vehicle_id.replace("-", "").replace("_", "").isalnum(), "letters, digits, - and _ only (it is a Zenoh key)"),
@@ -125,6 +129,14 @@ def _check(doc: TomlDocument, config: DaemonConfig) -> None:
     for key, ok, message in rules:
         if not ok:
             raise doc.error(key, message)
+    if config.mavlink.geodetic_origin:
+        from companion.links.geodesy import check_origin
+        m = config.mavlink
+        for key, problem in zip(("origin_lat_deg", "origin_lon_deg", "origin_alt_m"),
+                                (check_origin(m.origin_lat_deg, 0.0, 0.0), check_origin(0.0, m.origin_lon_deg, 0.0),
+                                 check_origin(0.0, 0.0, m.origin_alt_m))):
+            if problem:
+                raise doc.error(f"mavlink.{key}", problem[0])
     for key, value in (("flight.max_speed_m_s", config.flight.max_speed_m_s), ("flight.gap_margin_m", config.flight.gap_margin_m)):
         if not (math.isfinite(value) and value > 0.0):
             raise doc.error(key, f"must be positive, got {value}")
