@@ -4,6 +4,7 @@
     mq-gcs vehicles [--watch]                    the vehicles alive on Zenoh (liveliness)
     mq-gcs run FILE --vehicle ID                 fly a mission file and follow it (exit 0: success)
     mq-gcs panel [--host H] [--port P]           the browser panel (http://127.0.0.1:8080)
+    mq-gcs replay LOG [--host H] [--port P]      play a flight log (flight.csv) in the 3D view (http://127.0.0.1:8090)
     mq-gcs router --config deploy/zenoh/router.json5   a Zenoh router for the lab (deploy/ZENOH.md)
 
 Zenoh options (vehicles, run, panel): ``--connect ENDPOINT`` (repeatable; default
@@ -133,6 +134,18 @@ def cmd_panel(args: argparse.Namespace) -> int:
         fleet.close()
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from groundstation.flight_log import FlightLogError, read_flight_log
+    from groundstation.replay import serve_replay
+
+    try:
+        log = read_flight_log(args.log)
+    except FlightLogError as exc:
+        print(f"mq-gcs: {exc}", file=sys.stderr)
+        return 2
+    return serve_replay(log, args.host, args.port, _stop_on_signals())
+
+
 def cmd_router(args: argparse.Namespace) -> int:
     """A Zenoh session in router mode is a Zenoh router (deploy/ZENOH.md; zenohd uses the same file)."""
     import zenoh
@@ -187,10 +200,15 @@ def main(argv: list[str] | None = None) -> int:
     panel.add_argument("--port", type=int, default=8080)
     panel.add_argument("--missions", default=str(SHIPPED_MISSIONS), help="the mission chooser's folder (default deploy/missions)")
     _zenoh_options(panel)
+    replay = sub.add_parser("replay", help="play a flight log (the daemon's flight.csv) in the 3D view")
+    replay.add_argument("log", metavar="LOG", help="a flight.csv written by mq-companion (deploy/LOGS.md)")
+    replay.add_argument("--host", default="127.0.0.1")
+    replay.add_argument("--port", type=int, default=8090)
     router = sub.add_parser("router", help="a Zenoh router from a JSON5 config (the lab's; deploy/ZENOH.md)")
     router.add_argument("--config", required=True, help="deploy/zenoh/router.json5")
     args = parser.parse_args(argv)
-    commands = {"validate": cmd_validate, "vehicles": cmd_vehicles, "run": cmd_run, "panel": cmd_panel, "router": cmd_router}
+    commands = {"validate": cmd_validate, "vehicles": cmd_vehicles, "run": cmd_run, "panel": cmd_panel, "replay": cmd_replay,
+                "router": cmd_router}
     return commands[args.command](args)
 
 

@@ -74,6 +74,8 @@ class VehicleView:
     telemetry_count: int = 0
     info: zc.VehicleInfo | None = None
     events: tuple[zc.EventMessage, ...] = ()
+    arming: zc.ArmingStatus | None = None  # the vehicle's newest arming checks (None: none heard)
+    arming_seen_s: float = -math.inf  # monotonic time it arrived
 
 
 @dataclass(slots=True)
@@ -87,6 +89,8 @@ class _Vehicle:
     events: deque = field(default_factory=lambda: deque(maxlen=200))
     info: zc.VehicleInfo | None = None
     info_pending: bool = False
+    arming: zc.ArmingStatus | None = None
+    arming_seen_s: float = -math.inf
 
 
 @dataclass(slots=True)
@@ -122,6 +126,7 @@ class Fleet:
             s.liveliness().declare_subscriber(keys["alive"], self._on_alive, history=True),
             s.declare_subscriber(keys["telemetry"], self._on_telemetry),
             s.declare_subscriber(keys["events"], self._on_event),
+            s.declare_subscriber(keys["arming"], self._on_arming),
         ]
         if self.config.heartbeat_hz > 0.0:
             t = threading.Thread(target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True)
@@ -164,6 +169,7 @@ class Fleet:
             v.alive, v.seen_s = alive, time.monotonic()
             if not alive:
                 v.info = None  # a vehicle that comes back may have another model or geofence
+                v.arming = None
             listeners = list(self._presence_listeners)
         if changed:
             for f in listeners:
@@ -190,6 +196,15 @@ class Fleet:
             v.telemetry_count += 1
             v.history.append(msg)
             self.stats.telemetry += 1
+
+    def _on_arming(self, sample) -> None:
+        decoded = self._decode(sample, zc.decode_arming)
+        if decoded is None:
+            return
+        vid, msg = decoded
+        with self._lock:
+            v = self._vehicle(vid)
+            v.arming, v.arming_seen_s = msg, time.monotonic()
 
     def _on_event(self, sample) -> None:
         decoded = self._decode(sample, zc.decode_event)
@@ -234,7 +249,8 @@ class Fleet:
             v = self._vehicles.get(vehicle_id)
             if v is None:
                 return None
-            return VehicleView(v.vehicle_id, v.alive, v.seen_s, v.telemetry, v.telemetry_count, v.info, tuple(v.events))
+            return VehicleView(v.vehicle_id, v.alive, v.seen_s, v.telemetry, v.telemetry_count, v.info, tuple(v.events),
+                               v.arming, v.arming_seen_s)
 
     def latest(self, vehicle_id: str) -> zc.Telemetry | None:
         with self._lock:

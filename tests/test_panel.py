@@ -1,7 +1,7 @@
 """The panel in a real browser: headless Chromium (Debian's) driven by Playwright.
 
 The page loads, the simulated vehicle appears, its controls work (arm; a refusal shows the
-vehicle's reason; kill asks first), the mission chooser's Start for traverse-gap
+vehicle's reason beside the control; kill asks first), the mission chooser's Start for traverse-gap
 makes the simulated vehicle pass the gap (the simulator's truth log says so), and the 3D
 canvas is drawn (a screenshot, kept under artifacts/, that is not blank).
 """
@@ -60,7 +60,7 @@ def _canvas_is_drawn(png: Path) -> tuple[bool, float]:
 
 
 def test_the_panel_flies_traverse_gap_from_the_mission_chooser(stack):
-    from playwright.sync_api import sync_playwright
+    from playwright.sync_api import expect, sync_playwright
 
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     fleet = stack["fleet"]
@@ -76,9 +76,11 @@ def test_the_panel_flies_traverse_gap_from_the_mission_chooser(stack):
             # Controls, on the ground: arm; a refused command shows the vehicle's reason; kill asks first.
             page.get_by_role("button", name="Arm", exact=True).click()
             armed = fleet.wait_for(lambda: fleet.latest("sim1").mode == "idle", 30.0)
-            page.get_by_role("button", name="Arm", exact=True).click()
-            page.get_by_text("sim1: arm refused").wait_for(timeout=10_000)
-            page.get_by_text("already armed").first.wait_for(timeout=10_000)
+            # Armed, Arm is disabled (the vehicle would refuse it); a refused Hold says why beside its buttons.
+            expect(page.get_by_role("button", name="Arm", exact=True)).to_be_disabled(timeout=10_000)
+            page.get_by_role("button", name="Hold", exact=True).click()
+            page.locator("[data-feedback=flight][data-state=refused]", has_text="on the ground").wait_for(timeout=10_000)
+            page.get_by_text("sim1: hold refused").wait_for(timeout=10_000)
             page.get_by_role("button", name="Kill", exact=True).click()
             page.get_by_text("Kill sim1?").wait_for(timeout=10_000)
             page.get_by_role("button", name="Cancel").click()

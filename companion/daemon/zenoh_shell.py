@@ -9,9 +9,9 @@ for the lab's router and TLS) and declares:
   only queue the query (info, static bytes, is answered at once); ``service()``, on the loop
   thread, decodes each queued query, calls ``core.command(now, ...)`` and replies, so the
   vehicle has answered accepted or rejected before the next tick moves anything;
-- publishers ``telemetry`` (at ``telemetry_hz``) and ``events`` (every core event, plus one
-  result event per mission), both with ``CongestionControl.DROP``: the control loop never
-  waits on the network;
+- publishers ``telemetry`` (at ``telemetry_hz``), ``events`` (every core event, plus one
+  result event per mission) and ``arming`` (every arming check, at ``zc.ARMING_HZ``), all with
+  ``CongestionControl.DROP``: the control loop never waits on the network;
 - a subscriber on ``ground``: a ground station's heartbeat, which (like a mission or command
   query; not an info query, which anyone watching may send) refreshes ``last_ground_s``, the
   age the core's ground-link failsafe watches.
@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from companion import commands as cmds
+from companion import safety
 from companion import vehicle as vm
 from companion.links import zenoh_contract as zc
 from companion.mission import MissionRejected, load_and_validate
@@ -54,6 +55,7 @@ class ZenohStats:
     send_errors: int = 0
     heartbeats: int = 0
     dropped_queries: int = 0
+    arming_sent: int = 0
 
 
 def session_config(config, base_dir: Path | str = "."):
@@ -142,6 +144,24 @@ def telemetry_message(vehicle_id: str, t) -> zc.Telemetry:
         mission_finished=t.mission_finished)
 
 
+FAILSAFE_CHECK = "no failsafe active"
+
+
+def arming_message(vehicle_id: str, core, now: float) -> zc.ArmingStatus:
+    """Every arming check of the core's table at ``now`` (FlightCore.health), pass ("") or reason,
+    and the failsafes ``FlightCore.arming_report`` adds; ``ready`` is that report being empty."""
+    health, config = core.health(now), core.config.safety
+    names, reasons = [], []
+    for name, check in safety.ARMING_CHECKS:
+        names.append(name)
+        reasons.append(check(health, config) or "")
+    report = core.arming_report(now)
+    extra = [r for r in report if r not in reasons]
+    names.append(FAILSAFE_CHECK)
+    reasons.append("; ".join(extra))
+    return zc.ArmingStatus(vehicle_id, now if math.isfinite(now) else 0.0, not report, tuple(names), tuple(reasons))
+
+
 
 class ZenohShell:
     """One vehicle on Zenoh. ``service(now, outputs)`` once per loop tick; ``close()`` at the end."""
@@ -156,6 +176,7 @@ class ZenohShell:
         self.last_ground_s = -math.inf
         self._period = 1.0 / config.telemetry_hz
         self._next_telemetry = -math.inf
+        self._next_arming = -math.inf
         self._queries: queue.SimpleQueue = queue.SimpleQueue()
         self._ground_count = 0  # heartbeats and queries heard (Zenoh threads); the loop compares
         self._ground_seen = 0
@@ -185,6 +206,8 @@ class ZenohShell:
                 s.declare_queryable(self.keys.command, lambda q: self._enqueue("command", q)),
                 s.declare_queryable(self.keys.info, self._answer_info),
             ]
+            self.arming_pub = s.declare_publisher(self.keys.arming, encoding=zc.ENCODING, congestion_control=drop,
+                                                  priority=zenoh.Priority.DATA)
             self.ground_sub = s.declare_subscriber(self.keys.ground, self._on_ground)
         except Exception as exc:
             self.session.close()
@@ -249,6 +272,13 @@ class ZenohShell:
                 self.stats.telemetry_sent += 1
             except Exception as exc:
                 self._send_failed("telemetry", exc)
+        if now >= self._next_arming:
+            self._next_arming = now + 1.0 / zc.ARMING_HZ
+            try:
+                self.arming_pub.put(zc.encode_arming(arming_message(self.vehicle_id, self.core, now)))
+                self.stats.arming_sent += 1
+            except Exception as exc:
+                self._send_failed("the arming checks", exc)
 
     def _send_failed(self, what: str, exc: Exception) -> None:
         self.stats.send_errors += 1

@@ -12,6 +12,7 @@ key                                kind        payload
 ``<p>/<id>/alive``                 liveliness  none: the token exists while the vehicle's session lives
 ``<p>/<id>/telemetry``             put         ``Telemetry`` at ``telemetry_hz`` (≥ 50 Hz)
 ``<p>/<id>/events``                put         ``EventMessage`` for every flight-core event
+``<p>/<id>/arming``                put         ``ArmingStatus`` at ``ARMING_HZ``: every arming check, pass or reason
 ``<p>/<id>/info``                  queryable   get → ``VehicleInfo`` (static: geofence, fold range, 3D model)
 ``<p>/<id>/mission``               queryable   get(``MissionRequest``) → ``MissionReply``
 ``<p>/<id>/command``               queryable   get(``CommandRequest``) → ``CommandReply``
@@ -25,6 +26,9 @@ one exception type, ``PayloadError``, naming the message and the field; never an
 whatever the bytes. JSON has no NaN or infinity: an unknown value (battery voltage, an estimate
 while no controller runs) travels as ``null`` and decodes to NaN, an input never seen (an age)
 as ``null`` decoding to +inf.
+
+Additions within version 1: the ``arming`` key (``ArmingStatus``), added after the first. A ground
+station that hears no ``arming`` from a vehicle knows its checks only from a refused arm.
 
 Units are SI and in the field names; world frame ENU (z up), body frame FLU, quaternions
 (w, x, y, z) rotating body vectors into the world (DESIGN.md §4).
@@ -50,6 +54,9 @@ takes ``altitude_m``; ``grasp``/``release`` close/open the motor-base gripper.""
 
 MISSION_RESULTS = ("", "started", "completed", "aborted", "landed", "interrupted")
 """``EventMessage.result``: "" for a plain event; the others end (or start) mission ``mission_id``."""
+
+ARMING_HZ = 4.0
+"""How often a vehicle publishes its ``ArmingStatus`` (the panel's preflight checklist)."""
 
 SEVERITIES = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")  # MAV_SEVERITY order
 
@@ -113,10 +120,14 @@ class VehicleKeys:
     def ground(self) -> str:
         return f"{self.base}/ground"
 
+    @property
+    def arming(self) -> str:
+        return f"{self.base}/arming"
+
 
 def fleet_keys(prefix: str = DEFAULT_PREFIX) -> dict[str, str]:
     """Wildcards a ground station subscribes to: one key per kind, every vehicle (``*`` = one chunk)."""
-    return {kind: f"{prefix}/*/{kind}" for kind in ("alive", "telemetry", "events")}
+    return {kind: f"{prefix}/*/{kind}" for kind in ("alive", "telemetry", "events", "arming")}
 
 
 def vehicle_of_key(key: str, prefix: str = DEFAULT_PREFIX) -> str | None:
@@ -449,6 +460,48 @@ def encode_event(msg: EventMessage) -> bytes:
 
 def decode_event(data: bytes) -> EventMessage:
     return _decode(EventMessage, data, "event", EVENT_SPEC, {"mission_id": "", "result": ""})
+
+
+# --------------------------------------------------------------------------- arming checks
+
+
+@dataclass(frozen=True, slots=True)
+class ArmingStatus:
+    """The vehicle's own arming checks, every one, at ``ARMING_HZ`` (disarmed or not).
+
+    ``check_names[k]`` is a check of the vehicle's table (companion/safety.py ``ARMING_CHECKS``,
+    plus ``no failsafe active``); ``check_reasons[k]`` is "" when it passes, else the reason the
+    vehicle would give for refusing to arm. ``ready`` is true exactly when an ``arm`` command
+    would pass these checks now (the vehicle still decides when the command arrives).
+    """
+
+    vehicle_id: str
+    time_s: float
+    ready: bool
+    check_names: tuple[str, ...]
+    check_reasons: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.check_names) != len(self.check_reasons):
+            raise ValueError(f"arming: {len(self.check_names)} check names but {len(self.check_reasons)} reasons")
+        if self.ready and any(self.check_reasons):
+            raise ValueError("arming: ready with a failing check")
+
+    @property
+    def failing(self) -> tuple[tuple[str, str], ...]:
+        """(name, reason) of every failing check, in table order."""
+        return tuple((n, r) for n, r in zip(self.check_names, self.check_reasons) if r)
+
+
+ARMING_SPEC = {"vehicle_id": "str", "time_s": "float", "ready": "bool", "check_names": "strs", "check_reasons": "strs"}
+
+
+def encode_arming(msg: ArmingStatus) -> bytes:
+    return _encode(msg, ARMING_SPEC)
+
+
+def decode_arming(data: bytes) -> ArmingStatus:
+    return _decode(ArmingStatus, data, "arming", ARMING_SPEC)
 
 
 # --------------------------------------------------------------------------- missions
@@ -798,12 +851,13 @@ def decode_info(data: bytes) -> VehicleInfo:
 DECODERS: dict[str, Callable[[bytes], Any]] = {
     "telemetry": decode_telemetry, "event": decode_event, "mission request": decode_mission_request,
     "mission reply": decode_mission_reply, "command": decode_command_request, "command reply": decode_command_reply,
-    "error": decode_error, "ground": decode_ground, "info": decode_info,
+    "error": decode_error, "ground": decode_ground, "info": decode_info, "arming": decode_arming,
 }
 """Every decoder, by message name (the fuzz test walks this table)."""
 
 
 __all__ = [
+    "ARMING_HZ", "ArmingStatus", "decode_arming", "encode_arming",
     "COMMANDS", "DECODERS", "DEFAULT_PREFIX", "ENCODING", "MISSION_RESULTS", "SEVERITIES", "VERSION",
     "CommandReply", "CommandRequest", "ErrorReply", "EventMessage", "GroundHeartbeat", "MissionReply",
     "MissionRequest", "ModelPose", "PayloadError", "Telemetry", "VehicleInfo", "VehicleKeys", "VehicleModel",
