@@ -38,5 +38,5 @@ def outcome_html(o: Outcome | None, control: str) -> str:
     colour = {"pending": PENDING, "accepted": GREEN, "refused": RED}[o.state]
     head = {"pending": "sent, waiting for the vehicle…", "accepted": "accepted", "refused": "refused"}[o.state]
     body = "".join(f"<div>• {html.escape(r)}</div>" for r in o.reasons)
-    return (f'<div data-feedback="{html.escape(control)}" data-state="{o.state}" style="color:{colour};font-size:0.85em">'
+    return (f'<div data-feedback="{html.escape(control)}" data-state="{o.state}" style="color:{colour};font-size:0.85em;padding:0 0.75em">'
             f"<b>{html.escape(o.action)}: {head}</b>{body}</div>")

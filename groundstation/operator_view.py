@@ -38,6 +38,7 @@ NONE = "(no vehicle)"
 NO_FILES = "(no mission files)"
 SLOTS = ("arming", "takeoff", "flight", "fold", "gripper", "kill", "mission")
 PATH_COLOUR = (240, 140, 0)
+FOLLOW_STEP_M = 0.005  # the follow camera moves when the vehicle has moved this far
 
 
 class OperatorView:
@@ -53,10 +54,14 @@ class OperatorView:
         self._path_node = None
         self._path_from = None  # (mission file, start point) the drawn path was planned from
         self._geofence_for = ""
+        self._geofence_node = None
         self._framed = None  # what "frame the mission" last framed
         self._launching = False
         self._plots_key = None
         self._slow_ticks = 0
+        self._checklist_state = None
+        self._checklist_shown_s = -1.0
+        self._followed = None  # the target the follow camera last moved to
         self._build()
         self.vehicles_changed()
         self._show_world()
@@ -135,6 +140,7 @@ class OperatorView:
                 self.outcome = None
                 self._render_slots()
             self.selected = vid
+            self._followed = None
             self._geofence_for = ""
             self._path_from = None
             self._framed = None
@@ -207,6 +213,8 @@ class OperatorView:
         landed = t is None or t.landed
         pts = planned_path(mission, start, float(self.takeoff_alt.value) if landed else None)
         self._path_points = pts
+        if self._path_node is not None:
+            self._path_node.remove()
         self._path_node = self.client.scene.add_line_segments("/world/planned_path", path_segments(pts), colors=PATH_COLOUR,
                                                               thickness=3.0, thickness_units="screen")
         self._path_from = key
@@ -302,6 +310,7 @@ class OperatorView:
     def _camera_mode(self, mode: str) -> None:
         self.camera_mode = mode
         self._framed = None
+        self._followed = None
 
     def update_camera(self) -> None:
         """Called every frame: move this browser's camera as its mode says."""
@@ -317,7 +326,11 @@ class OperatorView:
             t = self.fleet.latest(self.selected) if self.selected != NONE else None
             if t is None:
                 return
-            position, look_at = follow_pose(t.position_w_m)
+            target = t.position_w_m
+            if self._followed is not None and math.dist(target, self._followed) < FOLLOW_STEP_M:
+                return  # still (on the ground): no camera traffic
+            self._followed = target
+            position, look_at = follow_pose(target)
             with self.client.atomic():
                 cam.position = position
                 cam.look_at = look_at
@@ -343,9 +356,11 @@ class OperatorView:
         vid = self.selected
         view = self.fleet.view(vid) if vid != NONE else None
         c = checklist(view, now)
-        html = checklist_html(c, vid)
-        if self.checklist_html.content != html:
-            self.checklist_html.content = html
+        # A check turning green or red shows at once; the ages in the text refresh once a second.
+        state = (vid, c.arm_enabled, tuple((r.name, r.ok, r.detail if not r.ok else "") for r in c.rows))
+        if state != self._checklist_state or now - self._checklist_shown_s >= 1.0:
+            self._checklist_state, self._checklist_shown_s = state, now
+            self.checklist_html.content = checklist_html(c, vid)
         if self.arm_button.disabled != (not c.arm_enabled):
             self.arm_button.disabled = not c.arm_enabled
         if view is None or view.telemetry is None:
@@ -353,7 +368,9 @@ class OperatorView:
             return
         t = view.telemetry
         if view.info is not None and self._geofence_for != vid:
-            self.client.scene.add_line_segments("/world/geofence", box_edges(view.info.geofence_min_w_m,
+            if self._geofence_node is not None:
+                self._geofence_node.remove()
+            self._geofence_node = self.client.scene.add_line_segments("/world/geofence", box_edges(view.info.geofence_min_w_m,
                                                                              view.info.geofence_max_w_m),
                                                 colors=(220, 60, 60), thickness=2.0, thickness_units="screen")
             self._geofence_for = vid
@@ -374,11 +391,12 @@ class OperatorView:
             self.events_md.content = "  \n".join(f"`{e.time_s:8.2f}` {e.severity}: {e.text}" for e in reversed(events))
 
     def _update_progress(self, vid: str, t: zc.Telemetry) -> None:
-        if not t.mission_id or t.step_index < 0 or t.step_count <= 0:
+        with self.panel._lock:
+            result = self.panel.results.get(vid)
+        flying = bool(t.mission_id) and t.step_index >= 0 and t.step_count > 0
+        if not flying or (result is not None and result.mission_id == t.mission_id):
             if self._launching:
                 return  # the launcher writes its own progress
-            with self.panel._lock:
-                result = self.panel.results.get(vid)
             if result is not None:
                 self.progress.value = 100.0 if result.result in ("completed", "landed") else self.progress.value
                 self.progress_md.content = f"Result: **{result.result}** — {result.text} (mode {t.mode})."

@@ -300,6 +300,8 @@ class Panel:
         pts = np.array([h.position_w_m for h in history[::step]] + [t.position_w_m], dtype=np.float32)
         segments = np.stack([pts[:-1], pts[1:]], axis=1)
         if model.trail is None or len(segments) != model.trail_n:  # a new shape: a new node
+            if model.trail is not None:
+                model.trail.remove()
             model.trail = self.server.scene.add_line_segments(f"/trails/{model.vehicle_id}", segments, colors=model.colour,
                                                               thickness=0.006)
             model.trail_n = len(segments)

@@ -110,7 +110,7 @@ def checklist(view, now_s: float) -> Checklist:
 
 def checklist_html(c: Checklist, vehicle_id: str) -> str:
     """The checklist as HTML: one line per check, a green or red dot and text (text escaped)."""
-    lines = [f'<div data-checklist="{html.escape(vehicle_id)}" style="font-size:0.85em;line-height:1.45">',
+    lines = [f'<div data-checklist="{html.escape(vehicle_id)}" style="font-size:0.85em;line-height:1.45;padding:0 0.75em">',
              f'<div style="font-weight:600;margin-bottom:2px">{html.escape(vehicle_id)}: {html.escape(c.summary)}</div>']
     for r in c.rows:
         colour = GREEN if r.ok else RED
