@@ -128,12 +128,35 @@ class FlightRecord:
         return None
 
 
-def add_figure_plots(gui) -> dict:
+def x_range(x: np.ndarray, step_s: float = 10.0) -> tuple[float, float]:
+    """The plots' x range for data ``x``: from its first sample to its last rounded up to ``step_s``,
+    so a growing flight changes the range every ``step_s`` only."""
+    lo = float(np.floor(x[0])) if len(x) else 0.0
+    hi = float(np.ceil((x[-1] + 1e-9) / step_s) * step_s) if len(x) else step_s
+    return lo, max(hi, lo + 1.0)
+
+
+def x_scales(lo_hi: tuple[float, float]) -> dict:
+    # x is mission time, not a UNIX time (uPlot's default x scale is temporal). A fixed range: viser's
+    # uPlot keeps the relative x bounds across data pushes otherwise, which drifts when pushes are fast.
+    return {"x": {"time": False, "range": (float(lo_hi[0]), float(lo_hi[1]))}}
+
+
+def add_figure_plots(gui, lo_hi: tuple[float, float] = (0.0, 10.0)) -> dict:
     """The six uPlot widgets in ``gui`` (a server's or a client's), by figure name."""
     plots = {}
     for name, (title, labels, colours) in FIGURES.items():
         series = ({"label": "t (s)"},) + tuple({"label": lab, "stroke": c, "width": 1.5} for lab, c in zip(labels, colours))
         data = (np.zeros(2),) + tuple(np.zeros(2) for _ in labels)
-        # x is mission time, not a UNIX time (uPlot's default x scale is temporal)
-        plots[name] = gui.add_uplot(data, series, title=title, aspect=2.0, scales={"x": {"time": False}})
+        plots[name] = gui.add_uplot(data, series, title=title, aspect=2.0, scales=x_scales(lo_hi))
     return plots
+
+
+def set_figure_data(plots: dict, data: dict, lo_hi: tuple[float, float]) -> None:
+    """Push ``figure_data`` to the widgets, changing their x range only when ``lo_hi`` changed."""
+    for name, values in data.items():
+        plot = plots[name]
+        scales = x_scales(lo_hi)
+        if plot.scales != scales:
+            plot.scales = scales
+        plot.data = values

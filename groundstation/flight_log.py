@@ -68,9 +68,19 @@ class FlightLog:
                 return float(self.time_s[hits[0]])
         return self.start_s
 
-    def series(self) -> Series:
-        return Series(self.time_s, self.position_w_m, self.setpoint_w_m, self.fold_deg, self.fold_cmd_deg,
-                      self.mass_est_kg, self.force_w_n, self.torque_b_nm)
+    @property
+    def flight_window_s(self) -> tuple[float, float]:
+        """Log times from 2 s before the first armed row to 2 s after the last (the whole log if never armed)."""
+        armed = np.flatnonzero(self.armed > 0)
+        if not len(armed):
+            return self.start_s, self.end_s
+        return (max(self.start_s, float(self.time_s[armed[0]]) - 2.0), min(self.end_s, float(self.time_s[armed[-1]]) + 2.0))
+
+    def series(self, from_s: float = -math.inf, to_s: float = math.inf) -> Series:
+        """The figures' series of the rows with ``from_s <= time_s <= to_s``."""
+        k = (self.time_s >= from_s) & (self.time_s <= to_s)
+        return Series(self.time_s[k], self.position_w_m[k], self.setpoint_w_m[k], self.fold_deg[k], self.fold_cmd_deg[k],
+                      self.mass_est_kg[k], self.force_w_n[k], self.torque_b_nm[k])
 
 
 def _number(text: str, path: str, line: int, column: str) -> float:

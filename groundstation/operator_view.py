@@ -28,7 +28,7 @@ import companion.links.zenoh_contract as zc
 from companion.mission import MissionRejected, load_mission
 from groundstation.camera import CAMERA_MODES, follow_pose, frame_pose
 from groundstation.feedback import Outcome, outcome_html, outcome_of
-from groundstation.figures import add_figure_plots
+from groundstation.figures import add_figure_plots, set_figure_data, x_range
 from groundstation.mission_path import path_segments, planned_path
 from groundstation.preflight import checklist, checklist_html
 from groundstation.run import EXIT_OK, launch, step_durations
@@ -428,5 +428,4 @@ class OperatorView:
             return
         self._plots_key = key
         self.plots_md.content = f"**{vid}** — {record.title()}"
-        for name, values in data.items():
-            self.plots[name].data = values
+        set_figure_data(self.plots, data, x_range(data["error"][0]))

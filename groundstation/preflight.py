@@ -77,7 +77,7 @@ def checklist(view, now_s: float) -> Checklist:
         return Checklist((CheckRow("vehicle", False, "no vehicle selected", "ground"),), False, "no vehicle")
     t = view.telemetry
     rows: list[CheckRow] = []
-    link_age = now_s - view.seen_s if t is not None else math.inf
+    link_age = max(0.0, now_s - view.seen_s) if t is not None else math.inf
     if t is None:
         rows.append(CheckRow("Zenoh link", False, "no telemetry from the vehicle yet", "ground"))
     else:
@@ -87,7 +87,7 @@ def checklist(view, now_s: float) -> Checklist:
         rows.append(CheckRow("vehicle hears a ground station", math.isfinite(ground) and ground <= 2.0,
                              f"newest ground message {fmt_age(ground)} old (by the vehicle)", "ground"))
     arming = view.arming
-    arming_age = now_s - view.arming_seen_s
+    arming_age = max(0.0, now_s - view.arming_seen_s)
     if arming is None:
         rows.append(CheckRow("arming checks", False, "the vehicle has published no arming checks yet "
                              "(software without the arming key: its reasons come only with a refused arm)", "ground"))

@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from groundstation.figures import add_figure_plots, figure_data
+from groundstation.figures import add_figure_plots, figure_data, set_figure_data, x_range
 from groundstation.flight_log import FlightLog
 from groundstation.mission_path import path_segments
 from groundstation.replay_clock import SPEEDS, ReplayClock
@@ -111,10 +111,11 @@ class Replay:
             self.goto.on_update(lambda _e: self.seek(self.t0_s + float(self.goto.value)))
             self.events_md = gui.add_markdown("")
         with tabs.add_tab("Plots"):
-            gui.add_markdown(f"The whole flight, t in s from mission time 0 ({len(log.time_s)} rows logged)")
-            self.plots = add_figure_plots(gui)
-            for name, values in figure_data(log.series(), self.t0_s).items():
-                self.plots[name].data = values
+            lo, hi = log.flight_window_s
+            gui.add_markdown(f"The flight (log time {lo:.1f} to {hi:.1f} s), t in s from mission time 0")
+            data = figure_data(log.series(lo, hi), self.t0_s)
+            self.plots = add_figure_plots(gui, x_range(data["error"][0], 1.0))
+            set_figure_data(self.plots, data, x_range(data["error"][0], 1.0))
         self._slider_set = False
 
     def _play(self, play: bool) -> None:
@@ -174,7 +175,7 @@ class Replay:
         tm = log.time_s[k] - self.t0_s
         self.readout.content = (
             f'<div data-replay-row="{k}" data-t="{log.time_s[k]:.6f}" data-x="{p[0]:.6f}" data-y="{p[1]:.6f}" '
-            f'data-z="{p[2]:.6f}" style="font-size:0.85em">'
+            f'data-z="{p[2]:.6f}" style="font-size:0.85em;padding:0 0.75em">'
             f"<b>mission time {tm:+.3f} s</b> (log time {log.time_s[k]:.3f} s, row {k + 1} of {len(log.time_s)})<br>"
             f"mode {log.mode[k]}, phase {log.phase[k]}<br>"
             f"position ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m, fold {fold:.1f}°</div>")

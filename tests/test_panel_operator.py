@@ -103,6 +103,12 @@ def _shot(page, name: str) -> None:
     page.screenshot(path=str(ARTIFACTS / name), timeout=120_000)
 
 
+def _browser_plots(page) -> list[tuple[float, float, int]]:
+    """(x min, x max, points) of every uPlot chart the page draws (viser's own test hook)."""
+    return page.evaluate("""() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(
+        tp => [tp.chart.scales.x.min, tp.chart.scales.x.max, tp.chart.data[0].length])""")
+
+
 def _wait(predicate, timeout_s: float, what, poll_s: float = 0.05) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -213,6 +219,9 @@ def test_follow_mode_keeps_the_vehicle_in_the_central_third_during_circle_morph(
     assert abs(z[(x > 5.0) & (x < 15.0)] - 1.2).max() < 0.15
     xf, fold, _ = view.plots["fold"].data
     assert fold[(xf > 10.0) & (xf < 12.0)].min() > 60.0  # folded at 7.7 s, stretched again at 12.7 s
+    # What the browser draws: six charts over the whole flight, take-off (t < 0) to the end of the circle.
+    _wait(lambda: (c := _browser_plots(page)) and len(c) == 6 and all(lo < 0.0 and hi > 20.0 and n > 100 for lo, hi, n in c),
+          30.0, lambda: f"the browser's charts to span the flight: {_browser_plots(page)}", poll_s=0.5)
     _shot(page, "plots-circle-morph.png")
     print(f"follow: worst |ndc| {worst:.3f} over {len(on_circle)} camera reports on the circle")
 
@@ -257,7 +266,9 @@ def test_replay_of_the_sitl_flight_log_shows_the_logged_rows(stack):
         assert np.allclose(fold, truth.fold_deg.to_numpy()[np.searchsorted(truth.time_s.to_numpy(), t0 + np.asarray(xf),
                                                                             side="right") - 1], equal_nan=True)
         page.get_by_role("tab", name="Plots").click()
-        page.locator("canvas").nth(2).wait_for(timeout=10_000)
+        lo, hi = x[0], x[-1]
+        _wait(lambda: (c := _browser_plots(page)) and len(c) == 6 and all(a <= lo and b >= hi and n == len(x) for a, b, n in c),
+              30.0, lambda: f"the browser's charts to hold the logged series: {_browser_plots(page)}", poll_s=0.5)
         _shot(page, "replay-plots.png")
         # 8×: log time runs well ahead of the wall clock.
         page.get_by_role("tab", name="Replay").click()
