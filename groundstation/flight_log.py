@@ -105,7 +105,7 @@ def read_flight_log(path: str | Path) -> FlightLog:
         except StopIteration:
             raise FlightLogError(f"{name}: empty file, not a flight log (flight.csv, deploy/LOGS.md)") from None
         except (csv.Error, UnicodeDecodeError) as exc:
-            raise FlightLogError(f"{name}:1: not a CSV text file: {exc}") from None
+            raise FlightLogError(f"{name}:1: not a flight log (flight.csv, deploy/LOGS.md): not CSV text ({exc})") from None
         missing = [c for c in REQUIRED if c not in header]
         if missing:
             shown = ",".join(header)[:80]

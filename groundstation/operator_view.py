@@ -200,6 +200,10 @@ class OperatorView:
 
     def _update_path(self, force: bool = False) -> None:
         """Draw the planned path from where the selected vehicle is now (kept while it flies this plan)."""
+        with self._lock:  # the frame loop, the chooser's callback and Start all redraw it
+            self._draw_path(force)
+
+    def _draw_path(self, force: bool) -> None:
         mission = getattr(self, "_mission", None)
         if mission is None:
             return
