@@ -17,6 +17,7 @@ import companion.links.zenoh_contract as zc
 
 MAX_POINTS = 600  # per series sent to the browser
 RECORD_PERIOD_S = 0.05  # the live record keeps a sample every 50 ms (20 Hz)
+MAX_RECORD = 4000  # samples a flight record holds (200 s at 20 Hz; a longer flight is thinned, never cut)
 RGB = ("#d62728", "#2ca02c", "#1f77b4")
 FIGURES: dict[str, tuple[str, tuple[str, ...], tuple[str, ...]]] = {
     "error": ("position error (m)", ("|p − p_d|",), ("#d62728",)),
@@ -88,18 +89,21 @@ class FlightRecord:
     flying: bool = False
     ground: list = field(default_factory=list)
     last_fed_s: float = -math.inf
+    period_s: float = RECORD_PERIOD_S
 
     def feed(self, t: zc.Telemetry) -> None:
         if t.time_s <= self.last_fed_s:
             return
         if t.armed and not self.flying:
-            self.samples, self.flying = [], True
+            self.samples, self.flying, self.period_s = [], True, RECORD_PERIOD_S
             self.armed_s, self.mission_start_s, self.mission_name = t.time_s, math.nan, ""
         if self.flying:
             if t.mission_name and math.isnan(self.mission_start_s) and t.step_index >= 0:
                 self.mission_start_s, self.mission_name = t.time_s, t.mission_name
-            if not self.samples or t.time_s - self.samples[-1].time_s >= RECORD_PERIOD_S or not t.armed:
+            if not self.samples or t.time_s - self.samples[-1].time_s >= self.period_s or not t.armed:
                 self.samples.append(t)
+                if len(self.samples) > MAX_RECORD:  # a long flight: keep every other sample, half as often
+                    self.samples, self.period_s = self.samples[::2], self.period_s * 2.0
             if not t.armed:
                 self.flying = False
         elif not self.samples:

@@ -202,8 +202,7 @@ class Panel:
             prop_colour = (220, 60, 60) if i in (0, 3) else (200, 200, 200)  # front rotors red, as on the airframe
             model.props.append(scene.add_cylinder(f"{base}/prop{i}", radius=m.prop_radius_m, height=0.003, color=prop_colour,
                                                   opacity=0.55, position=(rc[0], rc[1], rc[2] + 0.003)))
-        # The label is not a child of the body frame: it stays upright and readable whatever the attitude.
-        model.label = scene.add_label(f"/labels/{vid}", fold_label(vid, 0.0), position=(0.0, 0.0, 0.15))
+        model.label = scene.add_label(f"{base}/label", fold_label(vid, 0.0), position=(0.0, 0.0, 0.12))
         model.setpoint = scene.add_icosphere(f"/setpoints/{vid}", radius=0.025, color=model.colour, opacity=0.6)
         model.trail = None
         model.info = info
@@ -269,8 +268,6 @@ class Panel:
                 model.frame.position = t.position_w_m
                 model.frame.wxyz = t.attitude_wxyz
                 model.setpoint.position = t.setpoint_w_m
-                p = t.position_w_m
-                model.label.position = (p[0], p[1], p[2] + 0.15)
                 if abs(t.fold_rad - model.shown_fold) > math.radians(0.25):
                     self._fold_model(model, t.fold_rad)
                 label = fold_label(model.vehicle_id, t.fold_rad)

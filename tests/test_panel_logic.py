@@ -234,3 +234,13 @@ def test_mq_gcs_replay_refuses_a_file_that_is_not_a_flight_log(tmp_path):
     r = mq_gcs("replay", str(bad), "--port", "0")
     assert r.returncode == 2
     assert f"{bad}:1: not a flight log" in r.stderr and "time_s" in r.stderr
+
+
+def test_a_long_flight_is_thinned_not_cut():
+    from groundstation.figures import MAX_RECORD
+
+    r = FlightRecord()
+    for k in range(3 * MAX_RECORD):
+        r.feed(_telemetry(time_s=0.05 * k, armed=True, mode="hold"))
+    assert len(r.samples) <= MAX_RECORD
+    assert r.samples[0].time_s == 0.0 and r.samples[-1].time_s > 0.05 * (3 * MAX_RECORD - 10)

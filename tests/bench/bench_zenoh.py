@@ -7,7 +7,9 @@
   QoS) publish at 50 Hz for 5 s to one ground station (`Fleet`); delivered per second and loss.
 - **Panel**: `Panel.update_frame()` (every vehicle's pose and fold, the widgets at 5 Hz) with 1
   and 10 vehicles in view, for 3 s at the panel's 30 Hz and unthrottled: frame updates per second
-  and the time one takes (an unthrottled frame with no new sample since the last costs little).
+  and the time one takes (an unthrottled frame with no new sample since the last costs little);
+  then at 30 Hz with one headless Chromium on the page, whose per-browser view (checklist, follow
+  camera, plots) the frames update too. `--panel` runs this part alone.
 """
 
 from __future__ import annotations
@@ -109,8 +111,28 @@ def telemetry_delivery(n: int) -> tuple[float, float]:
     return got / elapsed, 1.0 - got / sent
 
 
-def panel_frames(n: int, frame_hz: float, seconds: float = 3.0) -> tuple[float, float]:
-    """(frame updates per second, mean ms per update) with the panel's loop at ``frame_hz``."""
+class _Browser:
+    """Headless Chromium on the panel's page (one operator's view: its checklist, camera, plots)."""
+
+    def __init__(self, url: str) -> None:
+        from playwright.sync_api import sync_playwright
+
+        self._pw = sync_playwright().start()
+        self.browser = self._pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                                args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                                                      "--disable-dev-shm-usage"])
+        self.page = self.browser.new_page(viewport={"width": 1280, "height": 800})
+        self.page.goto(url)
+        self.page.get_by_text("Vehicles alive: bench0", exact=False).first.wait_for(timeout=60_000)
+
+    def close(self) -> None:
+        self.browser.close()
+        self._pw.stop()
+
+
+def panel_frames(n: int, frame_hz: float, seconds: float = 3.0, browser: bool = False) -> tuple[float, float]:
+    """(frame updates per second, mean ms per update) with the panel's loop at ``frame_hz``; with
+    ``browser``, one headless Chromium shows the panel (its per-browser view updates too)."""
     from groundstation.panel import Panel
 
     vehicles, endpoints = _vehicles(n)
@@ -124,10 +146,16 @@ def panel_frames(n: int, frame_hz: float, seconds: float = 3.0) -> tuple[float, 
         panel = Panel(fleet, ROOT / "deploy" / "missions", port=free_port(), frame_hz=frame_hz)
         panel.start()
         fleet.wait_for(lambda: all(m.info is not None for m in panel._models.values()) and len(panel._models) == n, 20.0)
-        before, busy, start = panel.frames, panel.frame_busy_s, time.monotonic()
-        time.sleep(seconds)
-        frames = panel.frames - before
-        return frames / (time.monotonic() - start), (panel.frame_busy_s - busy) / max(frames, 1) * 1000.0
+        page = _Browser(panel.url) if browser else None
+        try:
+            fleet.wait_for(lambda: len(panel.views) == (1 if browser else 0), 20.0)
+            before, busy, start = panel.frames, panel.frame_busy_s, time.monotonic()
+            time.sleep(seconds)
+            frames = panel.frames - before
+            return frames / (time.monotonic() - start), (panel.frame_busy_s - busy) / max(frames, 1) * 1000.0
+        finally:
+            if page is not None:
+                page.close()
     finally:
         if panel is not None:
             panel.stop()
@@ -167,14 +195,26 @@ def run() -> list[tuple[str, str]]:
         rate, loss = telemetry_delivery(n)
         rows.append((f"telemetry, {n} vehicle{'s' if n > 1 else ''} at 50 Hz → 1 ground station",
                      f"{rate:.0f} samples/s delivered (of {n * RATE_HZ:.0f}), loss {loss * 100:.2f} %"))
+    rows += panel_rows()
+    return rows
+
+
+def panel_rows() -> list[tuple[str, str]]:
+    """The panel part alone: `python tests/bench/bench_zenoh.py --panel`."""
+    rows = []
     for n in (1, 10):
         rate, ms = panel_frames(n, 30.0)
         top, _ = panel_frames(n, 1e6)
-        rows.append((f"panel frame updates, {n} vehicle{'s' if n > 1 else ''} (telemetry at 50 Hz each)",
+        rows.append((f"panel frame updates, {n} vehicle{'s' if n > 1 else ''} (telemetry at 50 Hz each), no browser",
                      f"{rate:.1f} frames/s at the 30 Hz target, {ms:.2f} ms a frame; unthrottled {top:.0f} frames/s"))
+    if Path("/usr/bin/chromium").exists():
+        for n in (1, 10):
+            rate, ms = panel_frames(n, 30.0, browser=True)
+            rows.append((f"panel frame updates, {n} vehicle{'s' if n > 1 else ''}, one headless Chromium following bench0",
+                         f"{rate:.1f} frames/s at the 30 Hz target, {ms:.2f} ms a frame"))
     return rows
 
 
 if __name__ == "__main__":
-    for label, value in run():
+    for label, value in (panel_rows() if "--panel" in sys.argv else run()):
         print(f"  {label}  {value}")
