@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import companion.links.zenoh_contract as zc
 
 LINK_STALE_S = 0.5  # telemetry older than this: the Zenoh link is not healthy
-ARMING_STALE_S = 2.0  # arming checks older than this (8 missed at 4 Hz) are not the vehicle's word any more
+ARMING_STALE_S = 2.0  # arming checks this far behind the telemetry (8 missed at 4 Hz) are not the vehicle's word any more
 GREEN, RED = "#1a7f37", "#cf222e"
 
 
@@ -92,8 +92,11 @@ def checklist(view, now_s: float) -> Checklist:
         rows.append(CheckRow("arming checks", False, "the vehicle has published no arming checks yet "
                              "(software without the arming key: its reasons come only with a refused arm)", "ground"))
     else:
-        fresh = arming_age <= ARMING_STALE_S
-        rows.append(CheckRow("arming checks", fresh, f"from the vehicle {fmt_age(arming_age)} ago", "ground"))
+        # Stale on the vehicle's clock (a simulator may run slower than the wall), or heard nothing for long.
+        behind = t.time_s - arming.time_s if t is not None else 0.0
+        fresh = behind <= ARMING_STALE_S and arming_age <= 5.0 * ARMING_STALE_S
+        rows.append(CheckRow("arming checks", fresh, f"from the vehicle {fmt_age(max(0.0, behind))} before its newest "
+                             f"telemetry (heard {fmt_age(arming_age)} ago)", "ground"))
         for name, reason in zip(arming.check_names, arming.check_reasons):
             rows.append(CheckRow(name, not reason, reason or _annotation(name, t), "vehicle"))
     armed = t is not None and t.armed

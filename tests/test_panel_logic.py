@@ -134,7 +134,9 @@ def test_the_checklist_shows_the_vehicles_reason_red_and_disables_arm():
 
 def test_arm_is_enabled_only_when_every_row_is_green_and_the_vehicle_disarmed():
     assert checklist(_view({}), 100.0).arm_enabled
-    assert not checklist(_view({}, arming_seen=90.0), 100.0).arm_enabled  # the vehicle's checks are stale
+    assert not checklist(_view({}, arming_seen=80.0), 100.0).arm_enabled  # the vehicle's checks stopped
+    assert not checklist(_view({}, time_s=8.0), 100.0).arm_enabled  # 3 s behind the telemetry (vehicle clock)
+    assert checklist(_view({}, arming_seen=97.0), 100.0).arm_enabled  # a slow simulator: late on the wall, not behind
     assert not checklist(_view({}, seen=98.0), 100.0).arm_enabled  # the Zenoh link is stale
     assert not checklist(_view({}, armed=True, mode="idle"), 100.0).arm_enabled  # already armed
     none = checklist(_view(None), 100.0)  # a vehicle that publishes no arming checks
