@@ -81,13 +81,14 @@ class OperatorView:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Fly"):
             with gui.add_folder("Preflight"):
-                self.checklist_html = gui.add_html("<div>No vehicle selected.</div>")
-            self.status_md = gui.add_markdown("No vehicle selected.")
-            with gui.add_folder("Controls"):
+                # Arm above the checklist: the list's height changes as its lines do, the button stays put.
                 self.arm_button = gui.add_button("Arm", disabled=True, hint="enabled when every preflight check is green")
                 self.arm_button.on_click(lambda e: self._send("arming", "Arm", "arm"))
                 gui.add_button("Disarm").on_click(lambda e: self._send("arming", "Disarm", "disarm"))
                 self.slots["arming"] = gui.add_html(outcome_html(None, "arming"))
+                self.checklist_html = gui.add_html("<div>No vehicle selected.</div>")
+            self.status_md = gui.add_markdown("No vehicle selected.")
+            with gui.add_folder("Controls"):
                 self.takeoff_alt = gui.add_number("Take-off altitude (m)", self.panel.takeoff_altitude_m, min=0.2, max=2.5,
                                                   step=0.1)
                 gui.add_button("Take off").on_click(

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import companion.links.zenoh_contract as zc
 
-LINK_STALE_S = 0.5  # telemetry older than this: the Zenoh link is not healthy
+LINK_STALE_S = 1.0  # telemetry older than this (wall clock): the Zenoh link is not healthy
 ARMING_STALE_S = 2.0  # arming checks this far behind the telemetry (8 missed at 4 Hz) are not the vehicle's word any more
 GREEN, RED = "#1a7f37", "#cf222e"
 

@@ -74,7 +74,8 @@ def test_the_panel_flies_traverse_gap_from_the_mission_chooser(stack):
             page.get_by_text("Vehicles alive: sim1").wait_for(timeout=60_000)  # the vehicle appears
             page.get_by_text("mode disarmed").first.wait_for(timeout=30_000)  # with its live status
             # Controls, on the ground: arm; a refused command shows the vehicle's reason; kill asks first.
-            page.get_by_role("button", name="Arm", exact=True).click()
+            expect(page.get_by_role("button", name="Arm", exact=True)).to_be_enabled(timeout=90_000)  # all green
+            page.get_by_role("button", name="Arm", exact=True).click(timeout=60_000)
             armed = fleet.wait_for(lambda: fleet.latest("sim1").mode == "idle", 30.0)
             # Armed, Arm is disabled (the vehicle would refuse it); a refused Hold says why beside its buttons.
             expect(page.get_by_role("button", name="Arm", exact=True)).to_be_disabled(timeout=10_000)
