@@ -143,6 +143,7 @@ _TABLE: dict[str, _Def] = {
     "gains.pid.rate_i_limit_rad_s2": _d("MQ_PID_RILIM", "deg/s^2", 0, 100000, "PID: rate integral clamp"),
     "gains.pid.rate_d_cutoff_hz": _d("MQ_PID_RDFC", "Hz", 0.1, 500, "PID: low-pass of the D term's gyro difference"),
     # --- mixer ---
+    "gains.mixer.rp_collective_margin": _d("MQ_MIX_RPMRG", "", 0, 1, "mixer: how far roll/pitch may raise the collective (rotor range)"),
     "gains.mixer.yaw_collective_margin": _d("MQ_MIX_YAWMRG", "", 0, 1, "mixer: how far yaw may lower the collective (rotor range)"),
     # --- flight limits (companion/flight.py FlightConfig) ---
     "flight.controller": _d("MQ_CTRL", "", 0, len(CONTROLLER_NAMES) - 1, "controller: " + ", ".join(

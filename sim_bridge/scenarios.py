@@ -259,6 +259,10 @@ def _grasp(log, plant, world, params) -> dict:
     metrics["max_xy_err_m"] = float(exy.max())
     if grasped is not None and released is not None:
         true_mass = plant.vehicle_mass_kg + sum(p.mass_kg for p in world.payload)
+        # With thrust that is not the model's (k_f × s beyond the world's own airframe, as the
+        # robustness campaign draws it), the adaptation can only identify m / s: the thrust it
+        # believes it commands is 1/s of what the rotors give. Score against that.
+        true_mass *= world.mismatch.thrust_scale / plant.config.mismatch.thrust_scale
         window = (t >= released - 5.0) & (t < released)
         metrics["mass_estimate_err"] = float(np.mean(np.abs(log.mass_estimate_kg[window] - true_mass)) / true_mass)
     else:

@@ -311,6 +311,26 @@ def test_mixer_shifts_the_collective_for_roll_and_scales_roll_pitch_only_when_no
     assert all(lo - 1e-12 <= t <= hi + 1e-12 for t in thrusts)
 
 
+def test_roll_and_pitch_raise_the_collective_only_within_their_margin():
+    """Thrust priority: an attitude loop asking for more torque than the rotors have at a low
+    collective gets the collective raised by at most rp_collective_margin of a rotor's range (a
+    light airframe on 50 Hz ESCs oscillated in roll and climbed at full thrust when it was free)."""
+    for margin in (0.0, 0.1, 0.3):
+        mixer = Mixer(PARAMS, rp_collective_margin=margin)
+        lo, hi = mixer.thrust_min_n, mixer.thrust_max_n
+        widest = float(np.max(mixer.allocation_inverse(0.0)[:, 0]))
+        raise_max = 4 * margin * (hi - lo) / widest * float(np.mean(mixer.allocation_inverse(0.0)[:, 0]))
+        for collective in (2.0, 4.0, 8.0):
+            thrusts, _, saturated, applied = mixer.mix(collective, (1.5, -1.2, 0.0), 0.0)
+            assert saturated
+            assert applied[0] <= collective + raise_max + 1e-6, (margin, collective, applied[0])
+            assert applied[2] / applied[1] == pytest.approx(-1.2 / 1.5, rel=1e-9)  # the torque's direction kept
+            assert all(lo - 1e-12 <= t <= hi + 1e-12 for t in thrusts)
+    # a collective below what the rotors can give at idle still comes up to it (it is no raise)
+    thrusts, _, _, applied = Mixer(PARAMS, rp_collective_margin=0.0).mix(0.0, (0.0, 0.0, 0.0), 0.0)
+    assert all(t == pytest.approx(Mixer(PARAMS).thrust_min_n) for t in thrusts)
+
+
 # --- the ASMC law against the paper's equations written out with numpy -------------------------
 
 

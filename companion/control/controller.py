@@ -122,7 +122,7 @@ def make_controller(name: str, params: VehicleParams, gains: ControlGains | None
         raise ValueError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLER_NAMES)}")
     gains = ControlGains() if gains is None else gains
     mass = params.mass_kg
-    mixer = Mixer(params, gains.mixer.yaw_collective_margin)
+    mixer = Mixer(params, gains.mixer.yaw_collective_margin, rp_collective_margin=gains.mixer.rp_collective_margin)
     if name == "pid":
         law: ControlLaw = CascadePid(gains.pid, mass)
     else:

@@ -107,6 +107,7 @@ class MixerGains:
     """Prioritised desaturation (PX4-like sequential allocation)."""
 
     yaw_collective_margin: float = 0.15  # how far yaw may lower the collective, fraction of a rotor's range (PX4: 15 %)
+    rp_collective_margin: float = 0.1  # how far roll/pitch may raise the collective, fraction of a rotor's range
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,4 +160,5 @@ def gains_from_doc(doc: TomlDocument) -> ControlGains:
     require("asmc.thrust_min_ratio", 0.0 <= a.thrust_min_ratio < 1.0, "must be in [0, 1)")
     require("asmc.thrust_max_ratio", 0.0 < a.thrust_max_ratio <= 1.0, "must be in (0, 1]")
     require("mixer.yaw_collective_margin", 0.0 <= m.yaw_collective_margin <= 1.0, "must be in [0, 1]")
+    require("mixer.rp_collective_margin", 0.0 <= m.rp_collective_margin <= 1.0, "must be in [0, 1]")
     return gains

@@ -11,16 +11,22 @@ A(α)⁻¹ exactly; between them the interpolation error is below 1e-5 of the la
 Each rotor can give T ∈ [k_f ω_idle², k_f ω_max²]. When the wrench does not fit, it is
 desaturated in priority order, like PX4's sequential allocator (airmode for roll/pitch):
 
-1. roll/pitch with the collective: the collective shifts (up or down, as far as needed) to
-   fit the roll/pitch torque; only if no collective fits are roll and pitch scaled down
-   together (keeping the torque direction);
+0. the collective itself into the rotors' range (a collective below idle rises to it, one
+   above full thrust comes down);
+1. roll/pitch with the collective: the collective shifts down as far as needed, but *up* by
+   at most `rp_collective_margin` of a rotor's range on any rotor, to fit the roll/pitch
+   torque; what still does not fit scales roll and pitch down together (keeping the torque
+   direction). Thrust priority: an attitude loop that asks for more torque than the rotors
+   have cannot turn into a climb (with the collective free to rise, a light airframe on the
+   old 50 Hz ESC refresh oscillated in roll and climbed at full thrust to 4.5 m);
 2. yaw: added on top of 1 and reduced until it fits; it may only *lower* the collective, by at
    most `yaw_collective_margin` of the rotor range on any rotor (PX4's yaw margin at full
    thrust); yaw never raises the collective;
 3. the collective takes what is left: it is the quantity given up by the shifts above.
 
-So yaw authority is the first thing reduced, then the collective, and roll/pitch are never
-given up while any collective can carry them. Rotor speed ω = √(T/k_f).
+So yaw authority is the first thing reduced, then the collective, and roll/pitch are given up
+only beyond what the collective (lowered, or raised within its margin) can carry. Rotor speed
+ω = √(T/k_f).
 """
 
 from __future__ import annotations
@@ -95,10 +101,12 @@ def _closest_shift(t: Vec4, c: Vec4, lo: float, hi: float, k_min: float, k_max: 
 class Mixer:
     """Fold-aware inverse allocation with prioritised desaturation."""
 
-    __slots__ = ("_k_f", "thrust_min_n", "thrust_max_n", "_yaw_shift_max", "_fold_min", "_inv_step", "_nodes",
+    __slots__ = ("_k_f", "thrust_min_n", "thrust_max_n", "_yaw_shift_max", "_rp_shift_max", "_fold_min", "_inv_step",
+                 "_nodes",
                  "_inv_table", "_fwd_table", "_inv_delta", "_fwd_delta", "_fold", "_node", "_inv", "_fwd")
 
-    def __init__(self, params: VehicleParams, yaw_collective_margin: float = 0.15, grid_deg: float = 1.0) -> None:
+    def __init__(self, params: VehicleParams, yaw_collective_margin: float = 0.15, grid_deg: float = 1.0,
+                 rp_collective_margin: float = 0.1) -> None:
         rotor, frame = params.rotor, params.frame
         self._k_f = rotor.thrust_coeff_n_s2
         self.thrust_min_n = rotor.thrust_coeff_n_s2 * rotor.omega_idle_rad_s ** 2
@@ -117,8 +125,10 @@ class Mixer:
             self._inv_table.append(tuple(float(x) for x in inv.T.ravel()))  # column-major: c_T, c_x, c_y, c_z
             self._fwd_table.append(tuple(float(x) for x in a.ravel()))
         # the largest collective shift yaw may take: `margin` of the range on the most-shifted rotor
-        self._yaw_shift_max = yaw_collective_margin * (self.thrust_max_n - self.thrust_min_n) / max(
-            max(row[0:4]) for row in self._inv_table)
+        widest = max(max(row[0:4]) for row in self._inv_table)
+        self._yaw_shift_max = yaw_collective_margin * (self.thrust_max_n - self.thrust_min_n) / widest
+        # the most roll/pitch may raise the collective: `margin` of the range on the most-shifted rotor
+        self._rp_shift_max = rp_collective_margin * (self.thrust_max_n - self.thrust_min_n) / widest
         # slope of every entry from one node to the next, for the interpolation
         self._inv_delta = [tuple(b - a for a, b in zip(lo_, hi_)) for lo_, hi_ in zip(self._inv_table, self._inv_table[1:])]
         self._fwd_delta = [tuple(b - a for a, b in zip(lo_, hi_)) for lo_, hi_ in zip(self._fwd_table, self._fwd_table[1:])]
@@ -188,13 +198,17 @@ class Mixer:
         inv = self._inv
         lo, hi = self.thrust_min_n, self.thrust_max_n
         c = c0, c1, c2, c3 = inv[0:4]
-        # 1. roll/pitch with the collective (the collective may shift without bound)
+        # 0. the collective into the rotors' range
         base = (c0 * thrust_n, c1 * thrust_n, c2 * thrust_n, c3 * thrust_n)
+        k = _closest_shift(base, c, lo, hi, -_INF, _INF)
+        base = (base[0] + k * c0, base[1] + k * c1, base[2] + k * c2, base[3] + k * c3)
+        # 1. roll/pitch with the collective: down without bound, up by at most the margin
         rp = (inv[4] * tx + inv[8] * ty, inv[5] * tx + inv[9] * ty,
               inv[6] * tx + inv[10] * ty, inv[7] * tx + inv[11] * ty)
-        f = _fraction_that_fits(base, rp, c, lo, hi, -_INF, _INF)
+        up = self._rp_shift_max
+        f = _fraction_that_fits(base, rp, c, lo, hi, -_INF, up)
         t = (base[0] + f * rp[0], base[1] + f * rp[1], base[2] + f * rp[2], base[3] + f * rp[3])
-        k = _closest_shift(t, c, lo, hi, -_INF, _INF)
+        k = _closest_shift(t, c, lo, hi, -_INF, up)
         t = (t[0] + k * c0, t[1] + k * c1, t[2] + k * c2, t[3] + k * c3)
         # 2. yaw, lowering the collective by at most the yaw margin
         yaw = (inv[12] * tz, inv[13] * tz, inv[14] * tz, inv[15] * tz)
