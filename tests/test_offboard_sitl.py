@@ -21,15 +21,13 @@ from __future__ import annotations
 
 import asyncio
 import math
-import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from companion.flight import FlightConfig
-from tests.test_mavlink_sitl import (BIN, ROOT, WORLD, Sim, _hardware_priority, daemon_config, first, free_udp_port,
-                                     start_daemon, stop_daemon)
+from tests.test_mavlink_sitl import daemon_config, first, free_udp_port, start_daemon, stop_daemon
+from tests.test_mavlink_tools_sitl import LockstepSim
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
@@ -41,20 +39,6 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState  # noqa: E402
 pytestmark = pytest.mark.slow
 
 LIMITS = FlightConfig()
-
-
-class LockstepSim(Sim):
-    """`mq-sim sitl --lockstep`: the simulator owns the clock and waits for each actuator frame."""
-
-    def __init__(self, tmp: Path, duration_s: float, port: int) -> None:
-        self.truth = tmp / "truth.csv"
-        self.proc = subprocess.Popen(
-            [str(BIN / "mq-sim"), "sitl", "--lockstep", "--world", str(WORLD), "--duration", str(duration_s),
-             "--mocap-port", str(port), "--truth-log", str(self.truth)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_hardware_priority)
-        line = self.proc.stdout.readline()
-        assert line.startswith("serial: "), line + self.proc.stderr.read()
-        self.pty = line.split(": ", 1)[1].strip()
 
 
 def test_mavsdk_offboard_steps_reach_their_targets_within_the_limits_and_out_of_fence_is_clipped(tmp_path):
