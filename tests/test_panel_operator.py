@@ -34,6 +34,7 @@ import pandas as pd
 import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
+from tests.test_mavlink_sitl import _hardware_priority
 from tests.zenoh_helpers import DEPLOY, ROOT, Sim, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
@@ -47,8 +48,11 @@ class MocapRelay:
     """tests/mocap_relay.py as a child process: the simulator's mocap reaches the daemon after ``switch_on()``."""
 
     def __init__(self, from_port: int, to_port: int) -> None:
+        # At the simulator's hardware priority (SCHED_FIFO when root, as CI is): in lockstep the simulator
+        # outruns the wall clock, and a relay held off the CPU by the browser for 30 ms of wall time
+        # starved the vehicle of 200 ms of mocap (a "motion capture lost" descent in the take-off).
         self.proc = subprocess.Popen([sys.executable, "-m", "tests.mocap_relay", str(from_port), str(to_port)],
-                                     stdout=subprocess.PIPE, text=True, cwd=ROOT)
+                                     stdout=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_hardware_priority)
         assert self.proc.stdout.readline().strip() == "relay up"
 
     def switch_on(self) -> None:
