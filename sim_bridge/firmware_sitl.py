@@ -181,19 +181,7 @@ class FirmwareSitl(Sitl):
                 previous = out
                 command = self.board.command(now + dt)
                 self._check_escs(now + dt)
-                touchdowns = len(plant.touchdowns)
-                plant.step(command)
-                if len(plant.touchdowns) > touchdowns:
-                    at, speed = plant.touchdowns[-1]
-                    print(f"touchdown: at {at:.4f} s, {speed:.3f} m/s down", flush=True)
-                if self._truth and plant.steps % 10 == 0:
-                    if plant.steps % 1000 == 0:
-                        self._truth.flush()
-                    x, y, z = plant.centre_position()
-                    qw, qx, qy, qz = plant.attitude_wxyz
-                    self._truth.write(f"{plant.time_s:.4f},{x:.6f},{y:.6f},{z:.6f},{math.degrees(plant.fold_rad):.3f},"
-                                      f"{int(command.armed)},{int(plant.on_ground)},{qw:.6f},{qx:.6f},{qy:.6f},{qz:.6f},"
-                                      f"{battery.voltage_v:.3f}\n")
+                self._step_plant(command, battery.voltage_v)
         finally:
             self.wall_s = time.monotonic() - wall0
             print(self.summary(), flush=True)

@@ -297,20 +297,25 @@ class Sitl:
                 stopped, last = self.arduino.trips[-1]
                 print(f"watchdog: motors stopped at {stopped:.4f} s, {stopped - last:.4f} s after the last valid command",
                       flush=True)
-            touchdowns = len(plant.touchdowns)
-            plant.step(command)
-            if len(plant.touchdowns) > touchdowns:
-                at, speed = plant.touchdowns[-1]
-                print(f"touchdown: at {at:.4f} s, {speed:.3f} m/s down", flush=True)
-            if self._truth and plant.steps % 10 == 0:
-                if plant.steps % 1000 == 0:
-                    self._truth.flush()
-                x, y, z = plant.centre_position()
-                qw, qx, qy, qz = plant.attitude_wxyz
-                self._truth.write(f"{plant.time_s:.4f},{x:.6f},{y:.6f},{z:.6f},{math.degrees(plant.fold_rad):.3f},"
-                                  f"{int(command.armed)},{int(plant.on_ground)},{qw:.6f},{qx:.6f},{qy:.6f},{qz:.6f},"
-                                  f"{self.injector.battery.voltage_v:.3f}\n")
+            self._step_plant(command, self.injector.battery.voltage_v)
         self.close()
+
+    def _step_plant(self, command, battery_v: float) -> None:
+        """One plant step under `command`: a touchdown is printed, the truth log gets a row at 100 Hz."""
+        plant = self.plant
+        touchdowns = len(plant.touchdowns)
+        plant.step(command)
+        if len(plant.touchdowns) > touchdowns:
+            at, speed = plant.touchdowns[-1]
+            print(f"touchdown: at {at:.4f} s, {speed:.3f} m/s down", flush=True)
+        if self._truth and plant.steps % 10 == 0:
+            if plant.steps % 1000 == 0:
+                self._truth.flush()
+            x, y, z = plant.centre_position()
+            qw, qx, qy, qz = plant.attitude_wxyz
+            self._truth.write(f"{plant.time_s:.4f},{x:.6f},{y:.6f},{z:.6f},{math.degrees(plant.fold_rad):.3f},"
+                              f"{int(command.armed)},{int(plant.on_ground)},{qw:.6f},{qx:.6f},{qy:.6f},{qz:.6f},"
+                              f"{battery_v:.3f}\n")
 
     def close(self) -> None:
         if self._truth:
