@@ -266,8 +266,12 @@ def test_mavsdk_flies_and_tunes_while_mavutil_fetches_the_parameters(sitl) -> No
     try:
         asyncio.run(asyncio.wait_for(scenario(), 150))
     except Exception as exc:
-        raise AssertionError(f"{exc!r}; the vehicle said: {report.get('texts')}") from exc
+        daemon = sitl["daemon"]
+        daemon.kill()
+        raise AssertionError(f"{exc!r}; the vehicle said: {report.get('texts')}; the daemon printed:\n"
+                             f"{daemon.communicate(timeout=10)[1][-3000:]}") from exc
 
+    assert any(t.endswith(": armed") for t in report["texts"]), report["texts"]  # STATUSTEXT reaches MAVSDK
     assert Autopilot(report["autopilot"]) == Autopilot.PX4  # MAVSDK took the identity
     pv, euler, battery, truth = report["ground"]
     assert (pv.position.north_m, pv.position.east_m, pv.position.down_m) == pytest.approx(

@@ -15,6 +15,7 @@ Pure: no I/O, no clock; the object holds only the controller's own state.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Protocol
 
@@ -50,6 +51,16 @@ class ControlLaw(Protocol):
     def applied(self, thrust_n: float, torque_b_nm: Vec3, saturated: bool) -> None: ...
 
 
+@functools.lru_cache(maxsize=8)
+def _inertia_rows(params: VehicleParams, nodes: int) -> tuple[Vec3, ...]:
+    """diag J at each grid node, once per vehicle model: a gain change rebuilds the controller on
+    the loop thread, and this table costs ~20 ms here (~80 ms on a Pi 4); the model itself changes
+    rarely (disarmed only)."""
+    frame = params.frame
+    return tuple(tuple(float(x) for x in np.diag(mass_properties(params, float(a)).inertia_kgm2))
+                 for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, nodes))
+
+
 class InertiaTable:
     """diag J(α) of the model (eqs. 3–5) on a 1° fold grid, linearly interpolated (error < 4e-5 relative), last angle cached."""
 
@@ -62,8 +73,7 @@ class InertiaTable:
         self._fold_min = frame.fold_min_rad
         self._inv_step = (nodes - 1) / span
         self._last = nodes - 1
-        self._rows = [tuple(float(x) for x in np.diag(mass_properties(params, float(a)).inertia_kgm2))
-                      for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, nodes)]
+        self._rows = _inertia_rows(params, nodes)
         self._fold = math.nan
         self._value: Vec3 = self._rows[0]
 

@@ -31,6 +31,7 @@ only beyond what the collective (lowered, or raised within its margin) can carry
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -98,6 +99,23 @@ def _closest_shift(t: Vec4, c: Vec4, lo: float, hi: float, k_min: float, k_max: 
     return low if low > 0.0 else (high if high < 0.0 else 0.0)
 
 
+@functools.lru_cache(maxsize=8)
+def _allocation_tables(params: VehicleParams, nodes: int) -> tuple[tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...]]:
+    """(inverse, forward) allocation at each fold node, once per vehicle model (a gain change
+    rebuilds the mixer on the loop thread: ~45 ms here, ~180 ms on a Pi 4, without this cache).
+    The inverse is column-major (c_T, c_x, c_y, c_z); ValueError when the CoG leaves the rotors."""
+    frame = params.frame
+    inv_table, fwd_table = [], []
+    for fold in np.linspace(frame.fold_min_rad, frame.fold_max_rad, nodes):
+        a = allocation_matrix(params, float(fold))
+        inv = np.linalg.inv(a)
+        if np.any(inv[:, 0] <= 0.0):
+            raise ValueError(f"fold {math.degrees(fold):.1f}°: the CoG is outside the rotors, pure thrust needs a negative rotor")
+        inv_table.append(tuple(float(x) for x in inv.T.ravel()))
+        fwd_table.append(tuple(float(x) for x in a.ravel()))
+    return tuple(inv_table), tuple(fwd_table)
+
+
 class Mixer:
     """Fold-aware inverse allocation with prioritised desaturation."""
 
@@ -115,15 +133,7 @@ class Mixer:
         self._nodes = max(2, int(math.ceil(math.degrees(span) / grid_deg - 1e-9)) + 1)
         self._fold_min = frame.fold_min_rad
         self._inv_step = (self._nodes - 1) / span
-        self._inv_table: list[tuple[float, ...]] = []
-        self._fwd_table: list[tuple[float, ...]] = []
-        for fold in np.linspace(frame.fold_min_rad, frame.fold_max_rad, self._nodes):
-            a = allocation_matrix(params, float(fold))
-            inv = np.linalg.inv(a)
-            if np.any(inv[:, 0] <= 0.0):
-                raise ValueError(f"fold {math.degrees(fold):.1f}°: the CoG is outside the rotors, pure thrust needs a negative rotor")
-            self._inv_table.append(tuple(float(x) for x in inv.T.ravel()))  # column-major: c_T, c_x, c_y, c_z
-            self._fwd_table.append(tuple(float(x) for x in a.ravel()))
+        self._inv_table, self._fwd_table = _allocation_tables(params, self._nodes)
         # the largest collective shift yaw may take: `margin` of the range on the most-shifted rotor
         widest = max(max(row[0:4]) for row in self._inv_table)
         self._yaw_shift_max = yaw_collective_margin * (self.thrust_max_n - self.thrust_min_n) / widest
