@@ -10,7 +10,7 @@ Frames and units as everywhere in the core: world frame z up (ENU), SI units, ra
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TypeAlias
 
 from companion.messages import Vec3
@@ -60,6 +60,9 @@ class StartMission:
 
     mission: Mission
     mission_id: str = ""
+    # The envelope `mission` was already checked against (off the loop thread): the core skips
+    # its own check if it is the envelope it flies now (compared by identity), else checks again.
+    checked_against: object | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True, slots=True)

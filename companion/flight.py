@@ -219,6 +219,7 @@ class FlightCore:
         self._events: list[Event] = []
         self._last_step = -1
         self._links = LinkStatus()
+        self._board_restarts_at_arm = 0  # the board's restart count when the vehicle armed
         self._offboard_sp: Setpoint | None = None
         self._offboard_s = -math.inf
         self._offboard_clipped = False  # the client was told its target is outside the flyable volume
@@ -398,6 +399,7 @@ class FlightCore:
             if reasons:
                 return self._refuse("arming", *reasons)
             self.mode = IDLE
+            self._board_restarts_at_arm = self._links.board_restarts
             self.controller.reset()
             self._hold_w_m = self.estimator.estimate().position_w_m
             self._yaw_sp = self._yaw_now()
@@ -411,7 +413,7 @@ class FlightCore:
             self._disarm("info", "disarmed")
             return ACCEPTED
         if isinstance(cmd, StartMission):
-            return self._start_mission(now, cmd.mission, cmd.mission_id)
+            return self._start_mission(now, cmd.mission, cmd.mission_id, cmd.checked_against is self.envelope)
         if isinstance(cmd, Takeoff):
             if mode == DISARMED:
                 return self._refuse("takeoff", "disarmed: arm first")
@@ -588,8 +590,8 @@ class FlightCore:
         self._offboard_point = target
         return Setpoint(target, (held[0], held[1], held[2]), yaw_rad=sp.yaw_rad)
 
-    def _start_mission(self, now: float, mission: Mission, mission_id: str) -> CommandResult:
-        errors = self.check_mission(mission)
+    def _start_mission(self, now: float, mission: Mission, mission_id: str, checked: bool = False) -> CommandResult:
+        errors = [] if checked else self.check_mission(mission)
         if errors:
             return self._refuse(f"mission '{mission.name}'", *(str(e) for e in errors))
         if self.mode == DISARMED:
@@ -719,7 +721,8 @@ class FlightCore:
             config.geofence_max_w_m, links.battery_v, links.ground_link_age_s, links.ground_link_seen,
             mode == OFFBOARD, now - self._offboard_s, fold_error, payload,
             max(0.0, self._payload_peak_kg - mass_now) if payload else 0.0, self._saturated_since is not None,
-            self._finite, mode in (MISSION, TAKEOFF, LAND, DESCEND), self._settings_problems, v)
+            self._finite, mode in (MISSION, TAKEOFF, LAND, DESCEND), self._settings_problems, v,
+            mode != DISARMED and links.board_restarts > self._board_restarts_at_arm)
 
     def _react(self, now: float, state: FailsafeState, est: Estimate) -> None:
         """Fly the failsafe action that was just raised (never a lower one than is being flown)."""

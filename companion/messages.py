@@ -77,3 +77,4 @@ class LinkStatus:
     servo_feedback_rad: float | None = None
     ground_link_age_s: float = float("inf")
     ground_link_seen: bool = False
+    board_restarts: int = 0  # times the Arduino restarted (BOOT) after the daemon had heard from it

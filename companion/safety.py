@@ -107,6 +107,7 @@ class Health:
     autonomous: bool  # a mission or a landing is running (ground-link loss does not interrupt it)
     settings_problems: tuple[str, ...] = ()
     velocity_w_m_s: Vec3 = (0.0, 0.0, 0.0)
+    board_restarted: bool = False  # the Arduino restarted (BOOT) since the vehicle armed
 
 
 # --------------------------------------------------------------------------- arming checks
@@ -265,6 +266,10 @@ def _watchdog(h: Health, c: SafetyConfig) -> str | None:
     return "the Arduino's motor watchdog stopped the motors: our commands are not reaching it" if h.watchdog_tripped else None
 
 
+def _board_restart(h: Health, c: SafetyConfig) -> str | None:
+    return "the Arduino restarted in flight (BOOT): its motors stopped while it restarted" if h.board_restarted else None
+
+
 def _ground_lost(h: Health, c: SafetyConfig) -> str | None:
     if h.ground_link_seen and h.ground_link_age_s > c.ground_link_timeout_s:
         return f"ground link lost ({h.ground_link_age_s:.1f} s)"
@@ -371,6 +376,10 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
     FailsafeRule("arduino_watchdog", Action.TERMINATE, lambda c: 0.0, _watchdog,
                  "the Arduino reports its 75 ms motor watchdog tripped (commands lost on the way down)", "0",
                  "never in flight: we disarm too, so the board cannot restart the motors when the link returns"),
+    FailsafeRule("board_restart", Action.LAND, lambda c: 0.0, _board_restart,
+                 "the Arduino sends BOOT while armed (a watchdog reset, a brown-out): its outputs stopped for the restart"
+                 " and drive the motors again from our next frame; its IMU time is re-synchronised on the BOOT", "0",
+                 "never in flight: land, then disarm"),
     FailsafeRule("ground_link_lost", Action.LAND, lambda c: 0.0, _ground_lost_attended,
                  "no MAVLink or Zenoh message from any ground station for ground_link_timeout_s, after one has spoken,"
                  " outside a mission", "0", _CLEARS),

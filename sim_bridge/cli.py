@@ -235,9 +235,9 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     params = _load_params(args.params)
     try:
         world = load_world(args.world)
-        check_sitl(world.faults, args.world)
+        check_sitl(world.faults, args.world, lockstep=args.lockstep)
         faults = load_faults(args.faults) if args.faults else ()
-        check_sitl(faults, args.faults or "")
+        check_sitl(faults, args.faults or "", lockstep=args.lockstep)
     except ConfigError as exc:
         print(f"mq-sim: {exc}", file=sys.stderr)
         return 2

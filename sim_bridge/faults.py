@@ -73,6 +73,7 @@ class Fault:
 
     KIND: ClassVar[str] = ""
     SITL: ClassVar[bool] = True  # can be injected through the real serial and UDP links
+    IN_PROCESS: ClassVar[bool] = True  # can be injected in the in-process lockstep runner
 
     @property
     def end_s(self) -> float:
@@ -270,9 +271,37 @@ class EstimatorDivergence(Fault):
     KIND: ClassVar[str] = "estimator_divergence"
 
 
+@dataclass(frozen=True, slots=True)
+class BoardRestart(Fault):
+    """The Arduino restarts (a watchdog reset, a brown-out): for `duration_s` (default 50 ms) it
+    is silent and its outputs are off; then it sends BOOT, its micros() starts again from zero, and
+    it drives the motors again from the next valid command. SITL in real time only: the daemon's
+    board clock is what it tests (in lockstep the board's time is the daemon's)."""
+
+    duration_s: float = 0.05
+    KIND: ClassVar[str] = "board_restart"
+    IN_PROCESS: ClassVar[bool] = False
+
+
+@dataclass(frozen=True, slots=True)
+class BoardClockJump(Fault):
+    """The board's IMU timestamps jump by `jump_s` (a corrupted stamp that passed the CRC, for a
+    window of one sample, or a new time base, until the end). SITL in real time only."""
+
+    jump_s: float = 9.331
+    KIND: ClassVar[str] = "board_clock_jump"
+    IN_PROCESS: ClassVar[bool] = False
+
+    def problems(self) -> list[tuple[str, str]]:
+        out = Fault.problems(self)
+        if not (math.isfinite(self.jump_s) and abs(self.jump_s) < 4000.0):
+            out.append(("jump_s", f"must be a finite time within ±4000 s (micros() wraps at 4295 s), got {self.jump_s}"))
+        return out
+
+
 FAULT_CLASSES: tuple[type[Fault], ...] = (
     MocapDropout, MocapJump, ImuDropout, ImuNan, SerialCut, GroundLinkLoss, OffboardStop, GeofencePush,
-    BatteryLow, BatteryCritical, ServoStall, PayloadDrop, RotorWeak, EstimatorDivergence)
+    BatteryLow, BatteryCritical, ServoStall, PayloadDrop, RotorWeak, EstimatorDivergence, BoardRestart, BoardClockJump)
 FAULT_TYPES: dict[str, type[Fault]] = {cls.KIND: cls for cls in FAULT_CLASSES}
 FAULT_KINDS: tuple[str, ...] = tuple(FAULT_TYPES)
 
@@ -361,9 +390,12 @@ def load_faults(path: str | Path) -> tuple[Fault, ...]:
     return parse_faults(text, str(path))
 
 
-def check_sitl(faults: Iterable[Fault], file: str = "") -> None:
+def check_sitl(faults: Iterable[Fault], file: str = "", lockstep: bool = False) -> None:
     """Raise ConfigError for a fault SITL cannot inject (and say why)."""
     for index, fault in enumerate(faults):
+        if lockstep and not fault.IN_PROCESS:
+            raise ConfigError(file, 0, f"faults[{index}].kind", f"{fault.KIND} needs --realtime: in lockstep the "
+                              "board's time is the daemon's clock, which it would move")
         if not fault.SITL:
             reason = {"imu_nan": "the serial wire carries IMU samples as integers, which cannot hold a NaN",
                       "ground_link_loss": "the ground station is another process: stop it instead",
@@ -389,6 +421,7 @@ class FaultInjector:
 
         self.faults = tuple(sorted(faults, key=lambda f: f.at_s))
         self.plant = plant
+        self.board_faults = tuple(f for f in self.faults if not f.IN_PROCESS)  # the SITL board plays these
         self.battery = battery if battery is not None else Battery()
         self.ground_station = ground_station
         self._ground_period = ground_period_s

@@ -41,7 +41,7 @@ from companion.links.mavlink_mocap import MocapEncoder
 from companion.messages import ActuatorCommand
 from sim_bridge.battery import Battery
 from sim_bridge.config import PlantConfig
-from sim_bridge.faults import Fault, FaultInjector, check_sitl
+from sim_bridge.faults import BoardClockJump, BoardRestart, Fault, FaultInjector, check_sitl
 from sim_bridge.plant import Plant
 from sim_bridge.sensors import Imu, Mocap
 from sim_bridge.worldfile import WorldFile
@@ -59,6 +59,9 @@ class SitlConfig:
     reply_timeout_s: float = 30.0  # lockstep: the daemon is gone if it says nothing this long (wall)
 
 
+_RESET_OUTPUTS = ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False)  # a board in reset drives nothing
+
+
 class SimulatedArduino:
     """The board's behaviour, on the same sans-IO codec as the daemon: decode commands, keep the
     motor watchdog, frame IMU, battery and status messages."""
@@ -71,6 +74,16 @@ class SimulatedArduino:
         self.last_command_s = -math.inf
         self.trips: list[tuple[float, float]] = []  # (time motors stopped, time of the last valid command)
         self._tripped = True  # PROTOCOL.md: "The board is tripped until the first command arrives"
+        self.epoch_s = 0.0  # simulated time of the board's last (re)start: micros() counts from it
+        self.clock_jump_s = 0.0  # added to its stamps (a board_clock_jump fault)
+
+    def restart(self, now_s: float) -> bytes:
+        """The board comes out of a reset: micros() from zero, no command yet, BOOT on the wire."""
+        self.epoch_s = now_s
+        self.last_command, self.last_command_s = None, -math.inf
+        self._tripped = True
+        self.decoder = wire.Decoder(wire.Direction.DOWN)
+        return self.encoder.encode(wire.Error(wire.ErrorCode.BOOT, wire.PROTOCOL_VERSION))
 
     def receive(self, data: bytes, now_s: float, deliver: bool = True) -> int:
         """Take downlink bytes; returns how many actuator commands they held.
@@ -103,7 +116,7 @@ class SimulatedArduino:
 
     def imu_frame(self, time_s: float, accel: tuple, gyro: tuple) -> bytes:
         clip = lambda v, lim: max(-lim, min(lim, v))  # noqa: E731 - the sensor saturates, it does not wrap
-        sample = wire.ImuSample(int(round(time_s * 1e6)) & 0xFFFFFFFF,
+        sample = wire.ImuSample(int(round((time_s - self.epoch_s + self.clock_jump_s) * 1e6)) & 0xFFFFFFFF,
                                 tuple(clip(a, 163.0) for a in accel), tuple(clip(g, 40.9) for g in gyro))  # type: ignore[arg-type]
         return self.encoder.encode(sample)
 
@@ -145,7 +158,7 @@ class Sitl:
         self.imu = Imu(plant_config.imu, self.plant.noise("imu"))
         self.arduino = SimulatedArduino(params)
         faults = tuple(world.faults) + tuple(faults)
-        check_sitl(faults)
+        check_sitl(faults, lockstep=config.lockstep)
         # The battery, the plant's faults and the sensors' faults; the wire's faults are here.
         self.injector = FaultInjector(faults, self.plant, Battery(world.battery))
         self.encoder = MocapEncoder()
@@ -159,6 +172,8 @@ class Sitl:
         if self._truth:
             self._truth.write("time_s,x_m,y_m,z_m,fold_deg,armed,on_ground,qw,qx,qy,qz,battery_v\n")
         self.uplink_bytes_dropped = 0
+        self._resetting = False
+        self._restarted: dict[int, float] = {}
         self._fault_log: list[tuple[float, str]] = []
         self.latencies_s: list[float] = []
         self._imu_written: list[float] = []
@@ -261,10 +276,12 @@ class Sitl:
             self._send_mocap(injector.mocap(self.mocap.poll(plant)))
             samples = injector.imu(self.imu.poll(plant), wire=True)
             up_cut, down_cut = injector.uplink_cut(now), injector.downlink_cut(now)
-            if up_cut:
-                samples = []  # the cable is off: nothing reaches the daemon, and it waits for nothing
+            out = self._board_faults(now)
+            resetting = self._resetting
+            if up_cut or resetting:
+                samples = []  # the cable is off (or the board in reset): nothing reaches the daemon
+            down_cut = down_cut or resetting
             expected = 0
-            out = b""
             for sample in samples:
                 out += self.arduino.imu_frame(sample.time_s, sample.accel_b_m_s2, sample.gyro_b_rad_s)
                 if self._next_tick is None:
@@ -274,7 +291,7 @@ class Sitl:
                     self._next_tick += self._period
             if now >= self._next_status:
                 status = self.arduino.status_frames(battery.voltage_v, battery.current_a, math.degrees(plant.servo_rad))
-                if not up_cut:
+                if not up_cut and not resetting:
                     out += status
                 self._next_status += 0.1
             if out:
@@ -292,13 +309,33 @@ class Sitl:
             else:
                 self._read_commands(0, now, deliver=not down_cut)
             trips = len(self.arduino.trips)
-            command = self.arduino.command(now)
+            command = self.arduino.command(now) if not resetting else _RESET_OUTPUTS
             if len(self.arduino.trips) > trips:
                 stopped, last = self.arduino.trips[-1]
                 print(f"watchdog: motors stopped at {stopped:.4f} s, {stopped - last:.4f} s after the last valid command",
                       flush=True)
             self._step_plant(command, self.injector.battery.voltage_v)
         self.close()
+
+    def _board_faults(self, now: float) -> bytes:
+        """The board's own faults (sim_bridge/faults.py BoardRestart, BoardClockJump) at `now`;
+        the bytes it sends for them (BOOT when a reset ends)."""
+        out = b""
+        resetting = False
+        jump = 0.0
+        for fault in self.injector.board_faults:
+            if isinstance(fault, BoardRestart):
+                if fault.active(now):
+                    resetting = True
+                elif self._restarted.get(id(fault)) is None and now >= fault.end_s:
+                    self._restarted[id(fault)] = now
+                    out += self.arduino.restart(now)
+                    print(f"fault: board restarted at {now:.4f} s (BOOT sent, micros() from 0)", flush=True)
+            elif isinstance(fault, BoardClockJump) and fault.active(now):
+                jump += fault.jump_s
+        self._resetting = resetting
+        self.arduino.clock_jump_s = jump
+        return out
 
     def _step_plant(self, command, battery_v: float) -> None:
         """One plant step under `command`: a touchdown is printed, the truth log gets a row at 100 Hz."""

@@ -82,6 +82,7 @@ RULE_CASES = [
     ("imu_lost_long", {"imu_age_s": 0.35}),
     ("serial_lost", {"serial_age_s": 0.2}),
     ("arduino_watchdog", {"watchdog_tripped": True}),
+    ("board_restart", {"board_restarted": True}),
     ("ground_link_lost", {"ground_link_seen": True, "ground_link_age_s": 6.0}),
     ("ground_link_lost_in_mission", {"ground_link_seen": True, "ground_link_age_s": 6.0, "autonomous": True}),
     ("offboard_lost", {"offboard": True, "offboard_age_s": 0.6}),

@@ -21,6 +21,7 @@ import select
 import signal
 import socket
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,14 +30,19 @@ from companion import vehicle as vm
 from companion.config_file import ConfigError
 from companion.control.gains import load_gains
 from companion.daemon.config import DaemonConfig, load_daemon_config
+from companion.daemon.ground import CoreGate, CoreProxy, GroundWorker
 from companion.daemon.logs import open_run_logs, run_label
 from companion.daemon.sdnotify import Notifier
 from companion.commands import Arm, Kill, StartMission
 from companion.flight import FlightCore, FlightInputs
 from companion.links import arduino as wire
+from companion.links.board_clock import BoardClock
 from companion.links.mavlink_mocap import MocapDecoder
 from companion.messages import ImuSample, LinkStatus
 from companion.mission import MissionRejected, load_and_validate
+
+
+SERIAL_RETRY_S = 0.1  # a hung-up serial port is tried again this often
 
 
 @dataclass(slots=True)
@@ -46,20 +52,6 @@ class LoopStats:
     ticks: int = 0
     overruns: int = 0
     worst_late_s: float = 0.0
-
-
-class ImuClock:
-    """Arduino micros() (uint32, wraps every 71.6 min) to seconds, unwrapped."""
-
-    def __init__(self) -> None:
-        self._last: int | None = None
-        self._wraps = 0
-
-    def seconds(self, time_us: int) -> float:
-        if self._last is not None and time_us < self._last and self._last - time_us > 0x80000000:
-            self._wraps += 1
-        self._last = time_us
-        return (time_us + self._wraps * 0x100000000) * 1e-6
 
 
 class Daemon:
@@ -81,8 +73,14 @@ class Daemon:
         self.uplink = wire.Decoder(wire.Direction.UP)
         self.downlink = wire.Encoder()
         self.mocap = MocapDecoder(config.mocap.latency_s)
-        self.imu_clock = ImuClock()
-        self.imu_offset_s: float | None = None  # wall-clock mode: daemon time − Arduino time (its minimum)
+        self.board_clock = BoardClock(self.sensor_clock)  # the Arduino's micros() on our clock
+        self._board_clock_seen = (0, 0)  # (restarts, jumps) already reported
+        self._board_boots = 0  # BOOT messages heard; the first one is the board's start, later ones restarts
+        self._board_restarts = 0  # restarts after we had heard from the board (LinkStatus: a failsafe in flight)
+        self._board_errors: dict[str, int] = {}
+        self._serial_errors = 0  # reads that found the port hung up
+        self._write_errors = 0
+        self._serial_quiet_until = -math.inf
         self.notifier = Notifier.from_environment()
         self.stats = LoopStats()
         self.stopped = False
@@ -109,8 +107,15 @@ class Daemon:
         self._battery_v = math.nan
         self._servo_feedback_rad: float | None = None
         self.last_tick_s = 0.0  # the time of the newest tick (shells stamp their commands with it)
-        # The ground-link shells (MAVLink, Zenoh): each is serviced once per tick after the core
-        # has stepped (`service(now, outputs)`) and says when it last heard a ground station
+        # The ground side (companion/daemon/ground.py): on the wall clock the ground links and the
+        # flight log run on their own thread, fed each tick's outputs, and reach the core only
+        # through the gate the loop serves between ticks; on the sensor clock they run in place.
+        self.gate = CoreGate()
+        self.shell_core = core if self.sensor_clock else CoreProxy(core, self.gate)
+        self.ground = GroundWorker(self._write_row, self._service_shells, self.log, inline=self.sensor_clock,
+                                   realtime_priority=1 if config.loop.realtime_priority > 0 else 0)
+        # The ground-link shells (MAVLink, Zenoh): each is serviced with every tick's outputs
+        # (`service(now, outputs)`) and says when it last heard a ground station
         # (`last_ground_s`, on the daemon's clock; −inf: never).
         self.shells: list = []
         self._open_shells()
@@ -158,18 +163,50 @@ class Daemon:
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def _read_serial(self) -> list:
-        data = self.serial.read(4096)
-        return self.uplink.feed(data) if data else []
+    def _read_serial(self, now: float) -> list:
+        try:
+            data = os.read(self.serial.fileno(), 4096)  # the port is non-blocking: what has come, no more
+        except BlockingIOError:
+            return []
+        except OSError as exc:
+            data, error = b"", exc.strerror or str(exc)
+        else:
+            error = "end of file"
+        if not data:  # the far end hung up (a USB cable out, the simulator gone): the failsafes see the silence
+            self._serial_errors += 1
+            self._serial_quiet_until = now + SERIAL_RETRY_S  # do not spin on a port that is always "readable"
+            if self._serial_errors in (1, 10, 100, 1000, 10000):
+                self.log(f"serial port {self.serial.port}: no data ({error}); retrying every "
+                         f"{SERIAL_RETRY_S * 1000:.0f} ms ({self._serial_errors} times)")
+            return []
+        return self.uplink.feed(data)
 
-    def _imu_time(self, sample: wire.ImuSample, arrival_s: float) -> float:
-        t = self.imu_clock.seconds(sample.time_us)
-        if self.sensor_clock:
-            return t
-        offset = arrival_s - t
-        if self.imu_offset_s is None or offset < self.imu_offset_s:
-            self.imu_offset_s = offset  # the least delay seen is the best estimate of the offset
-        return t + self.imu_offset_s
+    def _imu_time(self, sample: wire.ImuSample, arrival_s: float) -> float | None:
+        """The sample's time on the daemon's clock; None: an odd stamp, dropped (and counted)."""
+        t = self.board_clock.time_s(sample.time_us, arrival_s)
+        stats = self.board_clock.stats
+        if stats.jumps != self._board_clock_seen[1]:
+            self._board_clock_seen = (stats.restarts, stats.jumps)
+            self.core.notify("warning", f"the Arduino's clock jumped by {stats.last_jump_s:+.3f} s: IMU time "
+                                        f"re-synchronised ({stats.jumps} jumps, {stats.dropped} samples dropped)")
+        return t
+
+    def _board_error(self, msg: wire.Error, arrival_s: float) -> None:
+        """What the board reports about itself: a (re)start, or a fault it counted."""
+        if msg.code == wire.ErrorCode.BOOT:
+            self._board_boots += 1
+            self.board_clock.restart()
+            if self._serial_last_s > -math.inf:  # we had heard from it: it restarted under us
+                self._board_restarts += 1
+                self.core.notify("critical" if self.core.mode != "disarmed" else "warning",
+                                 f"the Arduino restarted (BOOT, protocol {msg.detail}): its motors stopped; "
+                                 f"IMU time re-synchronised")
+            return
+        name = msg.code.name.lower()
+        count = self._board_errors.get(name, 0) + 1
+        self._board_errors[name] = count
+        if count in (1, 10, 100, 1000, 10000):
+            self.log(f"the Arduino reports {name} (detail {msg.detail}; {count} so far)")
 
     def _take_imu(self, msg: wire.ImuSample, time_s: float, arrival_s: float) -> None:
         self._pending_imu.append(ImuSample(time_s, msg.accel_b_m_s2, msg.gyro_b_rad_s))
@@ -178,7 +215,11 @@ class Daemon:
     def _take_uplink(self, messages, arrival_s: float) -> None:
         for msg in messages:
             if isinstance(msg, wire.ImuSample):
-                self._take_imu(msg, self._imu_time(msg, arrival_s), arrival_s)
+                t = self._imu_time(msg, arrival_s)
+                if t is not None:
+                    self._take_imu(msg, t, arrival_s)
+            elif isinstance(msg, wire.Error):
+                self._board_error(msg, arrival_s)
             elif isinstance(msg, wire.Status):
                 self._watchdog_tripped = msg.watchdog_tripped
                 if msg.servo_feedback_deg is not None:
@@ -192,7 +233,7 @@ class Daemon:
         """The links as the core sees them this tick."""
         ground = max((shell.last_ground_s for shell in self.shells), default=-math.inf)
         return LinkStatus(now - self._serial_last_s, self._watchdog_tripped, self._battery_v,
-                          self._servo_feedback_rad, now - ground, ground > -math.inf)
+                          self._servo_feedback_rad, now - ground, ground > -math.inf, self._board_restarts)
 
     def _drain_udp(self, arrival_s: float) -> None:
         while True:
@@ -220,18 +261,26 @@ class Daemon:
         try:
             self.serial.write(frame)
         except Exception as exc:  # a vanished port must not kill the loop: the Arduino's watchdog is the last line
-            self.log(f"serial write failed: {exc}")
-        self.flight_log.write(out.telemetry, None, out.events)
-        for event in out.events:
-            self.log(f"{event.severity}: {event.text}")
-        for shell in self.shells:
-            try:
-                shell.service(now, out)
-            except Exception as exc:  # a ground link must never take the loop down
-                self.log(f"{type(shell).__name__} failed: {exc!r}")
+            self._write_errors += 1
+            if self._write_errors in (1, 10, 100, 1000, 10000):
+                self.log(f"serial write failed: {exc} ({self._write_errors} times)")
+        self.gate.run_pending(now)  # what the ground links asked of the core, between two ticks
+        self.ground.publish(now, out)
         if self.autostart and not self.mission_started and self.mission is not None:
             self._autostart(now, out.telemetry)
         self.stats.ticks += 1
+
+    # --- the ground side (its own thread on the wall clock) -------------------------------------
+
+    def _write_row(self, telemetry, events) -> None:
+        self.flight_log.write(telemetry, None, events)
+
+    def _service_shells(self, now: float, outputs) -> None:
+        for shell in self.shells:
+            try:
+                shell.service(now, outputs)
+            except Exception as exc:  # a ground link must never take the loop down
+                self.log(f"{type(shell).__name__} failed: {exc!r}")
 
     def _autostart(self, now: float, telemetry) -> None:
         if self.restart_reason.startswith("restart after an unclean"):
@@ -261,6 +310,8 @@ class Daemon:
         signal.signal(signal.SIGINT, self.stop)
         self.log(f"up ({self.restart_reason}); serial {self.serial.port}, mocap UDP {self.udp.getsockname()[1]}, "
                  f"{self.config.loop.rate_hz:g} Hz on the {'sensor' if self.sensor_clock else 'wall'} clock; logs in {self.run_dir}")
+        self.gate.loop_thread = threading.get_ident()
+        self.ground.start()  # before SCHED_FIFO, which a new thread would inherit
         self._realtime_setup()
         self.notifier.ready()
         try:
@@ -315,11 +366,12 @@ class Daemon:
         ticks_at_report = 0
         while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
             wait = next_slot + period - time.monotonic()
-            readable = select.select([fd], [], [], wait)[0] if wait > 0.0 else []
+            watched = [fd] if time.monotonic() >= self._serial_quiet_until else []
+            readable = select.select(watched, [], [], wait)[0] if wait > 0.0 else []
             now = time.monotonic()
             before = len(self._pending_imu)
             if readable:
-                self._take_uplink(self._read_serial(), now)
+                self._take_uplink(self._read_serial(now), now)
             fresh = len(self._pending_imu) > before
             if fresh:
                 # A sample ticks if half a period has passed since the last tick, or if its slot
@@ -375,6 +427,8 @@ class Daemon:
                     self._take_uplink((msg,), 0.0)  # on the sensor clock the arrival time is unused
                     continue
                 t = self._imu_time(msg, 0.0)  # on the sensor clock: the sample's own time
+                if t is None:
+                    continue
                 if next_tick is None:
                     next_tick = t
                 # Ticks that fell due before this sample (the uplink was silent) run at their own
@@ -405,6 +459,7 @@ class Daemon:
             self.serial.flush()
         except Exception:
             pass
+        self.ground.stop(lambda: self.gate.run_pending(self.last_tick_s))
         for shell in self.shells:
             try:
                 shell.close()
@@ -419,8 +474,16 @@ class Daemon:
         mocap = self.mocap.stats
         self.log(f"serial uplink: frames_ok={up.frames_ok} bad_crc={up.bad_crc} truncated={up.truncated} "
                  f"malformed={up.malformed} unknown_id={up.unknown_id} seq_gaps={up.seq_gaps} garbage_bytes={up.garbage_bytes}")
+        clock = self.board_clock.stats
+        self.log(f"board: boots={self._board_boots} restarts={self._board_restarts} clock_jumps={clock.jumps} "
+                 f"odd_stamps_dropped={clock.dropped}" + "".join(f" {k}={v}" for k, v in sorted(self._board_errors.items())))
         self.log(f"mocap: poses={mocap.poses} bad_frames={mocap.bad_frames} ignored={mocap.ignored_messages} "
                  f"rejected={mocap.rejected_values}")
+        g = self.ground.stats
+        if not self.ground.inline:
+            self.log(f"ground thread: {g.rows} ticks in {g.batches} batches, {g.busy_s:.2f} s CPU, "
+                     f"{g.dropped_rows} ticks dropped, {g.errors} errors; core requests: {self.gate.calls} run, "
+                     f"{self.gate.deferred} ticks deferred some, {self.gate.withdrawn} withdrawn")
         self.log(f"stopped after {self.stats.ticks} ticks, {self.stats.overruns} overruns "
                  f"(worst tick interval {(self.stats.worst_late_s + self.period) * 1000:.2f} ms); motors off")
 

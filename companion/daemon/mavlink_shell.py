@@ -92,7 +92,7 @@ class MavlinkShell:
         self.last_ground_s = -math.inf
         self.endpoints: list[_Endpoint] = []
         self._announced = False
-        core = daemon.core
+        self.core = core = daemon.shell_core  # the core, or on the wall clock its proxy for the ground thread
         if not 1 <= config.system_id <= 255:
             raise MavlinkShellError(f"mavlink.system_id must be 1..255, got {config.system_id}")
         registry = build_registry(core.settings)
@@ -198,7 +198,7 @@ class MavlinkShell:
         if not self._announced:  # after the daemon's "up" line
             self._announced = True
             daemon.log(self.describe())
-        core = daemon.core
+        core = self.core
         telemetry = outputs.telemetry
         gcs = self.gcs
         gcs.observe(telemetry, core)
@@ -259,7 +259,7 @@ class MavlinkShell:
         """Reboot the flight core in place: the same object (every shell holds a reference to it)
         initialised afresh from its current settings — new estimator, controller, failsafe state."""
         daemon = self.daemon
-        if daemon.core.reboot(daemon.last_tick_s, "rebooted by a ground station").accepted:
+        if self.core.reboot(daemon.last_tick_s, "rebooted by a ground station").accepted:
             daemon.log("flight core rebooted on request of a ground station (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)")
 
     def close(self, quiet: bool = False) -> None:

@@ -217,7 +217,7 @@ class ZenohShell:
     def for_daemon(cls, daemon) -> "ZenohShell":
         """The shell of a ``companion.daemon.main.Daemon`` (its core, config and log)."""
         config = daemon.config
-        return cls(daemon.core, config.vehicle_id, daemon.params, config.zenoh, config.base_dir, daemon.log)
+        return cls(daemon.shell_core, config.vehicle_id, daemon.params, config.zenoh, config.base_dir, daemon.log)
 
     # --- Zenoh threads: queue, count, never touch the core --------------------------------------
 
@@ -358,7 +358,8 @@ class ZenohShell:
     def _mission(self, now: float, req: zc.MissionRequest) -> zc.MissionReply:
         name = req.file_name or "mission.yaml"
         try:
-            mission = load_and_validate(req.text, name, self.core.envelope)
+            envelope = self.core.envelope  # the check runs here, off the loop thread; the core trusts it
+            mission = load_and_validate(req.text, name, envelope)
         except MissionRejected as exc:
             return zc.MissionReply(False, "", "", 0, False, tuple(str(e) for e in exc.errors) or ("rejected",))
         if req.mission_id and not all(c.isalnum() or c in "-_." for c in req.mission_id):
@@ -369,7 +370,7 @@ class ZenohShell:
         self._mission_count += 1
         mission_id = req.mission_id or f"{self.vehicle_id}-{self._run_token}-{self._mission_count}"
         if req.start:
-            result = self._start(now, mission, mission_id, req.arm)
+            result = self._start(now, mission, mission_id, req.arm, envelope)
             if not result.accepted:
                 return zc.MissionReply(False, mission_id, mission.name, len(mission.steps), False, tuple(result.reasons) or ("refused",))
         self._missions[mission_id] = mission
@@ -378,7 +379,7 @@ class ZenohShell:
             self._missions.popitem(last=False)
         return zc.MissionReply(True, mission_id, mission.name, len(mission.steps), req.start, ())
 
-    def _start(self, now: float, mission, mission_id: str, arm: bool) -> cmds.CommandResult:
+    def _start(self, now: float, mission, mission_id: str, arm: bool, checked_against=None) -> cmds.CommandResult:
         """Start a mission, arming first when asked and disarmed; a refusal leaves the vehicle as it was."""
         armed_here = False
         if arm and self.core.mode == "disarmed":
@@ -386,7 +387,7 @@ class ZenohShell:
             if not result.accepted:
                 return result
             armed_here = True
-        result = self.core.command(now, cmds.StartMission(mission, mission_id))
+        result = self.core.command(now, cmds.StartMission(mission, mission_id, checked_against))
         if not result.accepted and armed_here:
             self.core.command(now, cmds.Disarm())
         return result
