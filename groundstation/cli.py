@@ -3,7 +3,8 @@
     mq-gcs validate FILE [FILE ...]              check mission files offline: format, fields, references
     mq-gcs vehicles [--watch]                    the vehicles alive on Zenoh (liveliness)
     mq-gcs run FILE --vehicle ID                 fly a mission file and follow it (exit 0: success)
-    mq-gcs panel [--host H] [--port P]           the browser panel (http://127.0.0.1:8080)
+    mq-gcs panel [--host H] [--port P]           the browser panel (http://127.0.0.1:8080; off loopback it needs a
+                 [--token T] [--observer]       token, printed at start when not given: groundstation/panel_access.py)
     mq-gcs replay LOG [--host H] [--port P]      play a flight log (flight.csv) in the 3D view (http://127.0.0.1:8090)
     mq-gcs router --config deploy/zenoh/router.json5   a Zenoh router for the lab (deploy/ZENOH.md)
 
@@ -122,14 +123,28 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_panel(args: argparse.Namespace) -> int:
-    from groundstation.panel import serve
+    import os
 
+    from groundstation.panel import serve
+    from groundstation.panel_access import AccessError, make_policy
+    from groundstation.panel_front import FrontError
+
+    try:
+        access = make_policy(args.host, operator_token=args.token or os.environ.get("MQ_PANEL_TOKEN", ""),
+                             observer_token=args.observer_token or os.environ.get("MQ_PANEL_OBSERVER_TOKEN", ""),
+                             observer_only=args.observer, allowed_origins=tuple(args.allow_origin or ()))
+    except AccessError as exc:
+        print(f"mq-gcs panel: {exc}", file=sys.stderr)
+        return 2
     fleet = _open_fleet(args, heartbeat_hz=5.0)
     if fleet is None:
         return 2
     stop = _stop_on_signals()
     try:
-        return serve(fleet, args.missions, args.host, args.port, stop)
+        return serve(fleet, args.missions, args.host, args.port, stop, access)
+    except FrontError as exc:  # the front cannot listen there
+        print(f"mq-gcs panel: {exc}", file=sys.stderr)
+        return 2
     finally:
         fleet.close()
 
@@ -196,8 +211,16 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--find-timeout", type=float, default=10.0, help="wait this long for the vehicle to appear (s)")
     _zenoh_options(run)
     panel = sub.add_parser("panel", help="the browser panel (Viser)")
-    panel.add_argument("--host", default="127.0.0.1")
-    panel.add_argument("--port", type=int, default=8080)
+    panel.add_argument("--host", default="127.0.0.1", help="the address to listen on (default 127.0.0.1, this machine "
+                       "only; any other address requires a token)")
+    panel.add_argument("--port", type=int, default=8080, help="the port (default 8080; 0 picks a free one)")
+    panel.add_argument("--token", help="the operator's token (default: $MQ_PANEL_TOKEN, else generated and printed when "
+                       "the panel is off loopback; given on loopback, it is required there too)")
+    panel.add_argument("--observer-token", help="a read-only token (default: $MQ_PANEL_OBSERVER_TOKEN, else generated "
+                       "and printed whenever a token is required)")
+    panel.add_argument("--observer", action="store_true", help="read-only panel: no browser can command")
+    panel.add_argument("--allow-origin", action="append", metavar="URL", help="also accept websockets from this Origin "
+                       "(an authenticating reverse proxy's, e.g. https://panel.lab; repeatable)")
     panel.add_argument("--missions", default=str(SHIPPED_MISSIONS), help="the mission chooser's folder (default deploy/missions)")
     _zenoh_options(panel)
     replay = sub.add_parser("replay", help="play a flight log (the daemon's flight.csv) in the 3D view")

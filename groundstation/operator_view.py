@@ -17,12 +17,19 @@ The side panel:
   view), Start/Pause/Resume/Abort with the outcome beside them, the step, ETA and result;
 - **Plots**: the paper's figures for the current or last flight, in mission time (figures.py);
 - **Events**: the vehicle's event stream.
+
+Every browser is a ``PanelClient`` (panel.py: Viser's client id, the address and role the panel's
+front admitted it with). An **observer** gets the same view without any command control, and a
+command from it (a crafted message) is refused, never sent. Every command is sent to the vehicle
+its control names at the moment it was pressed (a confirmation dialog is bound to the vehicle it
+asks about), and logged by the panel with the client that sent it (``Panel.record_command``).
 """
 
 from __future__ import annotations
 
 import math
 import threading
+import time
 
 import companion.links.zenoh_contract as zc
 from companion.mission import MissionRejected, load_mission
@@ -30,6 +37,7 @@ from groundstation.camera import CAMERA_MODES, follow_pose, frame_pose
 from groundstation.feedback import Outcome, outcome_html, outcome_of
 from groundstation.figures import add_figure_plots, set_figure_data, x_range
 from groundstation.mission_path import path_segments, planned_path
+from groundstation.panel_access import OBSERVER
 from groundstation.preflight import checklist, checklist_html
 from groundstation.run import EXIT_OK, launch, step_durations
 from groundstation.scene_geometry import box_edges, quat_z, wall_panels
@@ -44,8 +52,11 @@ FOLLOW_STEP_M = 0.005  # the follow camera moves when the vehicle has moved this
 class OperatorView:
     """The GUI, world and camera of one browser (``client``) of ``panel``."""
 
-    def __init__(self, panel, client) -> None:
+    def __init__(self, panel, client, who) -> None:
         self.panel, self.client, self.fleet = panel, client, panel.fleet
+        self.who = who  # panel.PanelClient: id, address, role
+        self.observer = who.role == OBSERVER
+        self.arm_button = None
         self.selected = NONE
         self.outcome: Outcome | None = None
         self.camera_mode = CAMERA_MODES[0]
@@ -71,6 +82,8 @@ class OperatorView:
     def _build(self) -> None:
         gui = self.client.gui
         gui.add_markdown("**morphquad** — missions and telemetry over Zenoh")
+        if self.observer:
+            gui.add_markdown("**Observer** — read-only: this browser sees every vehicle and commands none.")
         self.vehicle_list = gui.add_dropdown("Vehicle", [NONE], initial_value=NONE, hint="vehicles alive on Zenoh")
         self.vehicle_list.on_update(lambda _e: self.select(self.vehicle_list.value))
         self.alive_md = gui.add_markdown("Vehicles alive: none")
@@ -81,41 +94,22 @@ class OperatorView:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Fly"):
             with gui.add_folder("Preflight"):
-                # Arm above the checklist: the list's height changes as its lines do, the button stays put.
-                self.arm_button = gui.add_button("Arm", disabled=True, hint="enabled when every preflight check is green")
-                self.arm_button.on_click(lambda e: self._send("arming", "Arm", "arm"))
-                gui.add_button("Disarm").on_click(lambda e: self._send("arming", "Disarm", "disarm"))
-                self.slots["arming"] = gui.add_html(outcome_html(None, "arming"))
+                if not self.observer:
+                    self._build_arming(gui)
                 self.checklist_html = gui.add_html("<div>No vehicle selected.</div>")
             self.status_md = gui.add_markdown("No vehicle selected.")
-            with gui.add_folder("Controls"):
-                self.takeoff_alt = gui.add_number("Take-off altitude (m)", self.panel.takeoff_altitude_m, min=0.2, max=2.5,
-                                                  step=0.1)
-                gui.add_button("Take off").on_click(
-                    lambda e: self._send("takeoff", "Take off", "takeoff", altitude_m=float(self.takeoff_alt.value)))
-                self.slots["takeoff"] = gui.add_html(outcome_html(None, "takeoff"))
-                g = gui.add_button_group("Flight", ("Land", "Hold", "Resume"))
-                g.on_click(lambda e: self._send("flight", e.target.value, e.target.value.lower()))
-                self.slots["flight"] = gui.add_html(outcome_html(None, "flight"))
-                self.fold_slider = gui.add_slider("Fold (deg)", 0.0, 70.0, 1.0, 0.0, hint="fold the arms (hold first in flight)")
-                gui.add_button("Fold to slider").on_click(
-                    lambda e: self._send("fold", f"Fold to {self.fold_slider.value:.0f}°", "fold",
-                                         fold_rad=math.radians(float(self.fold_slider.value))))
-                self.slots["fold"] = gui.add_html(outcome_html(None, "fold"))
-                gr = gui.add_button_group("Gripper", ("Grasp", "Release"))
-                gr.on_click(lambda e: self._send("gripper", e.target.value, e.target.value.lower()))
-                self.slots["gripper"] = gui.add_html(outcome_html(None, "gripper"))
-                gui.add_button("Kill", color="red", hint="stop the motors now (asks first)").on_click(self._confirm_kill)
-                self.slots["kill"] = gui.add_html(outcome_html(None, "kill"))
+            if not self.observer:
+                self._build_controls(gui)
         with tabs.add_tab("Mission"):
             files = self.panel.mission_files()
             self.mission_list = gui.add_dropdown("Mission file", files or [NO_FILES], initial_value=files[0] if files else NO_FILES)
             self.mission_list.on_update(lambda _e: self._show_world())
             gui.add_button("Rescan missions folder").on_click(lambda _e: self._rescan())
             self.mission_md = gui.add_markdown("")
-            m = gui.add_button_group("Run", ("Start", "Pause", "Resume", "Abort"))
-            m.on_click(self._mission_button)
-            self.slots["mission"] = gui.add_html(outcome_html(None, "mission"))
+            if not self.observer:
+                m = gui.add_button_group("Run", ("Start", "Pause", "Resume", "Abort"))
+                m.on_click(self._mission_button)
+                self.slots["mission"] = gui.add_html(outcome_html(None, "mission"))
             self.progress = gui.add_progress_bar(0.0)
             self.progress_md = gui.add_markdown("No mission flying.")
         with tabs.add_tab("Plots"):
@@ -123,6 +117,36 @@ class OperatorView:
             self.plots = add_figure_plots(gui)
         with tabs.add_tab("Events"):
             self.events_md = gui.add_markdown("No events yet.")
+
+    def _build_arming(self, gui) -> None:
+        """Arm and Disarm (an operator's browser only)."""
+        # Arm above the checklist: the list's height changes as its lines do, the button stays put.
+        self.arm_button = gui.add_button("Arm", disabled=True, hint="enabled when every preflight check is green")
+        self.arm_button.on_click(lambda e: self._send("arming", "Arm", "arm"))
+        gui.add_button("Disarm").on_click(lambda e: self._send("arming", "Disarm", "disarm"))
+        self.slots["arming"] = gui.add_html(outcome_html(None, "arming"))
+
+    def _build_controls(self, gui) -> None:
+        """Take off, land/hold/resume, fold, gripper, kill (an operator's browser only)."""
+        with gui.add_folder("Controls"):
+            self.takeoff_alt = gui.add_number("Take-off altitude (m)", self.panel.takeoff_altitude_m, min=0.2, max=2.5,
+                                              step=0.1)
+            gui.add_button("Take off").on_click(
+                lambda e: self._send("takeoff", "Take off", "takeoff", altitude_m=float(self.takeoff_alt.value)))
+            self.slots["takeoff"] = gui.add_html(outcome_html(None, "takeoff"))
+            g = gui.add_button_group("Flight", ("Land", "Hold", "Resume"))
+            g.on_click(lambda e: self._send("flight", e.target.value, e.target.value.lower()))
+            self.slots["flight"] = gui.add_html(outcome_html(None, "flight"))
+            self.fold_slider = gui.add_slider("Fold (deg)", 0.0, 70.0, 1.0, 0.0, hint="fold the arms (hold first in flight)")
+            gui.add_button("Fold to slider").on_click(
+                lambda e: self._send("fold", f"Fold to {self.fold_slider.value:.0f}°", "fold",
+                                     fold_rad=math.radians(float(self.fold_slider.value))))
+            self.slots["fold"] = gui.add_html(outcome_html(None, "fold"))
+            gr = gui.add_button_group("Gripper", ("Grasp", "Release"))
+            gr.on_click(lambda e: self._send("gripper", e.target.value, e.target.value.lower()))
+            self.slots["gripper"] = gui.add_html(outcome_html(None, "gripper"))
+            gui.add_button("Kill", color="red", hint="stop the motors now (asks first)").on_click(self._confirm_kill)
+            self.slots["kill"] = gui.add_html(outcome_html(None, "kill"))
 
     # --- selection and missions ------------------------------------------------------------------
 
@@ -136,6 +160,13 @@ class OperatorView:
         self.alive_md.content = "Vehicles alive: " + (", ".join(alive) if alive else "none")
 
     def select(self, vid: str) -> None:
+        """This browser's selection (only this browser's dropdown calls it; another's cannot reach it)."""
+        if vid != NONE and vid not in self.fleet.vehicles():  # a crafted value, or a vehicle gone meanwhile
+            self.panel.log(f"mq-gcs panel: {self.who.describe()} chose {vid[:60]!r}, not a vehicle alive: ignored")
+            self.vehicles_changed()
+            if self.vehicle_list.value != self.selected:
+                self.vehicle_list.value = self.selected
+            return
         with self._lock:
             if vid != self.selected:
                 self.outcome = None
@@ -216,13 +247,17 @@ class OperatorView:
         if key == self._path_from and not force:
             return
         landed = t is None or t.landed
-        pts = planned_path(mission, start, float(self.takeoff_alt.value) if landed else None)
+        pts = planned_path(mission, start, self.takeoff_altitude_m() if landed else None)
         self._path_points = pts
         if self._path_node is not None:
             self._path_node.remove()
         self._path_node = self.client.scene.add_line_segments("/world/planned_path", path_segments(pts), colors=PATH_COLOUR,
                                                               thickness=3.0, thickness_units="screen")
         self._path_from = key
+
+    def takeoff_altitude_m(self) -> float:
+        box = getattr(self, "takeoff_alt", None)  # an observer has no controls
+        return float(box.value) if box is not None else float(self.panel.takeoff_altitude_m)
 
     # --- feedback -------------------------------------------------------------------------------
 
@@ -238,19 +273,39 @@ class OperatorView:
             self.outcome = outcome
             self._render_slots()
 
-    def _send(self, control: str, action: str, name: str, **kwargs) -> None:
-        vid = self.selected
+    def refuse_observer(self, vid: str, name: str, arguments: str = "") -> bool:
+        """True (and logged as refused) when this browser is an observer: it commands nothing."""
+        if not self.observer:
+            return False
+        from groundstation.panel import CommandRecord
+
+        self.panel.record_command(CommandRecord(time.time(), self.who, vid, name, arguments, False,
+                                                ("observer: this browser is read-only; nothing sent",)))
+        return True
+
+    def _send(self, control: str, action: str, name: str, vid: str | None = None, **kwargs) -> None:
+        """Send ``name`` to ``vid`` (the selection now, unless the control was bound to a vehicle)."""
+        from groundstation.panel import CommandRecord
+
+        vid = self.selected if vid is None else vid
+        arguments = ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in kwargs.items())
+        if self.refuse_observer(vid, name, arguments):
+            return
         if vid == NONE:
             self.set_outcome(outcome_of(control, action, False, ("choose a vehicle first",)))
             return
-        self.set_outcome(Outcome(control, action, "pending"))
+        self.set_outcome(Outcome(control, f"{vid}: {action}", "pending"))
         reply = self.fleet.command(vid, name, **kwargs)
+        self.panel.record_command(CommandRecord(time.time(), self.who, vid, name, arguments, reply.accepted,
+                                                tuple(reply.reasons)))
         self.set_outcome(outcome_of(control, f"{vid}: {action}", reply.accepted, reply.reasons))
         if not reply.accepted:
             self.panel.notify(self.client, f"{vid}: {name} refused", "\n".join(reply.reasons))
 
     def _confirm_kill(self, event) -> None:
-        vid = self.selected
+        vid = self.selected  # the dialog is bound to this vehicle: confirming kills it, whatever changes meanwhile
+        if self.refuse_observer(vid, "kill"):
+            return
         if vid == NONE:
             self.set_outcome(outcome_of("kill", "Kill", False, ("choose a vehicle first",)))
             return
@@ -262,7 +317,7 @@ class OperatorView:
 
             def kill(_e) -> None:
                 modal.close()
-                self._send("kill", "Kill", "kill")
+                self._send("kill", "Kill", "kill", vid=vid)
 
             def cancel(_e) -> None:
                 modal.close()
@@ -273,6 +328,8 @@ class OperatorView:
 
     def _mission_button(self, event) -> None:
         action = event.target.value
+        if self.refuse_observer(self.selected, action.lower()):
+            return
         if action == "Start":
             if self.selected == NONE:
                 self.set_outcome(outcome_of("mission", "Start", False, ("choose a vehicle first",)))
@@ -282,6 +339,8 @@ class OperatorView:
             self._send("mission", action, action.lower())
 
     def _start_mission(self, vid: str) -> None:
+        from groundstation.panel import CommandRecord
+
         name, text, mission, error = self.chosen_mission()
         if mission is None:
             self.set_outcome(outcome_of("mission", f"Start {name}", False, tuple(error.splitlines()) or ("does not load",)))
@@ -294,10 +353,12 @@ class OperatorView:
         self._launching = True
         self._update_path(force=True)  # the plan from where it starts
         try:
-            code, reply, message = launch(self.fleet, vid, text, name, mission, float(self.takeoff_alt.value), 120.0,
+            code, reply, message = launch(self.fleet, vid, text, name, mission, self.takeoff_altitude_m(), 120.0,
                                           lambda line: setattr(self.progress_md, "content", line))
         finally:
             self._launching = False
+        self.panel.record_command(CommandRecord(time.time(), self.who, vid, "start", f"mission={name}", code == EXIT_OK,
+                                                tuple(line.strip() for line in message.splitlines() if line.strip())))
         if code != EXIT_OK:
             reasons = tuple(line.strip() for line in message.splitlines() if line.strip())
             self.set_outcome(outcome_of("mission", action, False, reasons or ("refused",)))
@@ -366,7 +427,7 @@ class OperatorView:
         if state != self._checklist_state or now - self._checklist_shown_s >= 1.0:
             self._checklist_state, self._checklist_shown_s = state, now
             self.checklist_html.content = checklist_html(c, vid)
-        if self.arm_button.disabled != (not c.arm_enabled):
+        if self.arm_button is not None and self.arm_button.disabled != (not c.arm_enabled):
             self.arm_button.disabled = not c.arm_enabled
         if view is None or view.telemetry is None:
             self.status_md.content = "No vehicle selected." if vid == NONE else f"**{vid}**: waiting for telemetry…"

@@ -1,8 +1,13 @@
 """`mq-gcs panel`: the browser panel (Viser) for every vehicle the fleet sees.
 
     mq-gcs panel [--host 127.0.0.1] [--port 8080] [--missions deploy/missions] [--connect tcp/HOST:PORT]
+                 [--token T] [--observer-token T] [--observer] [--allow-origin URL]
 
-Open http://127.0.0.1:8080. The 3D view (world ENU, z up, 1 grid cell = 0.5 m) shows each
+Open http://127.0.0.1:8080. Who may use it (panel_access.py): on loopback anyone on this machine,
+off loopback only a browser holding the operator's or the observer's token (printed at start when
+not given); every websocket's Origin is checked; an observer (``--observer``, or the observer
+token) sees everything and commands nothing. Viser listens on a free loopback port behind the
+panel's front (panel_front.py), which is the only socket a browser reaches. The 3D view (world ENU, z up, 1 grid cell = 0.5 m) shows each
 vehicle's model, with arms, motor bases and propellers folding at the live fold angle (the
 vehicle's own model table from its ``info``) and the angle in its label, its trail and setpoint.
 That part of the scene is shared by every browser. Everything an operator chooses is per browser
@@ -17,7 +22,12 @@ records the plots draw (figures.py), and the frame loop that updates every brows
 
 from __future__ import annotations
 
+import asyncio
+import collections
+import contextlib
+import io
 import math
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -29,6 +39,8 @@ import companion.links.zenoh_contract as zc
 from groundstation.figures import FlightRecord
 from groundstation.fleet import Fleet
 from groundstation.operator_view import OperatorView
+from groundstation.panel_access import OBSERVER, OPERATOR, AccessPolicy, is_loopback, make_policy
+from groundstation.panel_front import FrontClient, PanelFront
 from groundstation.scene_geometry import arm_pose, quat_z
 
 TRAIL_S = 15.0
@@ -40,6 +52,54 @@ PROBLEMS = ("emergency", "alert", "critical", "error", "warning")
 def fold_label(vehicle_id: str, fold_rad: float) -> str:
     """The vehicle's label in the view: its id and fold angle α in whole degrees."""
     return f"{vehicle_id}  α {math.degrees(fold_rad):.0f}°"
+
+
+@dataclass(frozen=True, slots=True)
+class PanelClient:
+    """Who a browser is: Viser's client id, the front's admission (address, role)."""
+
+    client_id: int
+    address: str
+    role: str
+
+    def describe(self) -> str:
+        return f"client {self.client_id} ({self.address}, {self.role})"
+
+
+@dataclass(frozen=True, slots=True)
+class CommandRecord:
+    """One command sent from the panel, as logged: who, to which vehicle, what, and the answer."""
+
+    wall_time_s: float
+    client: PanelClient
+    vehicle_id: str
+    command: str
+    arguments: str
+    accepted: bool
+    reasons: tuple[str, ...]
+
+    def line(self) -> str:
+        answer = "accepted" if self.accepted else "refused: " + "; ".join(self.reasons)
+        args = f" ({self.arguments})" if self.arguments else ""
+        return f"mq-gcs panel: command {self.command}{args} to {self.vehicle_id} from {self.client.describe()}: {answer}"
+
+
+def _viser_peer_port(server, client) -> int | None:
+    """The local port of the connection Viser holds for ``client`` (the front's, when it came through it).
+
+    Viser 1.1 exposes no peer address; its websocket server keeps each client's connection in
+    ``_live_connections`` (its own ``disconnect_all_clients`` reads it). Checked at start()."""
+    conn = server._websock_server._live_connections.get(client.client_id)
+    if conn is None or not conn.remote_address:
+        return None
+    return int(conn.remote_address[1])
+
+
+def _drop_viser_client(server, client) -> None:
+    ws = server._websock_server
+    conn, loop = ws._live_connections.get(client.client_id), ws._background_event_loop
+    if conn is not None and loop is not None:
+        asyncio.run_coroutine_threadsafe(conn.close(1008, "connect through the panel's front"), loop)
 
 
 # --- one vehicle in the scene ------------------------------------------------------------------------
@@ -68,8 +128,16 @@ class Panel:
     """The Viser server and its update loop. ``start()``, then ``stop()``."""
 
     def __init__(self, fleet: Fleet, missions_dir: str | Path, host: str = "127.0.0.1", port: int = 8080,
-                 frame_hz: float = 30.0, takeoff_altitude_m: float = 1.0) -> None:
+                 frame_hz: float = 30.0, takeoff_altitude_m: float = 1.0, access: AccessPolicy | None = None,
+                 log=print) -> None:
         self.fleet = fleet
+        self.access = access if access is not None else make_policy(host)
+        if not is_loopback(host) and not self.access.require_credential:
+            raise ValueError(f"the panel on {host!r} (not loopback) must require a credential")
+        self.log = log
+        self.front: PanelFront | None = None
+        self.clients: dict[int, PanelClient] = {}  # Viser client id → who it is
+        self.command_log: collections.deque[CommandRecord] = collections.deque(maxlen=2000)
         self.missions_dir = Path(missions_dir)
         self.host, self.port, self.frame_hz = host, port, frame_hz
         self.takeoff_altitude_m = takeoff_altitude_m
@@ -91,8 +159,23 @@ class Panel:
     def start(self) -> "Panel":
         import viser
 
-        self.server = viser.ViserServer(host=self.host, port=self.port, label="morphquad ground station")
-        self.port = self.server.get_port()
+        # Viser on a free loopback port; the front (credential, Origin, roles) on the asked address.
+        # Viser prints a banner with its own (internal) address whatever ``verbose`` says; a browser must
+        # not be sent there, so it is held back and the backend is named for what it is.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host="127.0.0.1", port=0, label="morphquad ground station", verbose=False)
+        self.log(f"mq-gcs panel: viewer backend on 127.0.0.1:{self.server.get_port()} (reached only through the panel's front)")
+        if not hasattr(self.server._websock_server, "_live_connections"):
+            self.server.stop()
+            raise RuntimeError(f"viser {viser.__version__}: its websocket server keeps no _live_connections; the panel "
+                               "cannot tell who a browser is (groundstation/panel.py, _viser_peer_port)")
+        self.front = PanelFront(self.access, self.host, self.port, self.server.get_port(), log=self.log)
+        try:
+            self.front.start()
+        except Exception:
+            self.server.stop()
+            raise
+        self.port = self.front.port
         s = self.server
         s.scene.set_up_direction("+z")
         s.initial_camera.position = (-2.6, -3.2, 2.4)  # behind and left of the origin, looking along +x
@@ -112,24 +195,67 @@ class Panel:
 
     @property
     def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        """A URL a browser on this machine can open (the addresses really listened on: ``listening``)."""
+        host = self.host
+        if host in ("0.0.0.0", "", "::"):
+            host = socket.gethostname()
+        elif ":" in host:
+            host = f"[{host}]"
         return f"http://{host}:{self.port}"
+
+    @property
+    def listening(self) -> list[str]:
+        """Every address:port the front listens on (0.0.0.0 is every IPv4 interface)."""
+        bound = self.front.bound if self.front is not None else []
+        return [f"[{h}]:{p}" if ":" in h else f"{h}:{p}" for h, p in bound]
+
+    def login_urls(self) -> list[tuple[str, str]]:
+        """(role, URL) for each credential: the URL logs a browser in (``?token=``)."""
+        a = self.access
+        if not a.require_credential:
+            return [(a.default_role, self.url)]
+        out = []
+        if a.operator_token:
+            out.append((OPERATOR, f"{self.url}/?token={a.operator_token}"))
+        if a.observer_token:
+            out.append((OBSERVER, f"{self.url}/?token={a.observer_token}"))
+        return out
 
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=3.0)
+        if self.front is not None:
+            self.front.stop()
         if self.server is not None:
             self.server.stop()
 
     def _on_connect(self, client) -> None:
-        view = OperatorView(self, client)
+        port = _viser_peer_port(self.server, client)
+        admitted: FrontClient | None = self.front.client_for(port) if port is not None else None
+        if admitted is None:  # straight to Viser's loopback port, past the front: no panel for it
+            self.log(f"mq-gcs panel: dropped viewer client {client.client_id}: it did not come through the panel's front")
+            _drop_viser_client(self.server, client)
+            return
+        who = PanelClient(client.client_id, admitted.address, admitted.role)
+        self.log(f"mq-gcs panel: {who.describe()} connected")
+        view = OperatorView(self, client, who)
         with self._lock:
+            self.clients[client.client_id] = who
             self.views[client.client_id] = view
 
     def _on_disconnect(self, client) -> None:
         with self._lock:
             self.views.pop(client.client_id, None)
+            who = self.clients.pop(client.client_id, None)
+        if who is not None:
+            self.log(f"mq-gcs panel: {who.describe()} left")
+
+    def record_command(self, record: CommandRecord) -> None:
+        """Every command sent from the panel: kept (``command_log``) and printed with its client."""
+        with self._lock:
+            self.command_log.append(record)
+        self.log(record.line())
 
     def view_list(self) -> list["OperatorView"]:
         with self._lock:
@@ -143,7 +269,7 @@ class Panel:
     # --- notifications ---------------------------------------------------------------------------
 
     def notify(self, client, title: str, body: str, colour: str = "red") -> None:
-        clients = [client] if client is not None else list(self.server.get_clients().values())
+        clients = [client] if client is not None else [v.client for v in self.view_list()]
         for c in clients:
             try:
                 c.add_notification(title, body, auto_close_seconds=12.0, color=colour)
@@ -306,10 +432,23 @@ class Panel:
             model.trail.points = segments
 
 
-def serve(fleet: Fleet, missions_dir: str, host: str, port: int, stop: threading.Event) -> int:
+def _print(line: str) -> None:
+    print(line, flush=True)
+
+
+def serve(fleet: Fleet, missions_dir: str, host: str, port: int, stop: threading.Event,
+          access: AccessPolicy | None = None) -> int:
     """`mq-gcs panel`: run until ``stop`` is set (SIGINT/SIGTERM)."""
-    panel = Panel(fleet, missions_dir, host, port).start()
-    print(f"mq-gcs: panel at {panel.url} (missions from {missions_dir})", flush=True)
+    panel = Panel(fleet, missions_dir, host, port, access=access, log=_print).start()
+    a = panel.access
+    where = ", ".join(panel.listening)
+    every = " (every interface)" if host in ("0.0.0.0", "", "::") else ""
+    guard = "token required" if a.require_credential else "loopback, no token"
+    print(f"mq-gcs: panel at {panel.url} (listening on {where}{every}; {guard}; "
+          f"{'observers only' if a.observer_only else 'operator and observers'}; missions from {missions_dir})", flush=True)
+    if a.require_credential:
+        for role, url in panel.login_urls():
+            print(f"mq-gcs: {role} login: {url}", flush=True)
     try:
         while not stop.wait(0.5):
             pass
