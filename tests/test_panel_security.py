@@ -17,7 +17,10 @@ needs sensors) and the panel in this process, bound to 0.0.0.0 (every interface:
 
 from __future__ import annotations
 
+import os
+import select
 import subprocess
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -68,6 +71,32 @@ def _ws_status(url: str, origin: str | None, cookie: str = "", host: str | None 
         return exc.response.status_code
 
 
+class ReadPty(BarePty):
+    """A pseudo-terminal whose far end is read and thrown away: the daemon's writes to its Arduino never
+    block or time out (a bare pty fills up, and a daemon printing a write timeout every tick fills its
+    stderr pipe and stops), and it stays disarmed (no IMU, no mocap)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._drain, name="pty-drain", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        while not self._done.is_set():
+            ready, _, _ = select.select([self.master], [], [], 0.2)
+            if ready:
+                try:
+                    os.read(self.master, 65536)
+                except OSError:
+                    return
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join(timeout=5.0)
+        super().stop()
+
+
 def _wait(predicate, timeout_s: float, what: str, poll_s: float = 0.05) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -82,7 +111,7 @@ def stack(tmp_path_factory):
     if not CHROMIUM.exists():
         pytest.fail("Debian chromium is missing: `make test` installs it (apt-get install chromium)")
     tmp = tmp_path_factory.mktemp("panel-security")
-    links, daemons, endpoints = [BarePty(), BarePty()], [], []
+    links, daemons, endpoints = [ReadPty(), ReadPty()], [], []
     fleet = panel = pw = browser = None
     lines: list[str] = []
     try:
@@ -279,38 +308,44 @@ def test_an_observer_sees_the_vehicles_and_cannot_command(stack):
 # --- `mq-gcs panel`: where it listens, and loopback ----------------------------------------------------------------
 
 
-def _panel_cli(*args: str):
-    proc = subprocess.Popen([str(BIN / "mq-gcs"), "panel", "--connect", f"tcp/127.0.0.1:{free_port()}", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
-    out = []
-    deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        out.append(line)
-        if "panel at" in line:
-            break
-    return proc, out
+class PanelCli:
+    """`mq-gcs panel ARGS` (its Zenoh pointed at nothing); a thread collects what it prints."""
 
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen([str(BIN / "mq-gcs"), "panel", "--connect", f"tcp/127.0.0.1:{free_port()}", *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stdout.readline, "")), daemon=True)
+        self._reader.start()
 
-def _end(proc) -> str:
-    proc.terminate()
-    try:
-        rest, _ = proc.communicate(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        rest, _ = proc.communicate()
-    return rest
+    @property
+    def text(self) -> str:
+        return "".join(list(self.lines))
+
+    def wait_for(self, what: str, timeout_s: float = 60.0) -> None:
+        _wait(lambda: what in self.text or self.proc.poll() is not None, timeout_s, f"{what!r} from mq-gcs panel")
+        assert what in self.text, self.text
+
+    def end(self) -> str:
+        """SIGTERM; everything it printed."""
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=20)
+        self._reader.join(timeout=10)
+        return self.text
 
 
 def test_mq_gcs_panel_on_every_interface_says_so_and_prints_the_tokens():
     port = free_port()
-    proc, out = _panel_cli("--host", "0.0.0.0", "--port", str(port))
+    cli = PanelCli("--host", "0.0.0.0", "--port", str(port))
     try:
+        cli.wait_for("observer login:")
         status = _get(f"http://127.0.0.1:{port}/")[0]
     finally:
-        text = "".join(out) + _end(proc)
+        text = cli.end()
     assert f"listening on 0.0.0.0:{port} (every interface); token required" in text, text
     assert "http://127.0.0.1" not in text  # it does not claim to be loopback only
     logins = [line for line in text.splitlines() if " login: " in line]
@@ -321,9 +356,10 @@ def test_mq_gcs_panel_on_every_interface_says_so_and_prints_the_tokens():
 
 def test_mq_gcs_panel_on_loopback_checks_origin_and_host_and_refuses_a_short_token():
     port = free_port()
-    proc, out = _panel_cli("--port", str(port))
+    cli = PanelCli("--port", str(port))
     try:
-        assert f"listening on 127.0.0.1:{port}; loopback, no token" in "".join(out), out
+        cli.wait_for("panel at")
+        assert f"listening on 127.0.0.1:{port}; loopback, no token" in cli.text, cli.text
         url = f"ws://127.0.0.1:{port}/"
         assert _ws_status(url, origin="http://evil.example") == 403
         assert _ws_status(url, origin="http://evil.example:8080", host="evil.example:8080") == 403  # DNS rebinding
@@ -331,8 +367,8 @@ def test_mq_gcs_panel_on_loopback_checks_origin_and_host_and_refuses_a_short_tok
         assert _ws_status(url, origin=f"http://127.0.0.1:{port}") == 101
         assert _get(f"http://127.0.0.1:{port}/")[0] == 200
     finally:
-        rest = _end(proc)
-    assert "Origin http://evil.example is not this panel's" in rest
+        text = cli.end()
+    assert "Origin http://evil.example is not this panel's" in text
     bad = subprocess.run([str(BIN / "mq-gcs"), "panel", "--host", "0.0.0.0", "--token", "short"], capture_output=True,
                          text=True, cwd=ROOT, timeout=60)
     assert bad.returncode == 2 and "operator token is 5 characters; use at least 12" in bad.stderr
