@@ -3,8 +3,9 @@
 The panel is a command link (it arms, kills and flies vehicles), so it is guarded like one:
 
 - **Loopback unless told otherwise.** Bound to a loopback address, the panel serves only requests
-  whose ``Host`` is a loopback name (``127.0.0.1``, ``localhost``, ``[::1]``): a web page on another
-  site cannot reach it through DNS rebinding. No credential is needed there (give one to require it).
+  whose ``Host`` is a loopback name (``127.0.0.1``, ``localhost``, ``[::1]``) or the host of an
+  ``--allow-origin`` (a reverse proxy that keeps ``Host``): a web page on another site cannot
+  reach it through DNS rebinding. No credential is needed there (give one to require it).
 - **A credential off loopback.** Bound to any other address the panel serves nothing but its login
   page until the browser presents the operator's or the observer's token (``/login?token=…``, or the
   ``?token=…`` URL printed at start); it then holds a session cookie (HttpOnly, SameSite=Lax).
@@ -189,7 +190,8 @@ def origin_ok(policy: AccessPolicy, origin: str, host_header: str) -> bool:
 def decide(policy: AccessPolicy, request: Request) -> Decision:
     """Admit, send to the login, start a session, or refuse one request (see the module's rules)."""
     host = request.header("host")
-    if policy.loopback_only and not is_loopback(host_name(host)):
+    proxied = host.lower() in (urlsplit(o).netloc.lower() for o in policy.allowed_origins)
+    if policy.loopback_only and not is_loopback(host_name(host)) and not proxied:
         return Decision("refuse", status=403, reason=f"Host {host!r} is not a loopback name (the panel listens on loopback "
                                                      "only; a page that renamed this address cannot use it)")
     target = urlsplit(request.path)

@@ -109,3 +109,10 @@ def test_observer_only_grants_nobody_more_than_observing():
     assert lan.operator_token == ""  # no operator credential exists
     assert decide(lan, _req(f"/?token={OP}")).action == "login"  # the operator's token is no token here
     assert decide(lan, _req(f"/?token={OB}")).role == OBSERVER
+
+
+def test_behind_a_reverse_proxy_its_host_and_origin_pass_on_loopback():
+    p = make_policy("127.0.0.1", allowed_origins=("https://panel.lab",))
+    d = decide(p, _req("/", upgrade=True, host="panel.lab", origin="https://panel.lab"))
+    assert d.action == "pass"
+    assert decide(p, _req("/", host="other.lab")).action == "refuse"
