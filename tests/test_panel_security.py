@@ -210,12 +210,15 @@ def _operator_page(stack, vid: str):
     return context, page
 
 
-def _view_of(stack, page_vid: str, exclude=()):
-    """The panel's view whose selection is ``page_vid`` (not one in ``exclude``)."""
+def _view_of(stack, vid: str, exclude=()):
+    """The panel's one operator view whose selection is ``vid`` (not one in ``exclude``)."""
     found = []
-    _wait(lambda: (found.__setitem__(slice(None), [v for v in stack.panel.view_list()
-                                                   if v.selected == page_vid and v not in exclude and not v.observer])
-                   or True) and len(found) == 1, 30.0, f"one operator view on {page_vid}")
+
+    def one() -> bool:
+        found[:] = [v for v in stack.panel.view_list() if v.selected == vid and v not in exclude and not v.observer]
+        return len(found) == 1
+
+    _wait(one, 30.0, f"one operator view on {vid}")
     return found[0]
 
 
