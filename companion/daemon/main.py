@@ -52,6 +52,47 @@ class LoopStats:
     ticks: int = 0
     overruns: int = 0
     worst_late_s: float = 0.0
+    imu_samples: int = 0  # IMU samples taken (time-stamped and not dropped)
+
+
+STAGES = ("inputs", "core", "actuators", "ground")  # what a tick's work is made of (--profile)
+
+
+class StageClock:
+    """Wall time of each stage of the loop's work per tick (perf_counter, ~0.1 µs a mark):
+    total and worst, and the work of the current report window, to name the cause of a slow loop."""
+
+    __slots__ = ("total_s", "worst_s", "window_work_s", "ticks", "_t")
+
+    def __init__(self) -> None:
+        self.total_s = [0.0] * len(STAGES)
+        self.worst_s = [0.0] * len(STAGES)
+        self.window_work_s = 0.0
+        self.ticks = 0
+        self._t = 0.0
+
+    def start(self) -> None:
+        self._t = time.perf_counter()
+
+    def mark(self, stage: int) -> None:
+        t = time.perf_counter()
+        dt = t - self._t
+        self._t = t
+        self.total_s[stage] += dt
+        if dt > self.worst_s[stage]:
+            self.worst_s[stage] = dt
+        self.window_work_s += dt
+
+    def report(self, ticks: int, cpu_s: float, ground_cpu_s: float) -> str:
+        """The --profile table: mean and worst per stage, and the CPU of the whole process."""
+        n = max(ticks, 1)
+        rows = [f"  {name:<10} mean {self.total_s[k] / n * 1e6:8.1f} µs   worst {self.worst_s[k] * 1e3:7.2f} ms"
+                for k, name in enumerate(STAGES)]
+        work = sum(self.total_s) / n
+        return ("profile of the loop thread's work per tick (wall time):\n" + "\n".join(rows)
+                + f"\n  {'all':<10} mean {work * 1e6:8.1f} µs\n"
+                + f"  CPU per tick, whole process (every thread): {cpu_s / n * 1e6:.1f} µs"
+                + f" (ground thread {ground_cpu_s / n * 1e6:.1f} µs)")
 
 
 class Daemon:
@@ -67,6 +108,7 @@ class Daemon:
         self.period = 1.0 / config.loop.rate_hz
         port = serial_port or config.serial.port
         self.serial = serial.Serial(port, baudrate=config.serial.baud, timeout=0, write_timeout=0.05)
+        self._serial_fd = self.serial.fileno()  # non-blocking (pyserial opens it O_NONBLOCK): read and written directly
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.udp.bind((config.mocap.listen_host, config.mocap.listen_port if mocap_port is None else mocap_port))
         self.udp.setblocking(False)
@@ -83,6 +125,9 @@ class Daemon:
         self._serial_quiet_until = -math.inf
         self.notifier = Notifier.from_environment()
         self.stats = LoopStats()
+        self.stages = StageClock()
+        self.profile = False  # --profile: print the stage table at the end
+        self._cpu0 = time.process_time()
         self.stopped = False
         self.mission_started = False
         self._arm_wait: tuple[str, ...] = ()
@@ -209,6 +254,7 @@ class Daemon:
             self.log(f"the Arduino reports {name} (detail {msg.detail}; {count} so far)")
 
     def _take_imu(self, msg: wire.ImuSample, time_s: float, arrival_s: float) -> None:
+        self.stats.imu_samples += 1
         self._pending_imu.append(ImuSample(time_s, msg.accel_b_m_s2, msg.gyro_b_rad_s))
         self._serial_last_s = time_s if self.sensor_clock else arrival_s
 
@@ -249,25 +295,38 @@ class Daemon:
     # --- the tick -------------------------------------------------------------------------
 
     def tick(self, now: float) -> None:
+        stages = self.stages
         inputs = FlightInputs(tuple(self._pending_mocap), tuple(self._pending_imu), self.link_status(now))
         self._pending_mocap.clear()
         self._pending_imu.clear()
         self.last_tick_s = now
+        stages.mark(0)
         out = self.core.step(now, inputs)
+        stages.mark(1)
         act = out.actuators
         frame = self.downlink.encode(wire.ActuatorCommand(
             tuple(vm.throttle_from_speed(self.params, w) for w in act.rotor_speed_rad_s),
             min(max(math.degrees(act.fold_servo_rad), 0.0), wire.FOLD_MAX_DEG), act.armed))
+        # A plain write on the non-blocking fd (pyserial's write waits in select for its timeout:
+        # ~70 µs a tick here). A full buffer or a vanished port must not hold or kill the loop: the
+        # frame is lost and counted, and the Arduino's watchdog is the last line.
         try:
-            self.serial.write(frame)
-        except Exception as exc:  # a vanished port must not kill the loop: the Arduino's watchdog is the last line
+            written = os.write(self._serial_fd, frame)
+            error = None if written == len(frame) else f"{written} of {len(frame)} bytes written (buffer full)"
+        except BlockingIOError:
+            error = "the port's buffer is full"
+        except OSError as exc:
+            error = exc.strerror or str(exc)
+        if error is not None:
             self._write_errors += 1
             if self._write_errors in (1, 10, 100, 1000, 10000):
-                self.log(f"serial write failed: {exc} ({self._write_errors} times)")
+                self.log(f"serial write failed: {error} ({self._write_errors} times)")
+        stages.mark(2)
         self.gate.run_pending(now)  # what the ground links asked of the core, between two ticks
         self.ground.publish(now, out)
         if self.autostart and not self.mission_started and self.mission is not None:
             self._autostart(now, out.telemetry)
+        stages.mark(3)
         self.stats.ticks += 1
 
     # --- the ground side (its own thread on the wall clock) -------------------------------------
@@ -310,6 +369,7 @@ class Daemon:
         signal.signal(signal.SIGINT, self.stop)
         self.log(f"up ({self.restart_reason}); serial {self.serial.port}, mocap UDP {self.udp.getsockname()[1]}, "
                  f"{self.config.loop.rate_hz:g} Hz on the {'sensor' if self.sensor_clock else 'wall'} clock; logs in {self.run_dir}")
+        self._cpu0 = time.process_time()
         self.gate.loop_thread = threading.get_ident()
         self.ground.start()  # before SCHED_FIFO, which a new thread would inherit
         self._realtime_setup()
@@ -363,12 +423,14 @@ class Daemon:
         next_slot = last_tick + period  # the schedule the IMU samples are expected to keep
         last_overrun = -math.inf
         report_at, reported = last_tick + self.config.loop.overrun_report_s, 0
-        ticks_at_report = 0
+        ticks_at_report = samples_at_report = 0
+        worst_gap = 0.0
         while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
             wait = next_slot + period - time.monotonic()
             watched = [fd] if time.monotonic() >= self._serial_quiet_until else []
             readable = select.select(watched, [], [], wait)[0] if wait > 0.0 else []
             now = time.monotonic()
+            self.stages.start()
             before = len(self._pending_imu)
             if readable:
                 self._take_uplink(self._read_serial(now), now)
@@ -390,6 +452,7 @@ class Daemon:
             if next_slot < now - period:  # far behind (the process was stopped): start the schedule again
                 next_slot = now + period
             self.stats.worst_late_s = max(self.stats.worst_late_s, now - last_tick - period)
+            worst_gap = max(worst_gap, now - last_tick)
             self._drain_udp(now)
             self.tick(now)
             last_tick = now
@@ -398,16 +461,37 @@ class Daemon:
                 self.notifier.watchdog()  # only while the loop holds its rate
                 self._next_watchdog = now + interval
             if now >= report_at:  # overruns are summarised, not printed one by one
-                rate = (self.stats.ticks - ticks_at_report) / self.config.loop.overrun_report_s
+                window = self.config.loop.overrun_report_s + (now - report_at)
+                rate = (self.stats.ticks - ticks_at_report) / window
+                samples = (self.stats.imu_samples - samples_at_report) / window
                 if abs(rate - self.config.loop.rate_hz) > 0.05 * self.config.loop.rate_hz:
-                    self.log(f"the loop ran at {rate:.0f} Hz, not {self.config.loop.rate_hz:g}: it ticks on the Arduino's "
-                             f"IMU samples, so loop.rate_hz must match the sketch's IMU rate")
-                ticks_at_report = self.stats.ticks
+                    self.log(self._slow_loop_cause(rate, samples, window, worst_gap))
+                ticks_at_report, samples_at_report, worst_gap = self.stats.ticks, self.stats.imu_samples, 0.0
+                self.stages.window_work_s = 0.0
                 if self.stats.overruns > reported:
                     self.log(f"{self.stats.overruns - reported} overruns in the last {self.config.loop.overrun_report_s:g} s "
                              f"(worst tick interval so far {(self.stats.worst_late_s + period) * 1000:.2f} ms)")
                     reported = self.stats.overruns
                 report_at = now + self.config.loop.overrun_report_s
+
+    def _slow_loop_cause(self, rate: float, samples: float, window: float, worst_gap: float) -> str:
+        """Why the loop did not hold its rate, from what it measured (not a guess at the config)."""
+        target = self.config.loop.rate_hz
+        head = f"the loop ran at {rate:.0f} Hz, not {target:g}"
+        busy = self.stages.window_work_s / window
+        if busy > 0.6:
+            worst = max(range(len(STAGES)), key=lambda k: self.stages.total_s[k])
+            return (f"{head}: short of CPU, its own work took {busy * 100:.0f} % of the time (most in "
+                    f"'{STAGES[worst]}'; mq-companion --profile shows each stage)")
+        if worst_gap > 4.0 * self.period:
+            return (f"{head}: the process was held off the CPU (a gap of {worst_gap * 1000:.0f} ms between ticks, "
+                    f"while its own work took {busy * 100:.0f} % of the time; system load "
+                    f"{os.getloadavg()[0]:.1f}): other processes took the CPU; the systemd unit runs the loop "
+                    f"with SCHED_FIFO (loop.realtime_priority) for this")
+        if abs(samples - target) > 0.05 * target:
+            return (f"{head}: the Arduino's IMU samples came at {samples:.0f} Hz; the loop ticks on them, so "
+                    f"loop.rate_hz must match the sketch's IMU rate")
+        return f"{head}: IMU samples came at {samples:.0f} Hz and the loop's work took {busy * 100:.0f} % of the time"
 
     def _run_sensor_clock(self, max_ticks: int | None) -> None:
         next_tick: float | None = None
@@ -435,11 +519,13 @@ class Daemon:
                 # times without it, as they would have on the vehicle: the input ages grow through
                 # the gap and the failsafes see it. Then the sample's own tick.
                 while next_tick < t - 1e-9:
+                    self.stages.start()
                     self._drain_udp(next_tick)
                     self.tick(next_tick)
                     next_tick += self.period
                 self._take_imu(msg, t, 0.0)
                 if t + 1e-9 >= next_tick:
+                    self.stages.start()
                     self._drain_udp(t)
                     self.tick(t)
                     next_tick += self.period
@@ -484,6 +570,8 @@ class Daemon:
             self.log(f"ground thread: {g.rows} ticks in {g.batches} batches, {g.busy_s:.2f} s CPU, "
                      f"{g.dropped_rows} ticks dropped, {g.errors} errors; core requests: {self.gate.calls} run, "
                      f"{self.gate.deferred} ticks deferred some, {self.gate.withdrawn} withdrawn")
+        if self.profile:
+            self.log(self.stages.report(self.stats.ticks, time.process_time() - self._cpu0, g.busy_s))
         self.log(f"stopped after {self.stats.ticks} ticks, {self.stats.overruns} overruns "
                  f"(worst tick interval {(self.stats.worst_late_s + self.period) * 1000:.2f} ms); motors off")
 
@@ -501,6 +589,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--autostart", action="store_true", help="arm and start --mission once the estimate has converged")
     parser.add_argument("--serial-port", help="override serial.port (SITL prints its pty path)")
     parser.add_argument("--mocap-port", type=int, help="override mocap.listen_port")
+    parser.add_argument("--profile", action="store_true",
+                        help="at the end, print where each tick's time went, stage by stage, and the CPU per tick")
     parser.add_argument("--max-ticks", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     try:
@@ -534,6 +624,7 @@ def main(argv: list[str] | None = None) -> int:
         daemon.log(f"configuration {args.config} ok; serial {daemon.serial.port} open; mocap UDP bound")
         daemon.shutdown()
         return 0
+    daemon.profile = args.profile
     daemon.run(args.max_ticks)
     return 0
 
