@@ -40,6 +40,12 @@ class MocapConfig:
     listen_port: int = 14550  # MAVLink over UDP from the motion-capture bridge
     latency_s: float = 0.01  # capture-to-arrival delay, compensated by the estimator
     timeout_s: float = 0.1  # no pose for this long: mocap is stale
+    # Who may send poses (deploy/README.md): datagrams from another address or port, and frames
+    # from another MAVLink system or component, are counted and dropped. Empty / 0: any.
+    source_host: str = ""
+    source_port: int = 0
+    source_system: int = 0
+    source_component: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,6 +143,18 @@ def _check(doc: TomlDocument, config: DaemonConfig) -> None:
                                  check_origin(0.0, 0.0, m.origin_alt_m))):
             if problem:
                 raise doc.error(f"mavlink.{key}", problem[0])
+    m = config.mocap
+    for key, value, hi in (("source_port", m.source_port, 65535), ("source_system", m.source_system, 255),
+                           ("source_component", m.source_component, 255)):
+        if not 0 <= value <= hi:
+            raise doc.error(f"mocap.{key}", f"must be within 0–{hi} (0: any), got {value}")
+    if config.mavlink.enabled:
+        for index, link in enumerate(config.mavlink.links):
+            kind, _, rest = link.url.partition(":")
+            host, _, port = rest.rpartition(":")
+            if kind == "udpout" and port == str(m.listen_port) and host in ("127.0.0.1", "localhost", "0.0.0.0", m.listen_host):
+                raise doc.error(f"mavlink.links[{index}].url", f"{link.url} sends to this daemon's own mocap port "
+                                f"(mocap.listen_port {m.listen_port}): it would take its own ODOMETRY for motion capture")
     for key, value in (("flight.max_speed_m_s", config.flight.max_speed_m_s), ("flight.gap_margin_m", config.flight.gap_margin_m)):
         if not (math.isfinite(value) and value > 0.0):
             raise doc.error(key, f"must be positive, got {value}")

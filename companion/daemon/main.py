@@ -43,6 +43,8 @@ from companion.mission import MissionRejected, load_and_validate
 
 
 SERIAL_RETRY_S = 0.1  # a hung-up serial port is tried again this often
+MOCAP_DATAGRAMS_PER_TICK = 8  # decoded per tick (the mocap sends 100–400 poses a second)
+MOCAP_DISCARD_PER_TICK = 64  # read and dropped beyond that, per tick (a flood costs the loop this much)
 
 
 @dataclass(slots=True)
@@ -114,7 +116,15 @@ class Daemon:
         self.udp.setblocking(False)
         self.uplink = wire.Decoder(wire.Direction.UP)
         self.downlink = wire.Encoder()
-        self.mocap = MocapDecoder(config.mocap.latency_s)
+        m = config.mocap
+        self.mocap = MocapDecoder(m.latency_s, (m.source_system, m.source_component),
+                                  own_system=config.mavlink.system_id if config.mavlink.enabled else 0)
+        self._mocap_source = (socket.gethostbyname(m.source_host) if m.source_host else "", m.source_port)
+        if not m.source_host and m.listen_host not in ("127.0.0.1", "localhost"):
+            self.log(f"warning: mocap poses are taken from any sender on {m.listen_host}:{m.listen_port}: set "
+                     f"mocap.source_host to the motion-capture PC's address")
+        self.mocap_foreign = 0  # datagrams from another sender than mocap.source_host/port
+        self.mocap_flood = 0  # datagrams beyond MOCAP_DATAGRAMS_PER_TICK, read and dropped
         self.board_clock = BoardClock(self.sensor_clock)  # the Arduino's micros() on our clock
         self._board_clock_seen = (0, 0)  # (restarts, jumps) already reported
         self._board_boots = 0  # BOOT messages heard; the first one is the board's start, later ones restarts
@@ -282,13 +292,23 @@ class Daemon:
                           self._servo_feedback_rad, now - ground, ground > -math.inf, self._board_restarts)
 
     def _drain_udp(self, arrival_s: float) -> None:
-        while True:
+        """The mocap socket, bounded: MOCAP_DATAGRAMS_PER_TICK decoded (a mocap sends one or two a
+        tick), up to MOCAP_DISCARD_PER_TICK more read and dropped (counted); a flood beyond that
+        waits in the kernel's buffer, which drops it. Only the configured sender is heard."""
+        host, port = self._mocap_source
+        for k in range(MOCAP_DATAGRAMS_PER_TICK + MOCAP_DISCARD_PER_TICK):
             try:
-                data = self.udp.recv(2048)
+                data, sender = self.udp.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 return
+            if (host and sender[0] != host) or (port and sender[1] != port):
+                self.mocap_foreign += 1
+                continue
+            if k >= MOCAP_DATAGRAMS_PER_TICK:
+                self.mocap_flood += 1
+                continue
             self.tlog.write(arrival_s + self.tlog_epoch_s, data)
             self._pending_mocap.extend(self.mocap.feed(data, arrival_s))
 
@@ -563,8 +583,10 @@ class Daemon:
         clock = self.board_clock.stats
         self.log(f"board: boots={self._board_boots} restarts={self._board_restarts} clock_jumps={clock.jumps} "
                  f"odd_stamps_dropped={clock.dropped}" + "".join(f" {k}={v}" for k, v in sorted(self._board_errors.items())))
+        foreign_frames = dict((r.value, n) for r, n in mocap.by_reason).get("foreign_source", 0)
         self.log(f"mocap: poses={mocap.poses} bad_frames={mocap.bad_frames} ignored={mocap.ignored_messages} "
-                 f"rejected={mocap.rejected_values}")
+                 f"rejected={mocap.rejected_values} foreign_senders={self.mocap_foreign} "
+                 f"foreign_systems={foreign_frames} flood_dropped={self.mocap_flood}")
         g = self.ground.stats
         if not self.ground.inline:
             self.log(f"ground thread: {g.rows} ticks in {g.batches} batches, {g.busy_s:.2f} s CPU, "

@@ -83,6 +83,7 @@ class DropReason(enum.Enum):
     ESTIMATE_FAILED = "estimate_failed"  # ODOMETRY with quality -1
     NON_FINITE = "non_finite"  # NaN or infinity in the position, quaternion or angles
     BAD_QUATERNION = "bad_quaternion"  # quaternion norm off 1 by more than QUAT_NORM_TOLERANCE
+    FOREIGN_SOURCE = "foreign_source"  # a pose from another MAVLink system/component than the configured source
 
 
 _BAD_FRAME = frozenset((DropReason.GARBAGE, DropReason.BAD_HEADER, DropReason.TRUNCATED,
@@ -133,11 +134,15 @@ class MocapDecoder:
     frame (``UNKNOWN_MESSAGE``) and its bytes are rescanned, like a corrupted frame's.
     """
 
-    def __init__(self, latency_s: float) -> None:
-        """``latency_s``: the mocap's delay from exposure to arrival here (finite, >= 0)."""
+    def __init__(self, latency_s: float, source: tuple[int, int] = (0, 0), own_system: int = 0) -> None:
+        """``latency_s``: the mocap's delay from exposure to arrival here (finite, >= 0).
+        ``source``: the (system, component) whose poses are taken (0: any); poses from
+        ``own_system``'s autopilot component (this vehicle's own ODOMETRY, echoed back) never."""
         if not (math.isfinite(latency_s) and latency_s >= 0.0):
             raise ValueError(f"latency_s must be finite and >= 0, got {latency_s!r}")
         self.latency_s = float(latency_s)
+        self.source = source
+        self.own_system = own_system
         self._mav = mavlink.MAVLink(file=None)
         self._counts = dict.fromkeys(DropReason, 0)
         self._frames_ok = 0
@@ -217,9 +222,18 @@ class MocapDecoder:
             return DropReason.UNKNOWN_MESSAGE, end, None
         return None, end, msg
 
+    def _from_source(self, msg: mavlink.MAVLink_message) -> bool:
+        system, component = msg.get_srcSystem(), msg.get_srcComponent()
+        if self.own_system and system == self.own_system and component == 1:
+            return False  # the autopilot's own ODOMETRY (component 1), echoed back; the bridge is 197
+        want_system, want_component = self.source
+        return (not want_system or system == want_system) and (not want_component or component == want_component)
+
     def _pose(self, msg: mavlink.MAVLink_message, time_s: float) -> MocapPose | None:
         """The pose in a well-formed message, or None (counted) if it carries none we trust."""
         mid = msg.id
+        if (mid == _ODOMETRY or mid == _ATT_POS_MOCAP or mid == _VISION) and not self._from_source(msg):
+            return self._reject(DropReason.FOREIGN_SOURCE)
         if mid == _ODOMETRY or mid == _ATT_POS_MOCAP:
             if mid == _ODOMETRY:
                 if msg.frame_id not in ODOMETRY_FRAMES:
