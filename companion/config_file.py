@@ -5,7 +5,8 @@ reads (vehicle parameters, gains, daemon configuration) must reject an unknown o
 mistyped key with the file, the line and the key, so this module keeps a small index
 from dotted key to line number and binds tables onto dataclasses field by field.
 
-Pure: works on text; `load_toml_file` is the one helper that reads a path.
+Pure: works on text; `read_text_file` (and `load_toml_file` on it) is the one helper that reads a
+path: at most MAX_TEXT_FILE_BYTES, UTF-8 only, every decode error with its line and byte offset.
 """
 
 from __future__ import annotations
@@ -118,17 +119,51 @@ def parse_toml(text: str, file: str) -> TomlDocument:
     return TomlDocument(file, data, key_lines(text))
 
 
-def load_toml_file(path: str | Path) -> TomlDocument:
-    """Read and parse a TOML file; an unreadable file is a ConfigError."""
+#: No file this project reads (configuration, vehicle, gains, world, overlay, mission) comes near
+#: this; a larger one (or a device such as /dev/zero) is refused after reading this much + 1 byte.
+MAX_TEXT_FILE_BYTES = 1 << 20
+
+
+def decode_text(data: bytes, file: str) -> str:
+    """UTF-8 ``data`` as text; anything else is a ConfigError with the line and byte offset of the
+    first bad byte (and a hint for UTF-16, whose byte-order mark says what the file is)."""
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise ConfigError(file, 1, "", "UTF-16 text (byte-order mark at offset 0); save the file as UTF-8")
+    nul = data.find(b"\0")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        start = exc.start if nul < 0 else min(exc.start, nul)
+        line = data.count(b"\n", 0, start) + 1
+        what = "a NUL byte: a binary file, not text" if start == nul else "not UTF-8 text"
+        raise ConfigError(file, line, "", f"{what} (byte 0x{data[start]:02x} at offset {start}, line {line}); "
+                                          "save the file as UTF-8") from None
+    if nul >= 0:
+        line = data.count(b"\n", 0, nul) + 1
+        raise ConfigError(file, line, "", f"a NUL byte: a binary file, not text (offset {nul}, line {line})")
+    return text.removeprefix("\ufeff")  # a UTF-8 byte-order mark is allowed and dropped
+
+
+def read_text_file(path: str | Path, limit_bytes: int = MAX_TEXT_FILE_BYTES, limit_name: str = "MAX_TEXT_FILE_BYTES") -> str:
+    """The UTF-8 text of a file of at most ``limit_bytes``; ConfigError (file, line) otherwise.
+
+    Reads at most ``limit_bytes + 1`` bytes, so a huge file or a device never fills memory.
+    """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            data = f.read(limit_bytes + 1)
     except OSError as exc:
         raise ConfigError(str(path), 0, "", f"cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        line = path.read_bytes()[:exc.start].count(b"\n") + 1
-        raise ConfigError(str(path), line, "", f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})") from None
-    return parse_toml(text, str(path))
+    if len(data) > limit_bytes:
+        raise ConfigError(str(path), 0, "", f"larger than the limit of {limit_bytes} bytes "
+                                            f"({limit_name}); is this the right file?")
+    return decode_text(data, str(path))
+
+
+def load_toml_file(path: str | Path) -> TomlDocument:
+    """Read (``read_text_file``: size-limited, UTF-8) and parse a TOML file; any problem is a ConfigError."""
+    return parse_toml(read_text_file(path), str(path))
 
 
 def _type_name(tp: Any) -> str:

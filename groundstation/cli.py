@@ -25,7 +25,7 @@ import sys
 import threading
 from pathlib import Path
 
-from companion.mission import MissionRejected, load_mission
+from companion.mission import MissionRejected, load_mission, read_mission_file
 
 #: Missions shipped with a source checkout (the panel's default chooser folder).
 SHIPPED_MISSIONS = Path(__file__).resolve().parents[1] / "deploy" / "missions"
@@ -34,15 +34,8 @@ SHIPPED_MISSIONS = Path(__file__).resolve().parents[1] / "deploy" / "missions"
 def cmd_validate(args: argparse.Namespace) -> int:
     status = 0
     for name in args.files:
-        path = Path(name)
         try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            print(f"{name}: cannot read: {exc.strerror or exc}", file=sys.stderr)
-            status = 1
-            continue
-        try:
-            mission = load_mission(text, name)
+            mission = load_mission(read_mission_file(name), name)
         except MissionRejected as exc:
             print(str(exc), file=sys.stderr)
             status = 1

@@ -25,7 +25,7 @@ import math
 import threading
 
 import companion.links.zenoh_contract as zc
-from companion.mission import MissionRejected, load_mission
+from companion.mission import MissionRejected, load_mission, read_mission_file
 from groundstation.camera import CAMERA_MODES, follow_pose, frame_pose
 from groundstation.feedback import Outcome, outcome_html, outcome_of
 from groundstation.figures import add_figure_plots, set_figure_data, x_range
@@ -158,9 +158,9 @@ class OperatorView:
         name = self.mission_list.value
         path = self.panel.missions_dir / name
         try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            return name, "", None, f"{path}: cannot read: {exc.strerror or exc}"
+            text = read_mission_file(str(path))
+        except MissionRejected as exc:
+            return name, "", None, str(exc)
         try:
             return name, text, load_mission(text, name), ""
         except MissionRejected as exc:

@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.mission import MissionRejected, load_mission
+from companion.mission import MissionRejected, load_mission, read_mission_file
 from companion.mission.schema import Circle, Goto, Grasp, Hover, Land, Mission, Morph, Release, Takeoff, TraverseGap
 import companion.links.zenoh_contract as zc
 from groundstation.fleet import Fleet
@@ -114,10 +114,7 @@ def run_mission(fleet: Fleet, path: str, options: RunOptions) -> int:
     """The whole `mq-gcs run` (see the module docstring); returns the exit status."""
     vid = options.vehicle_id
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        return fail(EXIT_FILE, f"{path}: cannot read: {exc.strerror or exc}")
-    try:
+        text = read_mission_file(path)
         mission = load_mission(text, path)
     except MissionRejected as exc:
         return fail(EXIT_FILE, f"mission rejected offline:\n{exc}")

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Iterable, Sequence
 
-from companion.config_file import ConfigError, TomlDocument, bind, parse_toml
+from companion.config_file import ConfigError, TomlDocument, bind, parse_toml, read_text_file
 from companion.links.arduino import WATCHDOG_TIMEOUT_S
 from companion.messages import ActuatorCommand, ImuSample, LinkStatus, MocapPose
 
@@ -353,12 +353,7 @@ def parse_faults(text: str, file: str) -> tuple[Fault, ...]:
 
 def load_faults(path: str | Path) -> tuple[Fault, ...]:
     """Read a fault file; every problem is a ConfigError with file, line and key."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), 0, "", f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    return parse_faults(text, str(path))
+    return parse_faults(read_text_file(path), str(path))
 
 
 def check_sitl(faults: Iterable[Fault], file: str = "") -> None:

@@ -20,9 +20,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from pathlib import Path
 
-from companion.config_file import ConfigError, TomlDocument, bind, parse_toml
+from companion.config_file import ConfigError, TomlDocument, bind, parse_toml, read_text_file
 from sim_bridge.config import Mismatch
 from sim_bridge.battery import Battery, BatteryConfig
 from sim_bridge.faults import Fault, faults_from_doc
@@ -80,11 +79,7 @@ class WorldFile:
 
 def load_world(path: str) -> WorldFile:
     """Load a world file; errors carry file, line and key."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), 0, "", f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    return parse_world(text, str(path))
+    return parse_world(read_text_file(path), str(path))
 
 
 def parse_world(text: str, file: str) -> WorldFile:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .limits import check_limits
 from .loader import parse_mission
 from .schema import (
     Circle,
@@ -64,6 +65,7 @@ class Envelope:
 def validate(mission: Mission, envelope: Envelope) -> list[MissionError]:
     """Every way ``mission`` leaves ``envelope``; an empty list means it fits."""
     check = _Check(mission, envelope)
+    check.errors.extend(check_limits(mission))
     for k, step in enumerate(mission.steps):
         check.step(f"steps[{k}]", step)
     unique = list(dict.fromkeys(check.errors))  # a shared default is reported once

@@ -20,6 +20,9 @@ import yaml
 from yaml.constructor import SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
+from companion.config_file import ConfigError, read_text_file
+
+from .limits import MAX_DESCRIPTION_CHARS, MAX_DURATION_S, MAX_LAPS, MAX_MISSION_BYTES, MAX_NAME_CHARS, MAX_NAMED, MAX_STEPS
 from .schema import (
     DEFAULT_APPROACH_HEIGHT_M,
     DEFAULT_DESCEND_SPEED_M_S,
@@ -77,6 +80,15 @@ _MISSING = object()
 Pairs = dict[str, tuple[Node, Node]]
 
 
+def read_mission_file(path: str) -> str:
+    """The text of mission file ``path``: at most MAX_MISSION_BYTES, UTF-8. Raises ``MissionRejected``
+    with one error (cannot read, too large, not UTF-8 at line / byte offset) otherwise."""
+    try:
+        return read_text_file(path, MAX_MISSION_BYTES, "MAX_MISSION_BYTES")
+    except ConfigError as exc:
+        raise MissionRejected((MissionError(str(path), exc.line or None, "", exc.message),)) from None
+
+
 def load_mission(text: str, filename: str = "<mission>") -> Mission:
     """Parse mission YAML ``text``; raise ``MissionRejected`` listing every problem found."""
     mission, errors = parse_mission(text, filename)
@@ -91,6 +103,9 @@ def parse_mission(text: str, filename: str = "<mission>") -> tuple[Mission | Non
     With errors, the mission holds only the steps that had none; it is for reporting (so that
     envelope problems can be listed alongside format problems) and must never be flown.
     """
+    if len(text) > MAX_MISSION_BYTES // 4 and len(text.encode("utf-8", "surrogatepass")) > MAX_MISSION_BYTES:
+        return None, (MissionError(filename, None, "", f"larger than the limit of {MAX_MISSION_BYTES} bytes "
+                                   "(MAX_MISSION_BYTES)"),)
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.MarkedYAMLError as exc:
@@ -204,8 +219,9 @@ class _Reader:
             return _MISSING
 
     def number(self, node: Node, path: str, *, low: float | None = None, strict: bool = False,
-               why: str = "") -> float | None:
-        """A finite number (int or float, never bool), >= low (> low if strict) when low is given."""
+               why: str = "", high: float | None = None, limit: str = "", unit: str = "") -> float | None:
+        """A finite number (int or float, never bool), >= low (> low if strict) when low is given,
+        <= high (the limit named ``limit``) when high is given."""
         value = self.scalar(node, path)
         if value is _MISSING:
             return None
@@ -231,6 +247,9 @@ class _Reader:
             reason = f"; {why}" if why else ""
             self.error(node, path, f"must be {'>' if strict else '>='} {low:g}, got {number:g}{reason}")
             return None
+        if high is not None and number > high:
+            self.error(node, path, f"must be at most {high:g}{unit} ({limit}), got {number:g}")
+            return None
         return number
 
     def positive(self, node: Node, path: str) -> float | None:
@@ -243,10 +262,12 @@ class _Reader:
 
     def duration(self, node: Node, path: str) -> float | None:
         """A time span in seconds, >= 0."""
-        return self.number(node, path, low=0.0, why="a duration cannot be negative")
+        return self.number(node, path, low=0.0, why="a duration cannot be negative", high=MAX_DURATION_S,
+                           limit="MAX_DURATION_S", unit=" s")
 
-    def text(self, node: Node, path: str, *, allow_empty: bool = False) -> str | None:
-        """A string value."""
+    def text(self, node: Node, path: str, *, allow_empty: bool = False, max_chars: int = MAX_NAME_CHARS,
+             limit: str = "MAX_NAME_CHARS") -> str | None:
+        """A string value of at most ``max_chars`` characters (the limit named ``limit``)."""
         value = self.scalar(node, path)
         if value is _MISSING:
             return None
@@ -255,6 +276,9 @@ class _Reader:
             return None
         if not allow_empty and not value.strip():
             self.error(node, path, "must not be empty")
+            return None
+        if len(value) > max_chars:
+            self.error(node, path, f"{len(value)} characters; at most {max_chars} ({limit})")
             return None
         return value
 
@@ -352,7 +376,8 @@ class _Reader:
                        f"unsupported version {_short(top['version'][1].value)}; this loader reads version {VERSION}")
             return None  # the fields of another version cannot be interpreted
         name = f.get("name", self.text, required=True)
-        description = f.get("description", lambda n, p: self.text(n, p, allow_empty=True))
+        description = f.get("description", lambda n, p: self.text(n, p, allow_empty=True, max_chars=MAX_DESCRIPTION_CHARS,
+                                                                  limit="MAX_DESCRIPTION_CHARS"))
         if "defaults" in top:
             self.read_defaults(top["defaults"][1])
         if "objects" in top:
@@ -393,7 +418,18 @@ class _Reader:
     def named_map(self, node: Node, path: str, what: str, build: Callable[[str, Node, str], Any]) -> dict[str, Any]:
         """An ``objects:`` or ``gaps:`` map of name -> definition; a broken definition maps to None."""
         pairs = self.mapping(node, path, f"a map of names to {what} definitions")
-        return {name: build(name, value, f"{path}.{name}") for name, (_, value) in (pairs or {}).items()}
+        if pairs is not None and len(pairs) > MAX_NAMED:
+            self.error(node, path, f"{len(pairs)} entries; at most {MAX_NAMED} (MAX_NAMED)")
+            return {}
+        built = {}
+        for name, (key_node, value) in (pairs or {}).items():
+            if len(name) > MAX_NAME_CHARS:
+                self.error(key_node, f"{path}.{_short(name)}", f"a name of {len(name)} characters; at most "
+                           f"{MAX_NAME_CHARS} (MAX_NAME_CHARS)")
+                built[name] = None
+                continue
+            built[name] = build(name, value, f"{path}.{name}")
+        return built
 
     def mission_object(self, name: str, node: Node, path: str) -> MissionObject | None:
         """One entry of ``objects:``."""
@@ -431,6 +467,9 @@ class _Reader:
             return ()
         if not node.value:
             self.error(node, "steps", "a mission needs at least one step")
+            return ()
+        if len(node.value) > MAX_STEPS:
+            self.error(node, "steps", f"{len(node.value)} steps; at most {MAX_STEPS} (MAX_STEPS)")
             return ()
         built: list[Step] = []
         last_at: tuple[float, str] | None = None
@@ -486,7 +525,8 @@ class _Reader:
         before = len(self.errors)
         self.unknown_keys(pairs, COMMON_STEP_KEYS + STEP_KEYS[kind], path, f"a {kind} step")
         f = _Fields(self, node, pairs, path, key, f"a {kind} step", self.default_refs)
-        at_s = f.get("at_s", lambda n, p: self.number(n, p, low=0.0, why="seconds since the mission started"))
+        at_s = f.get("at_s", lambda n, p: self.number(n, p, low=0.0, why="seconds since the mission started",
+                                                      high=MAX_DURATION_S, limit="MAX_DURATION_S", unit=" s"))
         step = getattr(self, f"step_{kind}")(f)
         if step is None or len(self.errors) != before:
             return kind, None
@@ -540,11 +580,17 @@ class _Reader:
         centre = f.get("centre_m", lambda n, p: self.vector(n, p, 2, "[x, y]"), required=True)
         altitude = f.get("altitude_m", self.positive, required=True)
         radius = f.get("radius_m", self.positive, required=True)
-        period = f.get("period_s", self.positive, required=True)
-        laps = f.get("laps", self.positive, required=True)
+        period = f.get("period_s", lambda n, p: self.number(n, p, low=0.0, strict=True, high=MAX_DURATION_S,
+                                                            limit="MAX_DURATION_S", unit=" s"), required=True)
+        laps = f.get("laps", lambda n, p: self.number(n, p, low=0.0, strict=True, high=MAX_LAPS, limit="MAX_LAPS"),
+                     required=True)
         direction = f.get("direction", self.direction, builtin=Direction.CCW)
         phase = _rad(f.get("start_phase_deg", self.number, builtin=0.0))
         if None in (centre, altitude, radius, period, laps, direction, phase):
+            return None
+        if laps * period > MAX_DURATION_S:  # type: ignore[operator]
+            self.error(f.pairs["laps"][1], f"{f.path}.laps", f"laps × period_s = {laps * period:g} s is longer "
+                       f"than {MAX_DURATION_S:g} s (MAX_DURATION_S)")
             return None
         return Circle(centre, altitude, radius, period, laps, direction, phase)  # type: ignore[arg-type]
 
