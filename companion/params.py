@@ -391,6 +391,37 @@ def build_registry(settings: Any, ground: GroundParams = GroundParams()) -> Para
     return ParamRegistry(specs)
 
 
+# --- the same ranges for files ---------------------------------------------------------------
+
+
+def check_file_ranges(doc: TomlDocument, section: Any, table_prefix: str, file_prefix: str = "") -> None:
+    """Every numeric field of ``section`` (the Settings part ``table_prefix`` of the name table:
+    "gains", "flight" or "vehicle") within its parameter's range, as a MAVLink PARAM_SET must be.
+
+    A file (the daemon's ``[flight]``, a vehicle file, a gains file) cannot set what the parameter
+    protocol would refuse. Raises ConfigError at the file's key (``file_prefix`` + field path,
+    spelled as the file spells it), naming the value, the range, its units and the parameter.
+    """
+    for path, value in _walk(section, ()):
+        dotted = ".".join(path)
+        definition = _TABLE.get(f"{table_prefix}.{dotted}")
+        if definition is None or isinstance(value, (str, bool)) or not _numeric(value):
+            continue
+        scale = _DEG if definition.units in _ANGLE_UNITS else 1.0
+        items = value if isinstance(value, tuple) else (value,)
+        lo, hi = definition.minimum, definition.maximum
+        tol = 1e-6 * max(1.0, abs(lo), abs(hi))
+        units = f" {definition.units}" if definition.units else ""
+        for axis, item in enumerate(items):
+            shown = float(item) / scale
+            if not (math.isfinite(shown) and lo - tol <= shown <= hi + tol):
+                name = definition.stem + (f"_{_AXES[axis]}" if isinstance(value, tuple) else "")
+                key = doc.spelling(f"{file_prefix}{dotted}")
+                where = f"[{axis}]" if isinstance(value, tuple) else ""
+                raise doc.error(key, f"{where}{' = ' if where else ''}{shown:g}{units} is outside the allowed "
+                                     f"range {lo:g}..{hi:g}{units} (parameter {name}, deploy/MAVLINK.md)")
+
+
 # --- the overlay file -----------------------------------------------------------------------
 
 
@@ -436,7 +467,7 @@ def overlay_from_text(text: str, file: str, registry: ParamRegistry, settings: A
 
 
 __all__ = ["ConfigError", "GroundParams", "INT32", "ParamError", "ParamRegistry", "ParamSpec", "REAL32",
-           "build_registry", "load_overlay", "markdown_table", "overlay_from_doc", "overlay_from_text", "overlay_text",
+           "build_registry", "check_file_ranges", "load_overlay", "markdown_table", "overlay_from_doc", "overlay_from_text", "overlay_text",
            "shipped_settings"]
 
 

@@ -124,6 +124,9 @@ def vehicle_params_from_doc(doc: TomlDocument) -> VehicleParams:
     for key, ok, message in checks:
         if not ok:
             raise doc.error(key, message)
+    from companion.params import check_file_ranges  # here: params imports the control package, which imports this
+
+    check_file_ranges(doc, params, "vehicle")
     return params
 
 

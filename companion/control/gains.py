@@ -161,4 +161,7 @@ def gains_from_doc(doc: TomlDocument) -> ControlGains:
     require("asmc.thrust_max_ratio", 0.0 < a.thrust_max_ratio <= 1.0, "must be in (0, 1]")
     require("mixer.yaw_collective_margin", 0.0 <= m.yaw_collective_margin <= 1.0, "must be in [0, 1]")
     require("mixer.rp_collective_margin", 0.0 <= m.rp_collective_margin <= 1.0, "must be in [0, 1]")
+    from companion.params import check_file_ranges  # here: params imports companion.control
+
+    check_file_ranges(doc, gains, "gains")
     return gains

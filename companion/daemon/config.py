@@ -2,7 +2,8 @@
 
     mq-companion --config /etc/morphquad/companion.toml
 
-Every key is optional except where said; an unknown or mistyped key, or a bad value, is an
+Every key is optional except where said; an unknown or mistyped key, a key nothing reads
+(RETIRED_KEYS), a value outside its parameter range (companion/params.py), or a bad value, is an
 error with file, line and key (companion/config_file.py). Relative paths are relative to the
 configuration file's own folder. Example files: deploy/config/lab.toml, deploy/config/sitl.toml.
 """
@@ -16,6 +17,7 @@ from pathlib import Path
 from companion.config_file import ConfigError, TomlDocument, bind, load_toml_file
 from companion.control.controller import CONTROLLER_NAMES
 from companion.flight import FlightConfig
+from companion.params import check_file_ranges
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,7 +33,6 @@ class LoopConfig:
 class SerialConfig:
     port: str = "/dev/ttyUSB0"  # the Arduino Nano (in SITL: the pty the simulator prints)
     baud: int = 500000  # deploy/arduino/PROTOCOL.md
-    link_timeout_s: float = 0.2  # no valid frame for this long: the serial link is lost
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,7 +40,6 @@ class MocapConfig:
     listen_host: str = "0.0.0.0"
     listen_port: int = 14550  # MAVLink over UDP from the motion-capture bridge
     latency_s: float = 0.01  # capture-to-arrival delay, compensated by the estimator
-    timeout_s: float = 0.1  # no pose for this long: mocap is stale
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,31 +104,101 @@ class DaemonConfig:
         return p if p.is_absolute() else Path(self.base_dir) / p
 
 
+#: Keys this file once had that nothing reads: each is an error saying which key flies instead.
+RETIRED_KEYS = {
+    "serial.link_timeout_s": "[flight.safety] serial_timeout_s (FS_SERIAL_TO)",
+    "mocap.timeout_s": "[flight.safety] mocap_timeout_s (FS_MOCAP_TO)",
+}
+
+MAX_ID_CHARS = 64  # vehicle_id and each chunk of zenoh.prefix: Zenoh key chunks, MAVLink and log folder names
+OVERRUN_REPORT_RANGE_S = (0.1, 3600.0)  # loop.overrun_report_s: the summary period (0 divided by zero)
+ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+_HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_HOST_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789.-_")
+
+
+def zenoh_endpoint_problem(endpoint: str) -> str | None:
+    """Why ``endpoint`` is not a Zenoh locator ``<protocol>/<address>[?metadata][#config]`` (None: it is).
+
+    For the IP protocols the address is ``host:port`` (an IPv6 host in brackets), port 0–65535.
+    """
+    if not endpoint.isascii() or any(c.isspace() for c in endpoint):
+        return f"{endpoint[:80]!r}: an endpoint is ASCII without spaces, e.g. \"tcp/127.0.0.1:7447\""
+    protocol, slash, rest = endpoint.partition("/")
+    if not slash or protocol not in ZENOH_PROTOCOLS:
+        return (f"{endpoint[:80]!r}: expected <protocol>/<address> with a protocol of {', '.join(ZENOH_PROTOCOLS)}, "
+                "e.g. \"tcp/127.0.0.1:7447\"")
+    address = rest.split("#", 1)[0].split("?", 1)[0]
+    if not address:
+        return f"{endpoint[:80]!r}: no address after {protocol}/"
+    if protocol in _HOST_PORT_PROTOCOLS:
+        host, colon, port = address.rpartition(":")
+        if host.startswith("[") and host.endswith("]"):
+            ok_host = len(host) > 2 and all(c in "0123456789abcdefABCDEF:." for c in host[1:-1])
+        else:
+            ok_host = bool(host) and set(host) <= _HOST_CHARS
+        if not colon or not ok_host:
+            return f"{endpoint[:80]!r}: the address must be host:port (IPv6 in brackets: [::1]:7447)"
+        if not (port.isdigit() and int(port) <= 65535):
+            return f"{endpoint[:80]!r}: the port must be a number within 0–65535, got {port[:20]!r}"
+    return None
+
+
+def _key_chunk(text: str) -> bool:
+    """ASCII letters, digits, - and _ (a Zenoh key chunk that is safe everywhere), 1..MAX_ID_CHARS long."""
+    return 0 < len(text) <= MAX_ID_CHARS and text.isascii() and text.replace("-", "").replace("_", "").isalnum()
+
+
+def _log_directory_problem(path: Path) -> str | None:
+    """Why the log directory cannot be made or used (None: it exists as a folder, or can be made)."""
+    for ancestor in (path, *path.parents):
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                return f"{str(ancestor)!r} exists and is not a folder; logs.directory must be a folder"
+            return None
+    return None
+
+
 def _check(doc: TomlDocument, config: DaemonConfig) -> None:
+    lo_report, hi_report = OVERRUN_REPORT_RANGE_S
     rules = [
         ("loop.rate_hz", 10.0 <= config.loop.rate_hz <= 2000.0, f"must be within 10–2000 Hz, got {config.loop.rate_hz}"),
         ("loop.clock", config.loop.clock in ("wall", "sensor"), f"must be \"wall\" or \"sensor\", got {config.loop.clock!r}"),
         ("loop.realtime_priority", 0 <= config.loop.realtime_priority <= 99, "must be within 0–99"),
-        ("serial.baud", config.serial.baud > 0, "must be positive"),
-        ("serial.link_timeout_s", config.serial.link_timeout_s > 0.0, "must be positive"),
+        ("loop.overrun_report_s", lo_report <= config.loop.overrun_report_s <= hi_report,
+         f"must be within {lo_report:g}–{hi_report:g} s (OVERRUN_REPORT_RANGE_S), got {config.loop.overrun_report_s:g}"),
+        ("loop.cpu", -1 <= config.loop.cpu <= 1023, "must be a CPU number, or −1 for any"),
+        ("serial.baud", 0 < config.serial.baud <= 4_000_000, "must be within 1–4000000"),
         ("mocap.listen_port", 0 <= config.mocap.listen_port <= 65535, "must be a UDP port (0–65535)"),
         ("mocap.latency_s", 0.0 <= config.mocap.latency_s < 0.1, "must be within 0–0.1 s (the estimator keeps 0.1 s of history)"),
-        ("mocap.timeout_s", config.mocap.timeout_s > 0.0, "must be positive"),
+        ("mavlink.system_id", 1 <= config.mavlink.system_id <= 255, "must be within 1–255"),
         ("logs.flush_s", 0.0 < config.logs.flush_s <= 1.0, "must be within (0, 1] s: a kill -9 may lose at most a second"),
         ("logs.formats", bool(config.logs.formats) and set(config.logs.formats) <= {"csv", "ulog"}
          and len(set(config.logs.formats)) == len(config.logs.formats),
          f"must be one or both of \"csv\", \"ulog\", got {list(config.logs.formats)}"),
         ("flight.controller", config.flight.controller in CONTROLLER_NAMES,
          f"must be one of {', '.join(CONTROLLER_NAMES)}, got {config.flight.controller!r}"),
-        ("vehicle_id", config.vehicle_id.replace("-", "").replace("_", "").isalnum(), "letters, digits, - and _ only (it is a Zenoh key)"),
+        ("vehicle_id", _key_chunk(config.vehicle_id),
+         f"ASCII letters, digits, - and _ only, at most {MAX_ID_CHARS} (MAX_ID_CHARS) (it is a Zenoh key), "
+         f"got {config.vehicle_id[:80]!r}"),
         ("zenoh.mode", config.zenoh.mode in ("peer", "client"), f"must be \"peer\" or \"client\", got {config.zenoh.mode!r}"),
         ("zenoh.telemetry_hz", 50.0 <= config.zenoh.telemetry_hz <= 400.0, f"must be within 50–400 Hz, got {config.zenoh.telemetry_hz}"),
-        ("zenoh.prefix", all(c and c.replace("-", "").replace("_", "").isalnum() for c in config.zenoh.prefix.split("/")),
-         "chunks of letters, digits, - and _ separated by / (it is a Zenoh key)"),
+        ("zenoh.prefix", all(_key_chunk(c) for c in config.zenoh.prefix.split("/")),
+         f"chunks of ASCII letters, digits, - and _ (each at most {MAX_ID_CHARS}, MAX_ID_CHARS) separated by / "
+         f"(it is a Zenoh key), got {config.zenoh.prefix[:80]!r}"),
     ]
     for key, ok, message in rules:
         if not ok:
             raise doc.error(key, message)
+    for i, link in enumerate(config.mavlink.links):
+        if not -1 <= link.signing_link_id <= 255:
+            raise doc.error("mavlink.links", f"[{i}].signing_link_id must be within 0–255, or −1, "
+                                              f"got {link.signing_link_id}")
+    for key in ("listen", "connect"):
+        for i, endpoint in enumerate(getattr(config.zenoh, key)):
+            problem = zenoh_endpoint_problem(endpoint)
+            if problem:
+                raise doc.error(f"zenoh.{key}", f"[{i}] {problem}")
     if config.mavlink.geodetic_origin:
         from companion.links.geodesy import check_origin
         m = config.mavlink
@@ -140,6 +210,14 @@ def _check(doc: TomlDocument, config: DaemonConfig) -> None:
     for key, value in (("flight.max_speed_m_s", config.flight.max_speed_m_s), ("flight.gap_margin_m", config.flight.gap_margin_m)):
         if not (math.isfinite(value) and value > 0.0):
             raise doc.error(key, f"must be positive, got {value}")
+    # The parameter protocol's ranges (companion/params.py, deploy/MAVLINK.md) bind the file too.
+    check_file_ranges(doc, config.flight, "flight", "flight.")
+    f, s = config.flight, config.flight.safety
+    if not all(lo < hi for lo, hi in zip(f.geofence_min_w_m, f.geofence_max_w_m)):
+        raise doc.error("flight.geofence_max_w_m", f"must be above geofence_min_w_m on every axis, got "
+                                                   f"{list(f.geofence_min_w_m)} .. {list(f.geofence_max_w_m)}")
+    if not s.battery_critical_v < s.battery_low_v < s.battery_arm_v:
+        raise doc.error("flight.safety", "battery thresholds must rise: battery_critical_v < battery_low_v < battery_arm_v")
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
@@ -147,9 +225,18 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
     doc = load_toml_file(path)
     if "base_dir" in doc.data:
         raise doc.error("base_dir", "unknown key")
+    for dotted, instead in RETIRED_KEYS.items():
+        table, _, key = dotted.partition(".")
+        section = doc.data.get(table)
+        if isinstance(section, dict) and key in section:
+            raise doc.error(dotted, f"no longer read by anything (remove it); the failsafe that flies is {instead}")
     config = bind(DaemonConfig, doc.data, doc)
     _check(doc, config)
-    return replace(config, base_dir=str(Path(path).resolve().parent))
+    config = replace(config, base_dir=str(Path(path).resolve().parent))
+    problem = _log_directory_problem(config.path(config.logs.directory))
+    if problem:
+        raise doc.error("logs.directory", problem)
+    return config
 
 
 __all__ = ["ConfigError", "DaemonConfig", "LogConfig", "LoopConfig", "MavlinkConfig", "MavlinkLinkConfig", "MocapConfig",
