@@ -45,6 +45,32 @@ VERSION = 1
 DEFAULT_PREFIX = "morphquad"
 ENCODING = "application/json"
 MAX_PAYLOAD_BYTES = 1 << 20  # a mission file is a few kB; anything near a megabyte is not ours
+MAX_MISSION_ID_CHARS = 64  # a mission id: ASCII letters, digits, '-', '_' and '.'
+MAX_FILE_NAME_CHARS = 255  # a mission request's file name (a file name on every file system)
+_ID_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.")
+
+
+def mission_id_problem(mission_id: str) -> str | None:
+    """Why ``mission_id`` cannot name a mission (None: it can; "" means "the vehicle chooses")."""
+    if len(mission_id) > MAX_MISSION_ID_CHARS:
+        return f"mission_id: {len(mission_id)} characters; at most {MAX_MISSION_ID_CHARS} (MAX_MISSION_ID_CHARS)"
+    if not set(mission_id) <= _ID_CHARS:
+        return f"mission_id {mission_id[:40]!r}: ASCII letters, digits, '-', '_' and '.' only"
+    return None
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict:
+    """json.loads' object hook: a key given twice is an error (JSON parsers disagree on which wins)."""
+    obj: dict = {}
+    for key, value in pairs:
+        if key in obj:
+            raise _DuplicateKey(key)
+        obj[key] = value
+    return obj
 
 COMMANDS = ("arm", "disarm", "takeoff", "land", "hold", "pause", "resume", "start", "abort", "kill", "fold",
             "grasp", "release")
@@ -311,7 +337,9 @@ def _load(data: Any, msg: str) -> dict:
     if not data:
         raise PayloadError(f"{msg}: empty payload (expected a JSON object)")
     try:
-        obj = json.loads(data.decode("utf-8"))
+        obj = json.loads(data.decode("utf-8"), object_pairs_hook=_unique_keys)
+    except _DuplicateKey as exc:
+        raise PayloadError(f"{msg}: the key {str(exc)[:40]!r} is given twice; each key at most once") from None
     except UnicodeDecodeError as exc:
         raise PayloadError(f"{msg}: not UTF-8 text (byte {exc.start})") from None
     except RecursionError:
@@ -525,6 +553,14 @@ class MissionRequest:
     check_only: bool = False
     mission_id: str = ""
 
+    def __post_init__(self) -> None:
+        problem = mission_id_problem(self.mission_id)
+        if problem:
+            raise ValueError(problem)
+        if len(self.file_name) > MAX_FILE_NAME_CHARS:
+            raise ValueError(f"file_name: {len(self.file_name)} characters; at most "
+                             f"{MAX_FILE_NAME_CHARS} (MAX_FILE_NAME_CHARS)")
+
 
 MISSION_REQUEST_SPEC = {"file_name": "str", "text": "str", "start": "bool", "arm": "bool", "check_only": "bool",
                         "mission_id": "str"}
@@ -593,6 +629,9 @@ class CommandRequest:
             raise ValueError("command.altitude_m: takeoff needs a positive altitude")
         if math.isfinite(self.rate_rad_s) and self.rate_rad_s <= 0.0:
             raise ValueError("command.rate_rad_s: a fold rate must be positive")
+        problem = mission_id_problem(self.mission_id)
+        if problem:
+            raise ValueError(problem)
 
 
 COMMAND_REQUEST_SPEC = {"command": "one:" + "|".join(COMMANDS), "altitude_m": "float", "fold_rad": "nan",
@@ -858,7 +897,8 @@ DECODERS: dict[str, Callable[[bytes], Any]] = {
 
 __all__ = [
     "ARMING_HZ", "ArmingStatus", "decode_arming", "encode_arming",
-    "COMMANDS", "DECODERS", "DEFAULT_PREFIX", "ENCODING", "MISSION_RESULTS", "SEVERITIES", "VERSION",
+    "COMMANDS", "DECODERS", "DEFAULT_PREFIX", "ENCODING", "MAX_FILE_NAME_CHARS", "MAX_MISSION_ID_CHARS", "MAX_PAYLOAD_BYTES",
+    "MISSION_RESULTS", "SEVERITIES", "VERSION", "mission_id_problem",
     "CommandReply", "CommandRequest", "ErrorReply", "EventMessage", "GroundHeartbeat", "MissionReply",
     "MissionRequest", "ModelPose", "PayloadError", "Telemetry", "VehicleInfo", "VehicleKeys", "VehicleModel",
     "decode_command_reply", "decode_command_request", "decode_error", "decode_event", "decode_ground", "decode_info",
