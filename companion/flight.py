@@ -225,6 +225,7 @@ class FlightCore:
         self._offboard_velocity: Vec3 | None = None  # a velocity setpoint's velocity (None: a position setpoint)
         self._offboard_point: Vec3 = (0.0, 0.0, 0.0)  # where a velocity setpoint's target point is
         self._offboard_bad = False  # the client was told its setpoints are not finite
+        self._offboard_fast = False  # the client was told its velocities are beyond the limits
         self._failsafe = FailsafeState(Action.NONE, (), (), ())
         self._next_safety_s = -math.inf
         self._yaw_cmd = 0.0
@@ -507,7 +508,9 @@ class FlightCore:
     def _offboard_setpoint(self, now: float, cmd: OffboardSetpoint) -> CommandResult:
         """Take an offboard target. A target outside the flyable volume is clipped to it (the client
         is told once, until its targets are inside again); speeds beyond the vehicle's limits are
-        the reference generator's to cap. Only a non-finite setpoint is refused (told once too)."""
+        the reference generator's to cap; a velocity beyond max_speed_m_s (horizontal) or
+        max_vertical_speed_m_s is clipped to them (told once, the same way). Only a non-finite
+        setpoint is refused (told once too)."""
         position = cmd.position_w_m
         values = (position or ()) + cmd.velocity_w_m_s + ((cmd.yaw_rad,) if cmd.yaw_rad is not None else ())
         if not all(math.isfinite(v) for v in values):
@@ -517,21 +520,44 @@ class FlightCore:
             return refused("offboard setpoint not finite")
         self._offboard_bad = False
         yaw = self._yaw_sp if cmd.yaw_rad is None else cmd.yaw_rad
+        velocity = self._clip_velocity(cmd.velocity_w_m_s)
+        speed_note = ((f"offboard velocity ({cmd.velocity_w_m_s[0]:.3g}, {cmd.velocity_w_m_s[1]:.3g}, "
+                       f"{cmd.velocity_w_m_s[2]:.3g}) m/s beyond the limits: clipped to ({velocity[0]:.2f}, "
+                       f"{velocity[1]:.2f}, {velocity[2]:.2f})",) if velocity != cmd.velocity_w_m_s else ())
         if position is None:  # a velocity setpoint: the target point moves with it (`_offboard_target`)
             if self._offboard_velocity is None:
                 self._offboard_point = self.reference.position_w_m
-            self._offboard_velocity = cmd.velocity_w_m_s
-            self._offboard_sp = Setpoint(self._offboard_point, cmd.velocity_w_m_s, yaw_rad=yaw)
+            self._offboard_velocity = velocity
+            self._offboard_sp = Setpoint(self._offboard_point, velocity, yaw_rad=yaw)
             self._offboard_s = now
-            return ACCEPTED
+            return CommandResult(True, speed_note)
         self._offboard_velocity = None
         inside = self._clip_flyable(position, "offboard target")
         note = ((f"offboard target {math.dist(inside, position):.2f} m outside the flyable volume (the geofence "
                  f"less {self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m): clipped to "
                  f"({inside[0]:.2f}, {inside[1]:.2f}, {inside[2]:.2f})",) if inside != position else ())
-        self._offboard_sp = Setpoint(inside, cmd.velocity_w_m_s, yaw_rad=yaw)
+        self._offboard_sp = Setpoint(inside, velocity, yaw_rad=yaw)
         self._offboard_s = now
-        return CommandResult(True, note)
+        return CommandResult(True, note + speed_note)
+
+    def _clip_velocity(self, v: Vec3) -> Vec3:
+        """``v`` within max_speed_m_s (horizontal, its direction kept) and max_vertical_speed_m_s; the
+        client is told once when its velocities exceed them, and once when they are within again."""
+        c = self.config
+        horizontal = math.hypot(v[0], v[1])
+        scale = c.max_speed_m_s / horizontal if horizontal > c.max_speed_m_s else 1.0
+        vz = min(max(v[2], -c.max_vertical_speed_m_s), c.max_vertical_speed_m_s)
+        clipped: Vec3 = (v[0] * scale, v[1] * scale, vz) if scale != 1.0 or vz != v[2] else v
+        if clipped != v:
+            if not self._offboard_fast:
+                self._offboard_fast = True
+                self._event("warning", f"offboard velocity {math.hypot(horizontal, v[2]):.3g} m/s beyond the limits "
+                                       f"(horizontal {c.max_speed_m_s:g} m/s, vertical {c.max_vertical_speed_m_s:g} m/s): "
+                                       f"clipped to ({clipped[0]:.2f}, {clipped[1]:.2f}, {clipped[2]:.2f}) m/s")
+        elif self._offboard_fast:
+            self._offboard_fast = False
+            self._event("info", "offboard velocity within the limits again")
+        return clipped
 
     def _clip_flyable(self, p: Vec3, what: str) -> Vec3:
         """`p` clipped into the flyable volume; the client is told once when its targets leave it, and

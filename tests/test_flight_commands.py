@@ -227,6 +227,32 @@ def test_an_offboard_velocity_beyond_the_limits_is_capped():
     assert not any(e.startswith("failsafe") for e in pilot.events)
 
 
+def test_an_offboard_velocity_setpoint_of_1e9_m_s_is_clipped_to_the_limits_and_the_client_told_once():
+    """Issue 16 item 5: a velocity setpoint (no position) of 1e9 m/s flew at 4.2 m/s against a 2 m/s
+    limit. It is clipped to max_speed_m_s / max_vertical_speed_m_s, and the client is told once."""
+    pilot = Pilot()
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    answers = []
+
+    def stream(now, telemetry):
+        answers.append(pilot.core.command(now, OffboardSetpoint(now, None, (1e9, 0.0, -1e9))))
+
+    pilot.fly(0.1, stream)
+    assert pilot.command(SetOffboard(True)).accepted
+    start = len(pilot.telemetry)
+    pilot.fly(1.0, stream)
+    config = pilot.core.config
+    flown = pilot.telemetry[start:]
+    assert max(abs(t.setpoint_velocity_w_m_s[0]) for t in flown) <= config.max_speed_m_s + 1e-9
+    assert max(abs(t.setpoint_velocity_w_m_s[2]) for t in flown) <= config.max_vertical_speed_m_s + 1e-9
+    assert max(math.hypot(*t.estimate.velocity_w_m_s[:2]) for t in flown) <= 1.1 * config.max_speed_m_s
+    told = [e for e in pilot.events if e.startswith("offboard velocity") and "beyond the limits" in e]
+    assert len(told) == 1 and "horizontal 2 m/s, vertical 1 m/s" in told[0], told
+    assert answers[-1].accepted and "clipped to (2.00, 0.00, -1.00)" in answers[-1].reason
+
+
 def test_fold_and_gripper_commands_move_the_arms_in_hold_but_not_in_a_mission():
     pilot = Pilot()
     pilot.converge()
