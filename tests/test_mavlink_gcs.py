@@ -697,3 +697,42 @@ def test_link_urls_are_checked() -> None:
                 "tcp:127.0.0.1:5760", "udpin:127.0.0.1:70000"):
         with pytest.raises(ValueError):
             parse_url(bad)
+
+
+def test_refused_offboard_setpoints_say_why_once_per_cause() -> None:
+    """Issue 16 item 6: refused setpoints were only counted (the operator saw "offboard setpoints
+    stopped … hold"). Each cause is told in STATUSTEXT once, until a good setpoint arrives."""
+    b = Bench().converge()
+    C = mavlink
+    position_only = C.POSITION_TARGET_TYPEMASK_VX_IGNORE | C.POSITION_TARGET_TYPEMASK_VY_IGNORE | \
+        C.POSITION_TARGET_TYPEMASK_VZ_IGNORE | C.POSITION_TARGET_TYPEMASK_AX_IGNORE | \
+        C.POSITION_TARGET_TYPEMASK_AY_IGNORE | C.POSITION_TARGET_TYPEMASK_AZ_IGNORE | \
+        C.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+    def send(frame: int, mask: int, north: float) -> list:
+        return b.send(C.MAVLink_set_position_target_local_ned_message(0, 1, 1, frame, mask, north, 0.5, -0.8,
+                                                                       0, 0, 0, 0, 0, 0, 0, 0)) + b.tick(1)
+
+    got = []
+    for _ in range(5):
+        got += send(C.MAV_FRAME_BODY_NED, position_only, -0.25)
+        got += send(C.MAV_FRAME_LOCAL_NED, position_only | C.POSITION_TARGET_TYPEMASK_X_IGNORE, -0.25)
+        got += send(C.MAV_FRAME_LOCAL_NED, position_only, math.nan)
+    told = "".join(_texts(got))  # long texts come in 50-character chunks
+    assert b.link.stats.rejected_values == 15
+    assert told.count("offboard setpoint ignored: frame 8; only MAV_FRAME_LOCAL_NED (1) is supported") == 1, told
+    assert told.count("offboard setpoint ignored: type_mask") == 1, told
+    assert told.count("offboard setpoint ignored: a position or velocity is not finite") == 1, told
+    send(C.MAV_FRAME_LOCAL_NED, position_only, -0.25)  # a good one: the next refusal is told again
+    assert "".join(_texts(send(C.MAV_FRAME_BODY_NED, position_only, -0.25))).count("frame 8") == 1
+
+
+def test_set_mode_with_nan_is_denied_with_the_reason() -> None:
+    """Issue 16 item 6: DO_SET_MODE with NaN was denied without a reason."""
+    b = Bench().converge()
+    C = mavlink
+    got = b.command(C.MAV_CMD_DO_SET_MODE, math.nan, 4, 3) + b.tick(1)
+    assert _acks(got) == [(C.MAV_CMD_DO_SET_MODE, C.MAV_RESULT_DENIED)]
+    told = "".join(_texts(got))
+    assert "set mode: param1-3 (base mode, main mode, sub mode) must be whole numbers, got nan, 4, 3" in told, told
+    assert b.core.mode == "disarmed"

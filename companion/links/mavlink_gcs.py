@@ -485,6 +485,7 @@ class GcsLink:
         self._queue: list[bytes] = []
         self._param_cursor: int | None = None
         self._statustext_id = 0
+        self._setpoint_told: set[str] = set()  # why offboard setpoints were refused, each told once (STATUSTEXT)
         self._last_command: tuple[tuple[int, int, int], float, int] | None = None  # (source+cmd, time, result)
         self._cmd_frame = mavlink.MAV_FRAME_GLOBAL  # the frame of the command being handled (COMMAND_INT's)
         self._last_mode, self._last_mission_id = "", ""
@@ -717,6 +718,8 @@ class GcsLink:
         except (TypeError, ValueError, OverflowError):
             result, reply = mavlink.MAV_RESULT_DENIED, None
             self.stats.rejected_values += 1
+            self.statustext("warning", f"command {command} denied: a parameter is not a number or out of range "
+                                       f"({', '.join(f'{v:g}' for v in p)})")
         if result == mavlink.MAV_RESULT_ACCEPTED:
             self.stats.commands_accepted += 1
         else:
@@ -964,6 +967,10 @@ class GcsLink:
             stream.interval_s, stream.due_s, self._next_due = 1.0 / GLOBAL_RATE_HZ, 0.0, -math.inf
 
     def _set_mode(self, now: float, p: tuple, vehicle: Vehicle) -> int:
+        if not all(math.isfinite(v) and 0.0 <= v < 1 << 32 for v in p[:3]):
+            self.stats.rejected_values += 1
+            return self._refuse(f"set mode: param1-3 (base mode, main mode, sub mode) must be whole numbers, "
+                                f"got {p[0]:g}, {p[1]:g}, {p[2]:g}")
         base = int(p[0])
         if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return self._refuse("set mode: only PX4 custom modes are supported (base mode CUSTOM_MODE_ENABLED)")
@@ -1105,9 +1112,13 @@ class GcsLink:
         mask = msg.type_mask
         position_ignored = mask & 0b111 == 0b111
         velocity_ignored = mask & 0b111000 == 0b111000
-        if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED or (mask & 0b111 and not position_ignored) \
-                or (position_ignored and (mask & 0b111000)):
-            self.stats.rejected_values += 1
+        if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+            self._setpoint_refused("frame", f"offboard setpoint ignored: frame {msg.coordinate_frame}; only "
+                                            "MAV_FRAME_LOCAL_NED (1) is supported")
+            return
+        if (mask & 0b111 and not position_ignored) or (position_ignored and (mask & 0b111000)):
+            self._setpoint_refused("mask", f"offboard setpoint ignored: type_mask 0x{mask:04x}; give a whole "
+                                           "position (velocity optional) or a whole velocity")
             return
         position = None if position_ignored else ned_to_enu((msg.x, msg.y, msg.z))
         velocity = (0.0, 0.0, 0.0) if velocity_ignored else ned_to_enu((msg.vx, msg.vy, msg.vz))
@@ -1117,11 +1128,21 @@ class GcsLink:
             yaw = euler_zyx_from_quat(attitude_from_euler_ned_frd(0.0, 0.0, msg.yaw))[2]
         values = (position or ()) + velocity
         if not all(math.isfinite(v) for v in values):
-            self.stats.rejected_values += 1
+            self._setpoint_refused("finite", "offboard setpoint ignored: a position or velocity is not finite "
+                                             "(the last good one stands)")
             return
         result = vehicle.command(now, cmds.OffboardSetpoint(now, position, velocity, yaw))
         if not result.accepted:
-            self.stats.rejected_values += 1
+            self._setpoint_refused("core", f"offboard setpoint refused: {result.reason}")
+        else:
+            self._setpoint_told.clear()  # a good setpoint: the next refusal is told again
+
+    def _setpoint_refused(self, cause: str, text: str) -> None:
+        """Count a refused setpoint; the client hears why once per cause (setpoints stream at 20-50 Hz)."""
+        self.stats.rejected_values += 1
+        if cause not in self._setpoint_told:
+            self._setpoint_told.add(cause)
+            self.statustext("warning", text)
 
     # --- STATUSTEXT ---------------------------------------------------------------------------
 
