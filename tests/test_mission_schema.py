@@ -507,10 +507,17 @@ def test_every_example_in_the_format_documentation_is_a_valid_mission() -> None:
 
 
 def test_mission_package_imports_only_stdlib_numpy_and_yaml() -> None:
-    # The ground station imports this package: it may lean on the core's plain data types only.
-    allowed = set(sys.stdlib_module_names) | {"numpy", "yaml", "companion.control.types", "companion.mission"}
+    # The ground station imports this package: it may lean on the core's plain data types only,
+    # and on companion.config_file (read_mission_file's size-limited UTF-8 read), itself stdlib only.
+    allowed = set(sys.stdlib_module_names) | {"numpy", "yaml", "companion.control.types", "companion.mission",
+                                              "companion.config_file"}
     package = Path(__file__).resolve().parents[1] / "companion" / "mission"
     files = sorted(package.glob("*.py"))
+    config_file = package.parent / "config_file.py"
+    for node in ast.walk(ast.parse(config_file.read_text(), str(config_file))):
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+            assert all(n.split(".")[0] in sys.stdlib_module_names for n in names), f"config_file.py imports {names}"
     assert {f.name for f in files} >= {"__init__.py", "schema.py", "loader.py", "envelope.py"}
     for path in files:
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
