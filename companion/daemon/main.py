@@ -39,7 +39,7 @@ from companion.links import arduino as wire
 from companion.links.board_clock import BoardClock
 from companion.links.mavlink_mocap import MocapDecoder
 from companion.messages import ImuSample, LinkStatus
-from companion.mission import MissionRejected, load_and_validate
+from companion.mission import MissionRejected, load_and_validate, read_mission_file
 
 
 SERIAL_RETRY_S = 0.1  # a hung-up serial port is tried again this often
@@ -625,9 +625,7 @@ def main(argv: list[str] | None = None) -> int:
     mission = None
     if args.mission:
         try:
-            mission = load_and_validate(Path(args.mission).read_text(), args.mission, core.envelope)
-        except OSError as exc:
-            return _fail(f"{args.mission}: cannot read: {exc.strerror}")
+            mission = load_and_validate(read_mission_file(args.mission), args.mission, core.envelope)
         except MissionRejected as exc:
             return _fail(f"mission rejected:\n{exc}")
     if args.autostart and mission is None:
