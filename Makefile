@@ -4,6 +4,9 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
+# make test: the tests on the simulator's clock (lockstep, in-process, fuzzing) run on every core;
+# the ones on the wall clock (real-time SITL, the browser) then run alone, as they would fly.
+JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
 .PHONY: setup test test-fast demo figures bench robustness browser clean firmware firmware-tools
 
@@ -25,7 +28,8 @@ browser:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q chromium; }
 
 test: $(STAMP) browser firmware
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -m "not realtime" -n $(JOBS) $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -m realtime $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS)

@@ -20,7 +20,7 @@ import pytest
 
 from tests.test_sitl import BIN, MISSION, ROOT, WORLD, daemon_config, free_udp_port, run_dirs
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # on the wall clock: make test runs these alone
 
 
 def fly(tmp: Path, faults: str, seconds: float) -> tuple[str, str, pd.DataFrame]:

@@ -19,6 +19,8 @@ from sim_bridge.worldfile import load_world
 from tests.zenoh_helpers import BIN, DEPLOY, ROOT, Sim, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
+pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
+
 CHROMIUM = Path("/usr/bin/chromium")
 # LIBRARIES.md: Playwright cannot fetch its own browser here; these flags let SwiftShader draw WebGL.
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-dev-shm-usage"]

@@ -38,6 +38,8 @@ from tests.test_mavlink_sitl import _hardware_priority
 from tests.zenoh_helpers import DEPLOY, ROOT, Sim, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
+pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
+
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-dev-shm-usage"]
 ARTIFACTS = ROOT / "artifacts" / "panel"

@@ -35,6 +35,8 @@ from tests.zenoh_helpers import BIN, DEPLOY, ROOT, BarePty, daemon_config, free_
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
 websockets_sync = pytest.importorskip("websockets.sync.client")
+pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
+
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-dev-shm-usage"]
 VISER_PROTOCOL = "viser-v" + __import__("viser").__version__

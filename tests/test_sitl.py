@@ -19,6 +19,8 @@ from companion.daemon.logs import FLIGHT_LOG_COLUMNS
 from companion.links import arduino as wire
 from sim_bridge.scenarios import run_scenario
 
+pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 MISSION = ROOT / "deploy" / "missions" / "circle-morph-flight.yaml"

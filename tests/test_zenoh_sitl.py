@@ -28,6 +28,8 @@ from sim_bridge.worldfile import load_world
 from tests.zenoh_helpers import (BIN, DEPLOY, ROOT, BarePty, Sim, daemon_config, free_port, lab_config, make_certs,
                                  mq_gcs, start_daemon, stop_daemon, zenoh_peer)
 
+pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
+
 GRASP = DEPLOY / "missions" / "grasp.yaml"
 BAD_MISSION = """format: morphquad-mission
 version: 1
