@@ -38,6 +38,7 @@ MAX_CALLS_PER_TICK = 8  # core requests run between two ticks; the rest wait for
 CALL_TIMEOUT_S = 1.0  # a request the loop has not run by then is withdrawn ("the flight loop did not answer")
 QUEUE_TICKS = 800  # 2 s of outputs at 400 Hz waiting for the ground thread; beyond, the oldest rows are dropped
 POLL_S = 0.001  # the ground thread looks for new outputs this often when idle
+DUTY_MAX = 0.5  # the ground thread works at most this share of the time (a flood then waits, counted)
 GIL_SWITCH_INTERVAL_S = 1e-4  # how long the loop thread may wait for the GIL behind the ground thread
 
 
@@ -204,12 +205,12 @@ class GroundWorker:
     """Runs ``work(now, outputs)`` for every tick's outputs; on its own thread, or ``inline``."""
 
     def __init__(self, write_row: Callable[[Any, tuple], None], service: Callable[[float, Any], None],
-                 log: Callable[[str], None], inline: bool, realtime_priority: int = 0) -> None:
+                 log: Callable[[str], None], inline: bool, nice: int = 0) -> None:
         self._write_row = write_row
         self._service = service
         self._log = log
         self.inline = inline
-        self.realtime_priority = realtime_priority
+        self.nice = nice
         self.stats = GroundStats()
         # The loop appends, this thread pops: deque operations are atomic, so the loop thread
         # shares no lock with this one. This thread polls (a lock or an Event would be one).
@@ -241,17 +242,15 @@ class GroundWorker:
 
     def _run(self) -> None:
         # The GIL is shared with the loop thread: whenever this thread holds it, the loop waits for
-        # it to run again. A normal-priority thread can be held off the CPU by any busy process
-        # while it holds the GIL (priority inversion: 400 ms loop stalls were seen on a loaded
-        # machine). When the loop is real-time, this thread is too, at the lowest real-time
-        # priority: below the loop (and any real-time process), above every normal one.
-        try:
-            if self.realtime_priority > 0:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
-            else:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except (OSError, AttributeError) as exc:
-            self._log(f"ground thread: cannot use SCHED_FIFO priority {self.realtime_priority}: {exc}")
+        # it to run again, so it must not be held off the CPU by other processes (nice below 0),
+        # yet it must not be real-time either: a flood would spend the kernel's real-time budget
+        # and the kernel would then stop the loop too. Its duty is capped (DUTY_MAX) for the same
+        # reason: under a flood it sleeps as long as it worked.
+        if self.nice:
+            try:
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            except OSError as exc:
+                self._log(f"ground thread: cannot take nice {self.nice}: {exc.strerror or exc}")
         queue = self._queue
         while True:
             stop = self._stop
@@ -262,7 +261,11 @@ class GroundWorker:
             except IndexError:
                 pass
             if items:
+                t0 = time.perf_counter()
                 self._do(items)
+                worked = time.perf_counter() - t0
+                if worked > POLL_S:
+                    time.sleep(worked * (1.0 - DUTY_MAX) / DUTY_MAX)
             elif stop:
                 return
             else:

@@ -43,7 +43,9 @@ from companion.mission import MissionRejected, load_and_validate, read_mission_f
 
 
 SERIAL_RETRY_S = 0.1  # a hung-up serial port is tried again this often
+OTHER_THREADS_NICE = -10  # the ground and Zenoh threads: ahead of other processes, behind the real-time loop
 MOCAP_DATAGRAMS_PER_TICK = 8  # decoded per tick (the mocap sends 100–400 poses a second)
+MOCAP_RELATCH_S = 1.0  # a silent source may be replaced (disarmed only) after this long
 MOCAP_DISCARD_PER_TICK = 64  # read and dropped beyond that, per tick (a flood costs the loop this much)
 
 
@@ -124,6 +126,8 @@ class Daemon:
             self.log(f"warning: mocap poses are taken from any sender on {m.listen_host}:{m.listen_port}: set "
                      f"mocap.source_host to the motion-capture PC's address")
         self.mocap_foreign = 0  # datagrams from another sender than mocap.source_host/port
+        self._mocap_latched: tuple | None = None  # the sender taken when source_port is 0
+        self._mocap_latched_s = -math.inf
         self.mocap_flood = 0  # datagrams beyond MOCAP_DATAGRAMS_PER_TICK, read and dropped
         self.board_clock = BoardClock(self.sensor_clock)  # the Arduino's micros() on our clock
         self._board_clock_seen = (0, 0)  # (restarts, jumps) already reported
@@ -168,7 +172,7 @@ class Daemon:
         self.gate = CoreGate()
         self.shell_core = core if self.sensor_clock else CoreProxy(core, self.gate)
         self.ground = GroundWorker(self._write_row, self._service_shells, self.log, inline=self.sensor_clock,
-                                   realtime_priority=1 if config.loop.realtime_priority > 0 else 0)
+                                   nice=OTHER_THREADS_NICE if config.loop.realtime_priority > 0 else 0)
         # The ground-link shells (MAVLink, Zenoh): each is serviced with every tick's outputs
         # (`service(now, outputs)`) and says when it last heard a ground station
         # (`last_ground_s`, on the daemon's clock; −inf: never).
@@ -291,6 +295,23 @@ class Daemon:
         return LinkStatus(now - self._serial_last_s, self._watchdog_tripped, self._battery_v,
                           self._servo_feedback_rad, now - ground, ground > -math.inf, self._board_restarts)
 
+    def _mocap_sender(self, sender: tuple, arrival_s: float) -> bool:
+        """Without mocap.source_port, the first sender heard is the source for as long as it keeps
+        sending: another port on the same host is a spoofer, counted and dropped. It may change
+        only while disarmed and after the source has been silent for MOCAP_RELATCH_S."""
+        if self._mocap_source[1]:
+            return True
+        latched = self._mocap_latched
+        if latched is not None and sender != latched:
+            if self.core.mode != "disarmed" or arrival_s - self._mocap_latched_s < MOCAP_RELATCH_S:
+                return False
+            latched = None
+        if latched is None:
+            self._mocap_latched = sender
+            self.log(f"mocap: taking poses from {sender[0]}:{sender[1]} (the first sender; others are dropped)")
+        self._mocap_latched_s = arrival_s
+        return True
+
     def _drain_udp(self, arrival_s: float) -> None:
         """The mocap socket, bounded: MOCAP_DATAGRAMS_PER_TICK decoded (a mocap sends one or two a
         tick), up to MOCAP_DISCARD_PER_TICK more read and dropped (counted); a flood beyond that
@@ -303,7 +324,7 @@ class Daemon:
                 return
             except OSError:
                 return
-            if (host and sender[0] != host) or (port and sender[1] != port):
+            if (host and sender[0] != host) or (port and sender[1] != port) or not self._mocap_sender(sender, arrival_s):
                 self.mocap_foreign += 1
                 continue
             if k >= MOCAP_DATAGRAMS_PER_TICK:
@@ -422,8 +443,29 @@ class Daemon:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop.realtime_priority))
             except (OSError, AttributeError) as exc:
                 self.log(f"cannot use SCHED_FIFO priority {loop.realtime_priority}: {exc}")
+            else:
+                self._other_threads_realtime()
         gc.collect()
         gc.freeze()
+
+    def _other_threads_realtime(self) -> None:
+        """Every other thread of the process (Zenoh's) at nice OTHER_THREADS_NICE: first among the
+        normal threads of the machine, never real-time. They share the GIL with the loop: a thread
+        preempted by another process while it holds the GIL stalls the loop until it runs again.
+        Not SCHED_FIFO: a flood of queries would then spend the kernel's real-time budget (95 % of
+        each second) and the kernel would stop every real-time thread, the loop's too, for the
+        rest of the second (40–53 ms gaps were seen that way)."""
+        me = threading.get_native_id()
+        try:
+            tasks = [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            return
+        for tid in tasks:
+            if tid != me:
+                try:
+                    os.setpriority(os.PRIO_PROCESS, tid, OTHER_THREADS_NICE)
+                except OSError:
+                    pass  # gone, or not allowed: it stays as it was
 
     def _run_wall_clock(self, max_ticks: int | None) -> None:
         """Ticks on the arrival of each IMU sample (the Arduino sends them at the loop rate), so

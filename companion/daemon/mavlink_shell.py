@@ -40,7 +40,8 @@ from companion.params import GroundParams, build_registry, load_overlay, overlay
 
 PEER_TIMEOUT_S = 30.0
 MAX_PEERS = 8
-MAX_DATAGRAMS_PER_TICK = 64  # a flood costs at most this much work per tick; the rest waits in the socket
+MAX_DATAGRAMS_PER_TICK = 64  # decoded per link per round of the ground thread
+MAX_DISCARD_PER_TICK = 512  # beyond that, read and dropped (counted: flood_dropped); the rest the kernel drops
 
 
 class MavlinkShellError(OSError):
@@ -72,6 +73,7 @@ class _Endpoint:
     target: tuple[str, int] | None  # udpout's fixed peer
     peers: dict = field(default_factory=dict)  # udpin: address → daemon time last heard
     send_errors: int = 0
+    flood_dropped: int = 0  # datagrams beyond MAX_DATAGRAMS_PER_TICK, read and not decoded
     tlog: TlogWriter | None = None  # this link's frames in and out
 
     def destinations(self, now: float) -> list:
@@ -219,6 +221,15 @@ class MavlinkShell:
                     if address in ep.peers or len(ep.peers) < MAX_PEERS:
                         ep.peers[address] = now
                 self._send(now, ep, replies)
+            else:  # a flood: the excess is read and dropped, so it costs little and is counted
+                for _ in range(MAX_DISCARD_PER_TICK):
+                    try:
+                        ep.sock.recv(65535)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        continue
+                    ep.flood_dropped += 1
         for ep in self.endpoints:
             self._send(now, ep, ep.link.service(now, telemetry, outputs.events, core))
         self.last_ground_s = max((ep.link.last_ground_s for ep in self.endpoints), default=-math.inf)
@@ -274,7 +285,8 @@ class MavlinkShell:
                 except OSError:
                     pass
             if not quiet:
-                self.daemon.log(f"mavlink {ep.link.name}: {ep.link.stats.summary()} send_errors={ep.send_errors}")
+                self.daemon.log(f"mavlink {ep.link.name}: {ep.link.stats.summary()} send_errors={ep.send_errors} "
+                                f"flood_dropped={ep.flood_dropped}")
         self.endpoints = []
 
 
