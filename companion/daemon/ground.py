@@ -111,9 +111,10 @@ class CoreGate:
 class CoreProxy:
     """The FlightCore as the ground thread may use it (the ``Vehicle`` protocol of the links)."""
 
-    def __init__(self, core, gate: CoreGate) -> None:
+    def __init__(self, core, gate: CoreGate, timeout_s: float = CALL_TIMEOUT_S) -> None:
         self._core = core
         self._gate = gate
+        self._timeout_s = timeout_s
 
     # Values the core replaces whole (immutable): read at once.
     @property
@@ -155,39 +156,39 @@ class CoreProxy:
                 cmd = cmds.StartMission(cmd.mission, cmd.mission_id, envelope)
         core = self._core
         try:
-            return self._gate.call(lambda t: core.command(t, cmd))
+            return self._gate.call(lambda t: core.command(t, cmd), self._timeout_s)
         except LoopNotAnswering as exc:
             return cmds.refused(str(exc))
 
     def apply_settings(self, now: float, settings) -> cmds.CommandResult:
         core = self._core
         try:
-            return self._gate.call(lambda t: core.apply_settings(t, settings))
+            return self._gate.call(lambda t: core.apply_settings(t, settings), self._timeout_s)
         except LoopNotAnswering as exc:
             return cmds.refused(str(exc))
 
     def reboot(self, now: float, why: str) -> cmds.CommandResult:
         core = self._core
         try:
-            return self._gate.call(lambda t: core.reboot(t, why))
+            return self._gate.call(lambda t: core.reboot(t, why), self._timeout_s)
         except LoopNotAnswering as exc:
             return cmds.refused(str(exc))
 
     def notify(self, severity: str, text: str) -> None:
         core = self._core
         try:
-            self._gate.call(lambda t: core.notify(severity, text))
+            self._gate.call(lambda t: core.notify(severity, text), self._timeout_s)
         except LoopNotAnswering:
             pass
 
     def health(self, now: float):
         core = self._core
-        return self._gate.call(lambda t: core.health(t))
+        return self._gate.call(lambda t: core.health(t), self._timeout_s)
 
     def arming_report(self, now: float) -> tuple[str, ...]:
         core = self._core
         try:
-            return self._gate.call(lambda t: core.arming_report(t))
+            return self._gate.call(lambda t: core.arming_report(t), self._timeout_s)
         except LoopNotAnswering as exc:
             return (str(exc),)
 
