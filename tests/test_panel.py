@@ -22,7 +22,7 @@ playwright = pytest.importorskip("playwright.sync_api", reason="pip install play
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
 
 CHROMIUM = Path("/usr/bin/chromium")
-# LIBRARIES.md: Playwright cannot fetch its own browser here; these flags let SwiftShader draw WebGL.
+# Playwright cannot download its own browser on this machine class (Debian's chromium is used); these flags let SwiftShader draw WebGL.
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-dev-shm-usage"]
 ARTIFACTS = ROOT / "artifacts" / "panel"
 

@@ -555,8 +555,35 @@ class Daemon:
                     f"loop.rate_hz must match the sketch's IMU rate")
         return f"{head}: IMU samples came at {samples:.0f} Hz and the loop's work took {busy * 100:.0f} % of the time"
 
+    def _wall_check(self, sensor_s: float) -> None:
+        """On the sensor clock, watch the wall clock too: a simulator in real time (the sensor clock
+        advancing as fast as the wall) with stalls between ticks is a lab-like run that should be on
+        the wall clock, where a stall is seen and counted; say so once, with what was seen."""
+        wall = time.monotonic()
+        last = self._wall_last
+        self._wall_last = wall
+        if last is None:
+            self._wall_window = (wall, sensor_s, 0, 0.0)
+            return
+        gap = wall - last
+        start_wall, start_sensor, stalls, worst = self._wall_window
+        if gap > 4.0 * self.period:
+            stalls, worst = stalls + 1, max(worst, gap)
+        self._wall_window = (start_wall, start_sensor, stalls, worst)
+        if wall - start_wall >= 5.0:
+            ratio = (sensor_s - start_sensor) / (wall - start_wall)
+            if 0.9 < ratio < 1.1 and stalls and not self._wall_warned:
+                self._wall_warned = True
+                self.log(f"warning: the simulator runs in real time on the sensor clock, and the daemon was held "
+                         f"{stalls} times over {4.0 * self.period * 1000:.0f} ms (worst {worst * 1000:.0f} ms) in "
+                         f"{wall - start_wall:.0f} s: on the sensor clock these stalls are invisible to the failsafes; "
+                         f"real-time SITL belongs on the wall clock (loop.clock = \"wall\", as demo.toml)")
+            self._wall_window = (wall, sensor_s, 0, 0.0)
+
     def _run_sensor_clock(self, max_ticks: int | None) -> None:
         next_tick: float | None = None
+        self._wall_last: float | None = None
+        self._wall_warned = False
         while not self.stopped and (max_ticks is None or self.stats.ticks < max_ticks):
             ready, _, _ = select.select([self.serial.fileno()], [], [], 1.0)
             if not ready:
@@ -590,6 +617,7 @@ class Daemon:
                     self.stages.start()
                     self._drain_udp(t)
                     self.tick(t)
+                    self._wall_check(t)
                     next_tick += self.period
                 if self.notifier.enabled:
                     self.notifier.watchdog()

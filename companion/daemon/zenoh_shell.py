@@ -71,7 +71,7 @@ def session_config(config, base_dir: Path | str = "."):
 
 
 def embedded_config(mode: str = "peer", listen=(), connect=()):
-    """Zenoh on loopback without scouting (LIBRARIES.md: insert_json5 keys of zenoh 1.x's config).
+    """Zenoh on loopback without scouting (insert_json5 with the keys of zenoh 1.x's JSON5 config).
 
     Multicast and gossip scouting are off: peers meet only at the endpoints given. The lease
     is 2 s (default 10 s), so a frozen peer's liveliness token goes within about 2 s.

@@ -517,7 +517,7 @@ class GcsLink:
 
     def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
         frame = msg.pack(self._tx)
-        self._tx.seq = (self._tx.seq + 1) & 0xFF  # pack() does not advance it (LIBRARIES.md)
+        self._tx.seq = (self._tx.seq + 1) & 0xFF  # pymavlink's pack() does not advance it
         self.stats.frames_out += 1
         self.stats.bytes_out += len(frame)
         return frame

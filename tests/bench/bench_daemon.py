@@ -41,8 +41,16 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def run() -> list[tuple[str, str]]:
-    rows = []
+PI_FACTOR = 4.0  # a Raspberry Pi 4 runs pure Python ~4x slower than this machine (3-6x; README, "The daemon on a Pi")
+
+
+def _hog(stop_at: float) -> None:
+    while time.monotonic() < stop_at:
+        pass
+
+
+def _fly(hogs: int) -> dict:
+    """The daemon flying circle-morph in real-time SITL, with `hogs` busy processes beside it."""
     with tempfile.TemporaryDirectory() as tmp, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -55,11 +63,16 @@ def run() -> list[tuple[str, str]]:
         text = text.replace('"../vehicle.toml"', f'"{ROOT}/deploy/vehicle.toml"').replace('"../gains.toml"', f'"{ROOT}/deploy/gains.toml"')
         config.write_text(text)
         sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--duration", str(SECONDS + 1.0),
-                                "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=_hardware_priority)
         pty = sim.stdout.readline().split(": ", 1)[1].strip()
         daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(config), "--serial-port", pty,
                                    "--mocap-port", str(port), "--mission", str(ROOT / "deploy/missions/circle-morph-flight.yaml"),
-                                   "--autostart"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                   "--autostart", "--profile"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        import multiprocessing
+        hog_procs = [multiprocessing.Process(target=_hog, args=(time.monotonic() + SECONDS + 1.0,)) for _ in range(hogs)]
+        for h in hog_procs:
+            h.start()
         time.sleep(0.5)
         cpu0, wall0 = _cpu_s(daemon.pid), time.monotonic()
         time.sleep(SECONDS - 0.5)
@@ -67,22 +80,55 @@ def run() -> list[tuple[str, str]]:
         daemon.send_signal(signal.SIGTERM)
         _, err = daemon.communicate(timeout=20)
         sim_out, _ = sim.communicate(timeout=20)
+        for h in hog_procs:
+            h.join()
         run_dir = sorted(p for p in (Path(tmp) / "logs").iterdir() if p.is_dir())[-1]
         times = np.loadtxt(run_dir / "flight.csv", delimiter=",", skiprows=1, usecols=0)
-    intervals = np.diff(times)
-    jitter = np.abs(intervals - 0.0025) * 1e3
-    overruns = re.search(r"stopped after (\d+) ticks, (\d+) overruns", err)
-    latency = re.search(r"p50 ([\d.]+) ms p99 ([\d.]+) ms over (\d+)", sim_out)
-    rows.append(("achieved loop rate", f"{(len(times) - 1) / (times[-1] - times[0]):7.2f} Hz (400 configured), "
-                                        f"{overruns.group(2) if overruns else '?'} missed slots in {overruns.group(1) if overruns else '?'} ticks"))
-    rows.append(("loop jitter |Δt − 2.5 ms|", f"p50 {np.percentile(jitter, 50):.3f} ms, p99 {np.percentile(jitter, 99):.3f} ms, "
-                                               f"max {jitter.max():.3f} ms"))
-    rows.append(("daemon CPU", f"{cpu * 100:5.1f} % of one core (flying the circle-morph mission)"))
-    if latency:
-        rows.append(("IMU sample out → actuator frame back (simulator's view)",
-                     f"p50 {latency.group(1)} ms, p99 {latency.group(2)} ms over {latency.group(3)} samples"))
-        rows.append(("  goal (issue 4): p99 ≤ 1 ms", "met" if float(latency.group(2)) <= 1.0 else "NOT met"))
-    base = _sleep_loop_jitter(400.0, 4.0) * 1e3
-    rows.append(("baseline: a bare 400 Hz sleep loop, lateness", f"p50 {np.percentile(base, 50):.3f} ms, "
-                                                                 f"p99 {np.percentile(base, 99):.3f} ms, max {base.max():.3f} ms"))
+    stages = re.findall(r"^\s+(\w+)\s+mean\s+([\d.]+) µs\s+worst\s+([\d.]+) ms", err, re.M)
+    return {"times": times, "cpu": cpu, "err": err, "sim_out": sim_out, "stages": stages,
+            "overruns": re.search(r"stopped after (\d+) ticks, (\d+) overruns", err),
+            "latency": re.search(r"p50 ([\d.]+) ms p99 ([\d.]+) ms over (\d+)", sim_out)}
+
+
+def _hardware_priority() -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+    except (OSError, AttributeError):
+        pass
+
+
+def run() -> list[tuple[str, str]]:
+    rows = []
+    for hogs in (0, 2):
+        r = _fly(hogs)
+        times, overruns, latency = r["times"], r["overruns"], r["latency"]
+        tag = "" if not hogs else f" — with {hogs} CPU hogs beside it"
+        intervals = np.diff(times)
+        jitter = np.abs(intervals - 0.0025) * 1e3
+        rate = (len(times) - 1) / (times[-1] - times[0])
+        rows.append((f"achieved loop rate{tag}", f"{rate:7.2f} Hz (400 configured, {abs(rate - 400.0) / 4.0:.2f} % off), "
+                                                f"{overruns.group(2) if overruns else '?'} missed slots in {overruns.group(1) if overruns else '?'} ticks"))
+        rows.append((f"loop jitter |Δt − 2.5 ms|{tag}", f"p50 {np.percentile(jitter, 50):.3f} ms, p99 {np.percentile(jitter, 99):.3f} ms, "
+                                                      f"max {jitter.max():.3f} ms"))
+        if latency:
+            rows.append((f"IMU sample out → actuator frame back{tag}",
+                         f"p50 {latency.group(1)} ms, p99 {latency.group(2)} ms over {latency.group(3)} samples"))
+        if hogs:
+            ok = abs(rate - 400.0) <= 4.0 and latency is not None and float(latency.group(2)) <= 1.5
+            rows.append(("  goal (issue 13): 400 Hz within 1 %, p99 ≤ 1.5 ms with two hogs", "met" if ok else "NOT met"))
+            continue
+        per_tick_us = r["cpu"] / 400.0 * 1e6
+        rows.append(("daemon CPU, every thread", f"{r['cpu'] * 100:5.1f} % of one core = {per_tick_us:.0f} µs per 2.5 ms tick "
+                                                 f"(MAVLink to two links, Zenoh, flight log on)"))
+        rows.append(("Pi budget (× %.0f, README)" % PI_FACTOR,
+                      f"{per_tick_us * PI_FACTOR:.0f} µs of each 2500 µs tick = {per_tick_us * PI_FACTOR / 25.0:.0f} % of a Pi 4 core "
+                      f"(goal ≤ 20 %: {'met' if per_tick_us * PI_FACTOR / 25.0 <= 20.0 else 'NOT met'})"))
+        for name, mean_us, worst_ms in r["stages"]:
+            rows.append((f"  loop thread, stage '{name}'", f"mean {float(mean_us):6.1f} µs, worst {float(worst_ms):.2f} ms"))
+        if latency:
+            rows.append(("  goal: IMU → actuator p50 ≤ 0.4 ms, p99 ≤ 1 ms",
+                         "met" if float(latency.group(1)) <= 0.4 and float(latency.group(2)) <= 1.0 else "NOT met"))
+        base = _sleep_loop_jitter(400.0, 4.0) * 1e3
+        rows.append(("baseline: a bare 400 Hz sleep loop, lateness", f"p50 {np.percentile(base, 50):.3f} ms, "
+                                                                     f"p99 {np.percentile(base, 99):.3f} ms, max {base.max():.3f} ms"))
     return rows
