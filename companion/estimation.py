@@ -31,6 +31,9 @@ STARTUP_BIAS_GAIN_FACTOR = 5.0  # the gyro bias gain is this much larger for the
 STARTUP_BIAS_POSES = 50  # half a second at 100 Hz
 
 
+INCONSISTENT_SHARE_S = 0.25  # the time constant over which the share of rejected poses is averaged
+
+
 @dataclass(frozen=True, slots=True)
 class EstimatorConfig:
     """Filter gains and limits."""
@@ -43,6 +46,10 @@ class EstimatorConfig:
     converge_position_error_m: float = 0.01  # innovation below which a pose counts as consistent
     rate_filter_hz: float = 100.0  # first-order low-pass of the body rates handed to the controller
     gate_m: float = 0.3  # a pose this far from the prediction is rejected as a jump, not fused
+    # Once settled, a pose this far from the prediction is not fused either: the four experiments'
+    # innovations stay below 4 mm, so this is a second source or a corrupted stream (spoofed poses
+    # mixed with the real ones), not noise. Its share of the poses is what the failsafe watches.
+    consistency_gate_m: float = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +106,7 @@ class Estimator:
         self.poses_rejected = 0
         self.poses_gated = 0
         self.jumps_in_a_row = 0
+        self.inconsistent_share = 0.0  # share of the poses rejected (consistency gate), over INCONSISTENT_SHARE_S
         self._att_innovation = 0.0
 
     @property
@@ -197,12 +205,18 @@ class Estimator:
         ac = self._att_correction
         rx, ry, rz = rx - (ac[0] - ac_then[0]), ry - (ac[1] - ac_then[1]), rz - (ac[2] - ac_then[2])
         self._att_innovation = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if self._innovation > self.config.gate_m and self._good_poses >= self.config.converge_poses:
-            # A jump (a re-zeroed or swapped rigid body, a reflection): do not fly to it. The
-            # failsafes see `jumps_in_a_row` grow and the vehicle descends blind.
-            self.poses_gated += 1
-            self.jumps_in_a_row += 1
-            return False
+        settled = self._poses_fused >= self.config.converge_poses  # (not `converged`, which one bad pose clears)
+        if settled:
+            rejected = self._innovation > self.config.consistency_gate_m
+            self.inconsistent_share += (float(rejected) - self.inconsistent_share) * min(1.0, dt / INCONSISTENT_SHARE_S)
+            if rejected:
+                # A jump (a re-zeroed or swapped rigid body, a reflection), or a second source mixed
+                # in: do not fly to it. The failsafes see `jumps_in_a_row` (beyond gate_m) or the
+                # share of rejected poses grow, and the vehicle descends on what it still trusts.
+                self.poses_gated += 1
+                if self._innovation > self.config.gate_m:
+                    self.jumps_in_a_row += 1
+                return False
         self.jumps_in_a_row = 0
         k1, k2, k3 = self._l1 * dt, self._l2 * dt, self._l3 * dt
         p, v, ab = self._p, self._v, self._accel_bias_w

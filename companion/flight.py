@@ -748,7 +748,7 @@ class FlightCore:
             mode == OFFBOARD, now - self._offboard_s, fold_error, payload,
             max(0.0, self._payload_peak_kg - mass_now) if payload else 0.0, self._saturated_since is not None,
             self._finite, mode in (MISSION, TAKEOFF, LAND, DESCEND), self._settings_problems, v,
-            mode != DISARMED and links.board_restarts > self._board_restarts_at_arm)
+            mode != DISARMED and links.board_restarts > self._board_restarts_at_arm, self.estimator.inconsistent_share)
 
     def _react(self, now: float, state: FailsafeState, est: Estimate) -> None:
         """Fly the failsafe action that was just raised (never a lower one than is being flown)."""

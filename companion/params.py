@@ -170,9 +170,11 @@ _TABLE: dict[str, _Def] = {
     "flight.estimator.converge_position_error_m": _d("MQ_EST_CNVE", "m", 0.0001, 1, "estimator: innovation for a consistent pose"),
     "flight.estimator.rate_filter_hz": _d("MQ_EST_RATEF", "Hz", 1, 1000, "estimator: low-pass of the body rates"),
     "flight.estimator.gate_m": _d("MQ_EST_GATE", "m", 0.01, 10, "estimator: a pose this far off is a jump, not fused"),
+    "flight.estimator.consistency_gate_m": _d("MQ_EST_CGATE", "m", 0.005, 10, "estimator: a settled pose this far off is not fused (counted)"),
     # --- failsafes and arming checks (companion/safety.py SafetyConfig; deploy/SAFETY.md) ---
     "flight.safety.mocap_timeout_s": _d("FS_MOCAP_TO", "s", 0.01, 5, "no mocap pose for this long: failsafe"),
     "flight.safety.mocap_jump_poses": _d("FS_MOCAP_JUMPS", "", 1, 1000, "consecutive poses rejected as jumps: failsafe"),
+    "flight.safety.mocap_inconsistent_share": _d("FS_MOCAP_INCON", "", 0.05, 1.0, "share of poses rejected as inconsistent (0.25 s): failsafe"),
     "flight.safety.imu_timeout_s": _d("FS_IMU_TO", "s", 0.005, 5, "no IMU sample for this long: failsafe"),
     "flight.safety.imu_terminate_s": _d("FS_IMU_TERM", "s", 0.01, 5, "no IMU sample for this long: motors off"),
     "flight.safety.serial_timeout_s": _d("FS_SERIAL_TO", "s", 0.01, 5, "no valid Arduino frame for this long: failsafe"),

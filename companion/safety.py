@@ -45,6 +45,9 @@ class SafetyConfig:
 
     mocap_timeout_s: float = 0.2  # 20 missed frames at 100 Hz
     mocap_jump_poses: int = 5  # consecutive poses rejected by the estimator's gate (EstimatorConfig.gate_m)
+    # The share of poses the estimator rejects as inconsistent with the IMU prediction (averaged
+    # over 0.25 s) that means a second source or a corrupted stream: spoofed poses mixed in.
+    mocap_inconsistent_share: float = 0.3
     imu_timeout_s: float = 0.05  # 20 missed samples at 400 Hz: land, coasting on the motion capture
     imu_terminate_s: float = 0.3  # no IMU this long (or no IMU and no mocap): motors off; the coasted attitude held 0.5 s, not 0.7 s
     serial_timeout_s: float = 0.1  # no valid frame from the Arduino (its own watchdog trips at 75 ms)
@@ -108,6 +111,7 @@ class Health:
     settings_problems: tuple[str, ...] = ()
     velocity_w_m_s: Vec3 = (0.0, 0.0, 0.0)
     board_restarted: bool = False  # the Arduino restarted (BOOT) since the vehicle armed
+    mocap_inconsistent_share: float = 0.0  # share of the poses rejected as inconsistent (0.25 s average)
 
 
 # --------------------------------------------------------------------------- arming checks
@@ -244,6 +248,13 @@ def _mocap_jump(h: Health, c: SafetyConfig) -> str | None:
     return None
 
 
+def _mocap_inconsistent(h: Health, c: SafetyConfig) -> str | None:
+    if h.mocap_inconsistent_share > c.mocap_inconsistent_share:
+        return (f"motion capture inconsistent with the IMU: {h.mocap_inconsistent_share * 100:.0f} % of the poses "
+                f"rejected (limit {c.mocap_inconsistent_share * 100:.0f} %): a second pose source?")
+    return None
+
+
 def _imu_stale(h: Health, c: SafetyConfig) -> str | None:
     if h.imu_age_s > c.imu_timeout_s and h.mocap_age_s <= c.mocap_timeout_s:
         return f"IMU lost ({h.imu_age_s * 1000:.0f} ms): landing on the motion capture"
@@ -363,6 +374,11 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
                  "no pose for mocap_timeout_s", "0 (the timeout is the delay)", _CLEARS),
     FailsafeRule("mocap_jump", Action.DESCEND, lambda c: 0.0, _mocap_jump,
                  "mocap_jump_poses poses in a row beyond EstimatorConfig.gate_m (not fused)", "0 (counted in poses)", _CLEARS),
+    FailsafeRule("mocap_inconsistent", Action.DESCEND, lambda c: 0.0, _mocap_inconsistent,
+                 "more than mocap_inconsistent_share of the poses (0.25 s average) rejected by the estimator's"
+                 " consistency gate (EstimatorConfig.consistency_gate_m: spoofed poses mixed with the real ones, a"
+                 " second rigid body): the rejected poses are never fused, and the vehicle descends on the rest",
+                 "0 (the average is the delay)", _CLEARS),
     FailsafeRule("imu_lost", Action.LAND, lambda c: 0.0, _imu_stale,
                  "no IMU sample for imu_timeout_s while the motion capture is fresh: the estimator coasts on the poses"
                  " (attitude corrected at the mocap rate, body rates held) and the vehicle lands", "0", _CLEARS),

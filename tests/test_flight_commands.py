@@ -14,7 +14,7 @@ from companion.commands import (Abort, Arm, Disarm, Gripper, Hold, Kill, Land, O
                                 SetOffboard, StartMission, Takeoff)
 from companion.control.gains import ControlGains
 from companion.flight import FlightCore, FlightInputs
-from companion.messages import LinkStatus
+from companion.messages import LinkStatus, MocapPose
 from companion.mission import Goto, Hover, Mission
 from companion.mission.schema import Takeoff as TakeoffStep
 from sim_bridge.config import PlantConfig
@@ -390,3 +390,39 @@ def test_a_heading_step_is_turned_at_the_yaw_rate_limit():
     w, x, y, z = pilot.plant.attitude_wxyz
     assert abs(math.remainder(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) - math.pi, math.tau)) < 0.05
     assert math.dist(pilot.plant.centre_position(), (0.0, 0.0, 1.0)) < 0.05
+
+
+class SpoofedPilot(Pilot):
+    """A second pose source mixed into the real one (the configured sender, so no filter in the
+    daemon can tell them apart): every tick a pose `offset_m` east of the truth."""
+
+    def __init__(self, offset_m: float) -> None:
+        super().__init__()
+        self.offset_m = offset_m
+        self.spoofing = False
+
+    def _fly(self, now, observation):
+        if self.spoofing:
+            x, y, z = self.plant.centre_position()
+            fake = MocapPose(now - 0.01, (x + self.offset_m, y, z), tuple(self.plant.attitude_wxyz))
+            observation = dataclasses.replace(observation, mocap=tuple(observation.mocap) + (fake,))
+        return super()._fly(now, observation)
+
+
+def test_spoofed_poses_mixed_with_the_real_ones_are_detected_and_the_vehicle_descends_without_flying_away():
+    """Bug report: poses 0.15 m off the truth at 500 Hz mixed with the real ones flew the vehicle at
+    7.9 m/s 3.7 m out of the geofence (the "jumps in a row" rule never counted: the two streams
+    alternate). Now the fused poses' innovation against the IMU prediction gives it away."""
+    pilot = SpoofedPilot(0.15)
+    pilot.converge()
+    assert pilot.command(Arm()).accepted and pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(6.0)
+    hover = pilot.plant.centre_position()
+    pilot.spoofing = True
+    traj = pilot.fly(8.0)
+    assert any("motion capture inconsistent with the IMU" in e for e in pilot.events), pilot.events
+    assert pilot.core.mode == "disarmed" and "touched down" in " ".join(pilot.events)
+    assert not any("terminate" in e or "fly-away" in e for e in pilot.events), pilot.events
+    drift = float(np.max(np.linalg.norm(traj.position_w_m[:, :2] - np.array(hover[:2]), axis=1)))
+    assert drift < 0.3, drift  # it descended where it was: no fly-away
+    assert traj.touchdowns and traj.touchdowns[0][1] < 1.0, traj.touchdowns  # a soft landing, not a fall

@@ -78,6 +78,7 @@ def run(machine: FailsafeMachine, start: float, duration: float, dt: float = 0.0
 RULE_CASES = [
     ("mocap_lost", {"mocap_age_s": 0.3}),
     ("mocap_jump", {"mocap_jumps": 5}),
+    ("mocap_inconsistent", {"mocap_inconsistent_share": 0.5}),
     ("imu_lost", {"imu_age_s": 0.06}),
     ("imu_lost_long", {"imu_age_s": 0.35}),
     ("serial_lost", {"serial_age_s": 0.2}),
