@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 # the ones on the wall clock (real-time SITL, the browser) then run alone, as they would fly.
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: setup test test-fast demo figures bench robustness browser clean firmware firmware-tools
+.PHONY: setup test test-fast demo figures bench robustness attack browser clean firmware firmware-tools
 
 # The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
 CHROMIUM := /usr/bin/chromium
@@ -30,6 +30,14 @@ browser:
 test: $(STAMP) browser firmware
 	$(BIN)/python -m pytest -m "not realtime" -n $(JOBS) $(PYTEST_ARGS)
 	$(BIN)/python -m pytest -m realtime $(PYTEST_ARGS)
+
+# The hostile and mistaken inputs (part of make test too): floods, long missions, spoofed poses, a
+# board that restarts or whose clock jumps, stalls, bad files and values, the panel off loopback.
+attack: $(STAMP) browser
+	$(BIN)/python -m pytest tests/test_attack_sitl.py tests/test_board_faults_sitl.py tests/test_stall_sitl.py \
+	  tests/test_bad_files.py tests/test_limits.py tests/test_panel_security.py tests/test_panel_access.py \
+	  tests/test_board_clock.py tests/test_ground.py $(PYTEST_ARGS)
+	$(BIN)/python -m pytest tests/test_flight_commands.py -k "spoofed or 1e9" $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS)
