@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 # the ones on the wall clock (real-time SITL, the browser) then run alone, as they would fly.
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: setup test test-fast demo figures bench robustness attack browser clean firmware firmware-tools
+.PHONY: setup test test-fast fuzz demo figures bench robustness attack browser clean firmware firmware-tools
 
 # The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
 CHROMIUM := /usr/bin/chromium
@@ -27,9 +27,16 @@ browser:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get update -q && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q chromium; }
 
+# The fuzzers run at 40 % of their depth here (tests/fuzzing.py); make fuzz runs them in full.
+FUZZ_SCALE ?= 0.4
+
 test: $(STAMP) browser firmware
-	$(BIN)/python -m pytest -m "not realtime" -n $(JOBS) $(PYTEST_ARGS)
+	MQ_FUZZ_SCALE=$(FUZZ_SCALE) $(BIN)/python -m pytest -m "not realtime" -n $(JOBS) $(PYTEST_ARGS)
 	$(BIN)/python -m pytest -m realtime $(PYTEST_ARGS)
+
+fuzz: $(STAMP)
+	MQ_FUZZ_SCALE=1 $(BIN)/python -m pytest -n $(JOBS) tests/test_arduino_link.py tests/test_fuzz_inputs.py \
+	  tests/test_mavlink_gcs.py tests/test_mavlink_mocap.py tests/test_mission_schema.py tests/test_zenoh_contract.py $(PYTEST_ARGS)
 
 # The hostile and mistaken inputs (part of make test too): floods, long missions, spoofed poses, a
 # board that restarts or whose clock jumps, stalls, bad files and values, the panel off loopback.

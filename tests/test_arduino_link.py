@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
+from tests.fuzzing import examples
 from hypothesis import strategies as st
 
 from companion.links.arduino import (
@@ -423,7 +424,7 @@ STREAMS = st.one_of(
 
 
 @pytest.mark.slow
-@settings(max_examples=10000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(10000), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(stream=STREAMS, cuts=st.lists(st.integers(0, 400), max_size=8))
 def test_decoder_never_raises_and_yields_only_in_range_messages(stream, cuts) -> None:
     for direction in Direction:

@@ -30,9 +30,10 @@ from companion.control.gains import gains_from_doc
 from companion.daemon.config import DaemonConfig, load_daemon_config
 from sim_bridge.faults import FAULT_KINDS, FAULT_TYPES, parse_faults
 from sim_bridge.worldfile import WorldFile, parse_world
+from tests.fuzzing import examples
 
 ROOT = Path(__file__).resolve().parents[1]
-FUZZ = settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FUZZ = settings(max_examples=examples(10_000), deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 _TOKENS = ["inf", "-inf", "nan", "0", "-0.0", "1e308", "-1", "true", "false", '""', '"x"', "[]", "[1, 2]",
            "[1, 2, 3]", "[1.0, 2.0, 3.0, 4.0]", '["a", "b", "c"]', "{}", "{ a = 1 }", "1979-05-27", "[[1]]",

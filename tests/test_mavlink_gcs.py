@@ -46,6 +46,7 @@ from companion.params import (
 )
 from companion.config_file import ConfigError
 from companion.vehicle import VehicleParams
+from tests.fuzzing import examples
 
 ROOT = Path(__file__).resolve().parents[1]
 KEY = bytes(range(32))
@@ -662,7 +663,7 @@ def test_fuzzed_frames_never_raise_nor_change_the_vehicle() -> None:
     plain.tick(2)  # its estimate has not converged: nothing can arm it
     before = (_snapshot(signed), _snapshot(plain))
 
-    @settings(max_examples=10_000, deadline=None, derandomize=True, database=None,
+    @settings(max_examples=examples(10_000), deadline=None, derandomize=True, database=None,
               suppress_health_check=list(HealthCheck))
     @given(_datagrams())
     def run(data: bytes) -> None:

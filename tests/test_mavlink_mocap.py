@@ -25,6 +25,7 @@ from companion.links.mavlink_mocap import (
     MocapEncoder,
 )
 from companion.messages import MocapPose
+from tests.fuzzing import examples
 
 DEG = math.pi / 180.0
 #: ENU → NED and FRD → FLU as matrices, written down from the axes' names.
@@ -432,7 +433,7 @@ def mutated(draw) -> bytes:
 
 
 @pytest.mark.slow
-@settings(max_examples=10000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(10000), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(datagrams=st.lists(st.one_of(st.binary(max_size=600), mutated(), valid_frames()), min_size=1, max_size=3))
 def test_fuzzed_bytes_never_raise_nor_yield_bad_poses(datagrams):
     decoder = MocapDecoder(latency_s=0.01)

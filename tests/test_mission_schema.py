@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
+from tests.fuzzing import examples
 from hypothesis import strategies as st
 
 from companion.mission import (
@@ -620,7 +621,7 @@ def mutated_data(draw: st.DrawFn) -> str:
 
 
 @pytest.mark.slow
-@settings(max_examples=10000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(10000), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.one_of(st.text(max_size=300), mutated_text(), mutated_data()))
 def test_loader_only_ever_returns_a_mission_or_raises_mission_rejected(text: str) -> None:
     try:

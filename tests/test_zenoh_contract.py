@@ -14,11 +14,12 @@ from companion import vehicle as vm
 from companion.daemon.zenoh_shell import model_table, vehicle_info
 from companion.flight import FlightConfig
 from companion.links import zenoh_contract as zc
+from tests.fuzzing import examples
 
 # 1 000 examples of 10 payloads each: 10 000 bad inputs per decoder (batched: Hypothesis' own
 # per-example cost would otherwise dominate the run).
 BATCH = 10
-FUZZ = settings(max_examples=1_000, deadline=None, database=None,
+FUZZ = settings(max_examples=examples(1_000), deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
