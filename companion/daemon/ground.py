@@ -24,6 +24,7 @@ called in place.
 from __future__ import annotations
 
 import os
+import select
 import sys
 import threading
 import time
@@ -37,9 +38,19 @@ from companion.mission import validate
 MAX_CALLS_PER_TICK = 8  # core requests run between two ticks; the rest wait for the next tick
 CALL_TIMEOUT_S = 1.0  # a request the loop has not run by then is withdrawn ("the flight loop did not answer")
 QUEUE_TICKS = 800  # 2 s of outputs at 400 Hz waiting for the ground thread; beyond, the oldest rows are dropped
-POLL_S = 0.001  # the ground thread looks for new outputs this often when idle
+POLL_S = 0.001  # after a round shorter than this the ground thread waits for the next hand-over
 DUTY_MAX = 0.5  # the ground thread works at most this share of the time (a flood then waits, counted)
-GIL_SWITCH_INTERVAL_S = 1e-4  # how long the loop thread may wait for the GIL behind the ground thread
+# The GIL: the ground thread works in the loop's idle time (woken right after each hand-over) and
+# gives the GIL back between pieces of work (`yield_gil`), so the loop, waking on an IMU sample,
+# takes it within one piece. A long switch interval keeps the ground thread from forcing the GIL
+# away from the loop in the middle of a tick (a 0.1 ms interval cost the loop 0.2 ms a tick).
+GIL_SWITCH_INTERVAL_S = 0.002
+YIELD_S = 5e-5  # a yield long enough for a waiting loop thread to take the GIL
+
+
+def yield_gil() -> None:
+    """Between two pieces of ground work: let a waiting loop thread have the GIL."""
+    time.sleep(YIELD_S)
 
 
 class LoopNotAnswering(RuntimeError):
@@ -217,6 +228,8 @@ class GroundWorker:
         # shares no lock with this one. This thread polls (a lock or an Event would be one).
         self._queue: deque = deque()
         self._stop = False
+        self._wake_r, self._wake_w = os.pipe()  # a byte per hand-over: a wake-up that takes no Python lock
+        os.set_blocking(self._wake_w, False)
         self._thread: threading.Thread | None = None
 
     def start(self) -> None:
@@ -240,6 +253,10 @@ class GroundWorker:
                 self.stats.dropped_rows += 1
             except IndexError:
                 pass
+        try:
+            os.write(self._wake_w, b"w")
+        except (BlockingIOError, OSError):
+            pass  # the pipe is full: the ground thread has wake-ups enough
 
     def _run(self) -> None:
         # The GIL is shared with the loop thread: whenever this thread holds it, the loop waits for
@@ -270,7 +287,11 @@ class GroundWorker:
             elif stop:
                 return
             else:
-                time.sleep(POLL_S)
+                select.select([self._wake_r], [], [], 0.05)  # until the next hand-over
+                try:
+                    os.read(self._wake_r, 4096)
+                except OSError:
+                    pass
 
     def _do(self, items: list) -> None:
         t0 = time.thread_time()
@@ -281,6 +302,8 @@ class GroundWorker:
             except Exception as exc:
                 self._error("the flight log", exc)
             events.extend(out.events)
+        if not self.inline:
+            yield_gil()
         for event in events:
             self._log(f"{event.severity}: {event.text}")
         now, last = items[-1]
@@ -309,6 +332,11 @@ class GroundWorker:
             pump()
             self._thread.join(timeout=0.002)
         self._thread = None
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
 
 class _Outputs:

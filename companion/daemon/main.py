@@ -30,7 +30,7 @@ from companion import vehicle as vm
 from companion.config_file import ConfigError
 from companion.control.gains import load_gains
 from companion.daemon.config import DaemonConfig, load_daemon_config
-from companion.daemon.ground import CoreGate, CoreProxy, GroundWorker
+from companion.daemon.ground import CoreGate, CoreProxy, GroundWorker, yield_gil
 from companion.daemon.logs import open_run_logs, run_label
 from companion.daemon.sdnotify import Notifier
 from companion.commands import Arm, Kill, StartMission
@@ -381,6 +381,8 @@ class Daemon:
                 shell.service(now, outputs)
             except Exception as exc:  # a ground link must never take the loop down
                 self.log(f"{type(shell).__name__} failed: {exc!r}")
+            if not self.sensor_clock:
+                yield_gil()
 
     def _autostart(self, now: float, telemetry) -> None:
         if self.restart_reason.startswith("restart after an unclean"):

@@ -33,6 +33,7 @@ from pathlib import Path
 
 from companion.config_file import ConfigError
 from companion.daemon.config import MavlinkConfig
+from companion.daemon.ground import yield_gil
 from companion.daemon.logs import TlogWriter
 from companion.links.geodesy import GeodesyError, GeoOrigin
 from companion.links.mavlink_gcs import GcsLink, MavlinkGcs, crc32_uid, load_signing_key
@@ -95,6 +96,7 @@ class MavlinkShell:
         self.endpoints: list[_Endpoint] = []
         self._announced = False
         self.core = core = daemon.shell_core  # the core, or on the wall clock its proxy for the ground thread
+        self.threaded = not daemon.sensor_clock
         if not 1 <= config.system_id <= 255:
             raise MavlinkShellError(f"mavlink.system_id must be 1..255, got {config.system_id}")
         registry = build_registry(core.settings)
@@ -206,7 +208,7 @@ class MavlinkShell:
         gcs.observe(telemetry, core)
         for ep in self.endpoints:
             link = ep.link
-            for _ in range(MAX_DATAGRAMS_PER_TICK):
+            for _ in range(MAX_DATAGRAMS_PER_TICK):  # noqa: B007 (_ paces the yields)
                 try:
                     data, address = ep.sock.recvfrom(65535)
                 except (BlockingIOError, InterruptedError):
@@ -221,6 +223,8 @@ class MavlinkShell:
                     if address in ep.peers or len(ep.peers) < MAX_PEERS:
                         ep.peers[address] = now
                 self._send(now, ep, replies)
+                if self.threaded and _ % 8 == 7:
+                    yield_gil()  # on the ground thread: let the loop have the GIL between datagrams
             else:  # a flood: the excess is read and dropped, so it costs little and is counted
                 for _ in range(MAX_DISCARD_PER_TICK):
                     try:
