@@ -100,8 +100,13 @@ def cmd_vehicles(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from groundstation.run import EXIT_VEHICLE, RunOptions, run_mission
+    from groundstation.run import EXIT_FILE, EXIT_VEHICLE, RunOptions, run_mission
 
+    try:  # the file first: a bad file is the user's to fix, whatever the network does
+        load_mission(read_mission_file(args.file), args.file)
+    except MissionRejected as exc:
+        print(f"mq-gcs: mission rejected offline:\n{exc}", file=sys.stderr)
+        return EXIT_FILE
     fleet = _open_fleet(args, heartbeat_hz=5.0)
     if fleet is None:
         return EXIT_VEHICLE

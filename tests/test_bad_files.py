@@ -169,3 +169,22 @@ def test_mq_sim_refuses_dev_zero_and_a_binary_file_as_world_or_vehicle(tmp_path)
     assert result.returncode == 2 and "bin.toml:2: a NUL byte: a binary file, not text" in result.stderr
     result = run("mq-sim", "--params", "/dev/zero", "model", "--fold-deg", "0", cwd=tmp_path)
     assert result.returncode == 2 and "/dev/zero: larger than the limit" in result.stderr, result.stderr
+
+
+def test_a_log_directory_that_cannot_be_written_is_named_with_the_reason(tmp_path):
+    """Bug report: a bad log directory was reported as "cannot open a link: [Errno 17] File exists"."""
+    import os
+    import tty
+
+    (tmp_path / "c.toml").write_text('vehicle_id = "mq1"\n[logs]\ndirectory = "/proc/no-such-folder"\n', encoding="utf-8")
+    master, slave = os.openpty()
+    tty.setraw(master)
+    try:
+        result = run("mq-companion", "--config", "c.toml", "--check", "--serial-port", os.ttyname(slave),
+                     "--mocap-port", "0", cwd=tmp_path)
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert result.returncode == 2, result.stderr
+    assert "logs.directory /proc/no-such-folder: cannot write the logs there" in result.stderr, result.stderr
+    assert "cannot open a link" not in result.stderr

@@ -42,6 +42,10 @@ from companion.messages import ImuSample, LinkStatus
 from companion.mission import MissionRejected, load_and_validate, read_mission_file
 
 
+class LogDirError(OSError):
+    """The log directory cannot be written: the daemon does not start (it says which folder and why)."""
+
+
 SERIAL_RETRY_S = 0.1  # a hung-up serial port is tried again this often
 OTHER_THREADS_NICE = -10  # the ground and Zenoh threads: ahead of other processes, behind the real-time loop
 MOCAP_DATAGRAMS_PER_TICK = 8  # decoded per tick (the mocap sends 100–400 poses a second)
@@ -149,14 +153,17 @@ class Daemon:
         self._pending_mocap: list = []
         self._next_watchdog = 0.0
         state_dir = config.path(config.logs.directory)
-        state_dir.mkdir(parents=True, exist_ok=True)
         self.state_file = state_dir / "companion.state"
-        self.restart_reason = self._check_previous_run()
+        try:
+            state_dir.mkdir(parents=True, exist_ok=True)
+            self.restart_reason = self._check_previous_run()
+            label = run_label(time.time(), config.vehicle_id)
+            self.tlog, self.flight_log, self.run_dir = open_run_logs(state_dir, label, config.logs.flush_s,
+                                                                     formats=config.logs.formats)
+        except OSError as exc:  # a permission, a full disk, a file where the folder should be
+            raise LogDirError(f"logs.directory {state_dir}: cannot write the logs there: {exc.strerror or exc}") from None
         unclean = not self.restart_reason.startswith(("first start", "restart after a clean"))
         core.notify("warning" if unclean else "info", f"companion {self.restart_reason}: disarmed")
-        label = run_label(time.time(), config.vehicle_id)
-        self.tlog, self.flight_log, self.run_dir = open_run_logs(state_dir, label, config.logs.flush_s,
-                                                                 formats=config.logs.formats)
         # tlog times are Unix time on the vehicle (real dates in mavlogdump and QGroundControl);
         # on the simulator's clock they are simulated seconds.
         self.tlog_epoch_s = 0.0 if self.sensor_clock else time.time() - time.monotonic()
@@ -177,6 +184,7 @@ class Daemon:
         # (`service(now, outputs)`) and says when it last heard a ground station
         # (`last_ground_s`, on the daemon's clock; −inf: never).
         self.shells: list = []
+        self.zenoh_error = ""  # why the Zenoh shell did not open ("" : it did, or it is off)
         self._open_shells()
         self._write_state(running=True)
 
@@ -192,6 +200,7 @@ class Daemon:
             try:
                 self.shells.append(ZenohShell.for_daemon(self))
             except OSError as exc:  # as PX4 with a taken MAVLink port: say so loudly, fly on the other links
+                self.zenoh_error = str(exc)
                 self.log(f"error: {exc}; the Zenoh ground link is off")
 
     # --- bookkeeping ------------------------------------------------------------------------
@@ -704,6 +713,8 @@ def main(argv: list[str] | None = None) -> int:
         return _fail("--autostart needs --mission")
     try:
         daemon = Daemon(config, params, core, mission, args.autostart, args.serial_port, args.mocap_port)
+    except LogDirError as exc:
+        return _fail(str(exc))
     except OSError as exc:
         return _fail(f"cannot open a link: {exc}")
     except ConfigError as exc:  # the parameter overlay or a signing key
@@ -713,8 +724,11 @@ def main(argv: list[str] | None = None) -> int:
             return _fail(f"cannot open the serial port: {exc}")
         return _fail(f"cannot start: {type(exc).__name__}: {exc}")
     if args.check:
-        daemon.log(f"configuration {args.config} ok; serial {daemon.serial.port} open; mocap UDP bound")
+        zenoh_error = daemon.zenoh_error
         daemon.shutdown()
+        if zenoh_error:  # flying on without it is a choice for the vehicle, not a passed check
+            return _fail(f"configuration {args.config}: the Zenoh ground link cannot open: {zenoh_error}")
+        daemon.log(f"configuration {args.config} ok; serial {daemon.serial.port} open; mocap UDP bound")
         return 0
     daemon.profile = args.profile
     daemon.run(args.max_ticks)
