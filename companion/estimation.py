@@ -32,6 +32,7 @@ STARTUP_BIAS_POSES = 50  # half a second at 100 Hz
 
 
 INCONSISTENT_SHARE_S = 0.25  # the time constant over which the share of rejected poses is averaged
+FRESH_POSES = 2.5  # the consistency gate applies while a pose was fused within this many pose periods
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,6 +108,8 @@ class Estimator:
         self.poses_gated = 0
         self.jumps_in_a_row = 0
         self.inconsistent_share = 0.0  # share of the poses rejected (consistency gate), over INCONSISTENT_SHARE_S
+        self._last_fused_s = -math.inf
+        self._pose_period_s = 0.01  # the mocap's pose period, learnt from the fused poses
         self._att_innovation = 0.0
 
     @property
@@ -205,19 +208,29 @@ class Estimator:
         ac = self._att_correction
         rx, ry, rz = rx - (ac[0] - ac_then[0]), ry - (ac[1] - ac_then[1]), rz - (ac[2] - ac_then[2])
         self._att_innovation = math.sqrt(rx * rx + ry * ry + rz * rz)
-        settled = self._poses_fused >= self.config.converge_poses  # (not `converged`, which one bad pose clears)
-        if settled:
+        if self._innovation > self.config.gate_m and self._good_poses >= self.config.converge_poses:
+            # A jump (a re-zeroed or swapped rigid body, a reflection): do not fly to it. The
+            # failsafes see `jumps_in_a_row` grow and the vehicle descends blind.
+            self.poses_gated += 1
+            self.jumps_in_a_row += 1
+            return False
+        # The consistency gate: a second source mixed into the real one (spoofed poses) shows as
+        # poses far from a prediction that the real ones keep correct. It applies only while the
+        # prediction is fresh (a pose fused within FRESH_POSES pose periods: after a dropout the
+        # IMU's coasting error may exceed it, and the first pose back must be fused) and while
+        # most poses pass (else the prediction is what is off, and only fusing recovers it).
+        since_fused = pose.time_s - self._last_fused_s
+        fresh = since_fused <= FRESH_POSES * self._pose_period_s
+        if self._poses_fused >= self.config.converge_poses and fresh:
             rejected = self._innovation > self.config.consistency_gate_m
             self.inconsistent_share += (float(rejected) - self.inconsistent_share) * min(1.0, dt / INCONSISTENT_SHARE_S)
-            if rejected:
-                # A jump (a re-zeroed or swapped rigid body, a reflection), or a second source mixed
-                # in: do not fly to it. The failsafes see `jumps_in_a_row` (beyond gate_m) or the
-                # share of rejected poses grow, and the vehicle descends on what it still trusts.
+            if rejected and self.inconsistent_share < 0.5:
                 self.poses_gated += 1
-                if self._innovation > self.config.gate_m:
-                    self.jumps_in_a_row += 1
                 return False
         self.jumps_in_a_row = 0
+        if math.isfinite(since_fused) and since_fused > 0.0:
+            self._pose_period_s += (min(since_fused, 0.1) - self._pose_period_s) * 0.05
+        self._last_fused_s = pose.time_s
         k1, k2, k3 = self._l1 * dt, self._l2 * dt, self._l3 * dt
         p, v, ab = self._p, self._v, self._accel_bias_w
         for k, e in enumerate((ex, ey, ez)):

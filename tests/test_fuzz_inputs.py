@@ -242,13 +242,13 @@ def test_fuzz_every_config_loader(tmp_path_factory, rng, raw):
 
 
 def test_the_fuzzing_reached_every_loader_often_and_some_inputs_loaded():
-    """Runs after the fuzz test (file order): at least 10 000 cases each, and the mutations are
+    """Runs after the fuzz test (file order): at least 10 000 cases each (scaled: tests/fuzzing.py), and the mutations are
     mild enough that a share of them still load (so the checks after loading were exercised)."""
     if not COUNTS:
         pytest.skip("the fuzz test did not run in this session (-m 'not slow')")
     for name, counts in COUNTS.items():
-        assert counts["cases"] >= 10_000, (name, counts)
-        assert counts["loaded"] >= 100, (name, counts)
+        assert counts["cases"] >= examples(10_000), (name, counts)
+        assert counts["loaded"] >= examples(100), (name, counts)
 
 
 def test_the_examples_themselves_load():

@@ -212,4 +212,4 @@ def test_fuzz_every_decoder_raises_only_payload_error(name):
         seen.append(len(batch))
 
     run()
-    assert sum(seen) >= 10_000
+    assert sum(seen) >= examples(1_000) * BATCH

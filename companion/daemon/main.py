@@ -566,7 +566,7 @@ class Daemon:
                     f"loop.rate_hz must match the sketch's IMU rate")
         return f"{head}: IMU samples came at {samples:.0f} Hz and the loop's work took {busy * 100:.0f} % of the time"
 
-    def _wall_check(self, sensor_s: float) -> None:
+    def _wall_check(self, sensor_s: float, backlog: bool) -> None:
         """On the sensor clock, watch the wall clock too: a simulator in real time (the sensor clock
         advancing as fast as the wall) with stalls between ticks is a lab-like run that should be on
         the wall clock, where a stall is seen and counted; say so once, with what was seen."""
@@ -578,7 +578,7 @@ class Daemon:
             return
         gap = wall - last
         start_wall, start_sensor, stalls, worst = self._wall_window
-        if gap > 4.0 * self.period:
+        if gap > 4.0 * self.period and backlog:  # held while samples piled up (in lockstep none pile up)
             stalls, worst = stalls + 1, max(worst, gap)
         self._wall_window = (start_wall, start_sensor, stalls, worst)
         if wall - start_wall >= 5.0:
@@ -587,7 +587,7 @@ class Daemon:
                 self._wall_warned = True
                 self.log(f"warning: the simulator runs in real time on the sensor clock, and the daemon was held "
                          f"{stalls} times over {4.0 * self.period * 1000:.0f} ms (worst {worst * 1000:.0f} ms) in "
-                         f"{wall - start_wall:.0f} s: on the sensor clock these stalls are invisible to the failsafes; "
+                         f"{wall - start_wall:.0f} s: on the sensor clock the IMU timeouts cannot see these stalls; "
                          f"real-time SITL belongs on the wall clock (loop.clock = \"wall\", as demo.toml)")
             self._wall_window = (wall, sensor_s, 0, 0.0)
 
@@ -606,7 +606,9 @@ class Daemon:
             if not data:
                 self.log("serial port closed: the simulator stopped")
                 return
-            for msg in self.uplink.feed(data):
+            messages = self.uplink.feed(data)
+            backlog = sum(isinstance(m, wire.ImuSample) for m in messages) >= 3  # a simulator that did not wait for us
+            for msg in messages:
                 if not isinstance(msg, wire.ImuSample):
                     self._take_uplink((msg,), 0.0)  # on the sensor clock the arrival time is unused
                     continue
@@ -628,7 +630,7 @@ class Daemon:
                     self.stages.start()
                     self._drain_udp(t)
                     self.tick(t)
-                    self._wall_check(t)
+                    self._wall_check(t, backlog)
                     next_tick += self.period
                 if self.notifier.enabled:
                     self.notifier.watchdog()
