@@ -38,7 +38,11 @@ from companion.mission import validate
 MAX_CALLS_PER_TICK = 8  # core requests run between two ticks; the rest wait for the next tick
 CALL_TIMEOUT_S = 1.0  # a request the loop has not run by then is withdrawn ("the flight loop did not answer")
 QUEUE_TICKS = 800  # 2 s of outputs at 400 Hz waiting for the ground thread; beyond, the oldest rows are dropped
-POLL_S = 0.001  # after a round shorter than this the ground thread waits for the next hand-over
+POLL_S = 0.001  # after a round shorter than this the ground thread waits for the next wake-up
+# The ground thread runs a round every WAKE_EVERY_TICKS ticks (100 Hz at 400 Hz), or at once when
+# an event comes: every row is still written, and the links' streams are 50 Hz at most, but each
+# round has a fixed cost (a wake-up, the links' schedules), which at 400 Hz was a fifth of the CPU.
+WAKE_EVERY_TICKS = 4
 DUTY_MAX = 0.5  # the ground thread works at most this share of the time (a flood then waits, counted)
 # The GIL: the ground thread works in the loop's idle time (woken right after each hand-over) and
 # gives the GIL back between pieces of work (`yield_gil`), so the loop, waking on an IMU sample,
@@ -228,8 +232,10 @@ class GroundWorker:
         # shares no lock with this one. This thread polls (a lock or an Event would be one).
         self._queue: deque = deque()
         self._stop = False
-        self._wake_r, self._wake_w = os.pipe()  # a byte per hand-over: a wake-up that takes no Python lock
+        self._wake_r, self._wake_w = os.pipe()  # a byte per round: a wake-up that takes no Python lock
+        self._handed = 0  # hand-overs since the last wake-up
         os.set_blocking(self._wake_w, False)
+        os.set_blocking(self._wake_r, False)  # drained after select: a timeout must not block in read
         self._thread: threading.Thread | None = None
 
     def start(self) -> None:
@@ -253,10 +259,13 @@ class GroundWorker:
                 self.stats.dropped_rows += 1
             except IndexError:
                 pass
-        try:
-            os.write(self._wake_w, b"w")
-        except (BlockingIOError, OSError):
-            pass  # the pipe is full: the ground thread has wake-ups enough
+        self._handed += 1
+        if self._handed >= WAKE_EVERY_TICKS or outputs.events:
+            self._handed = 0
+            try:
+                os.write(self._wake_w, b"w")
+            except (BlockingIOError, OSError):
+                pass  # the pipe is full: the ground thread has wake-ups enough
 
     def _run(self) -> None:
         # The GIL is shared with the loop thread: whenever this thread holds it, the loop waits for
@@ -290,7 +299,7 @@ class GroundWorker:
                 select.select([self._wake_r], [], [], 0.05)  # until the next hand-over
                 try:
                     os.read(self._wake_r, 4096)
-                except OSError:
+                except OSError:  # BlockingIOError after a timeout: nothing to drain
                     pass
 
     def _do(self, items: list) -> None:
