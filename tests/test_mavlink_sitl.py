@@ -369,7 +369,8 @@ def test_reboot_rebuilds_the_core_and_parameters_survive_a_restart(sitl) -> None
     err = stop_daemon(sitl["daemon"])
     assert "flight core rebooted" in err
     counters = link_counters(err, "qgc")
-    assert counters["bad_frames"] > 500 and counters["frames_in"] > 0  # the fuzz was counted, not fatal
+    # the fuzz was counted, not fatal: decoded as bad frames, or beyond the link's budget read and dropped
+    assert counters["bad_frames"] + counters["flood_dropped"] > 500 and counters["frames_in"] > 0, counters
     api = link_counters(err, "api")
     assert api["commands_accepted"] >= 5 and api["param_sets"] >= 2
     # every frame in and out of the link is in its tlog: MAVSDK's arm and the vehicle's answer

@@ -41,8 +41,8 @@ from companion.params import GroundParams, build_registry, load_overlay, overlay
 
 PEER_TIMEOUT_S = 30.0
 MAX_PEERS = 8
-MAX_DATAGRAMS_PER_TICK = 64  # decoded per link per round of the ground thread
-MAX_DISCARD_PER_TICK = 512  # beyond that, read and dropped (counted: flood_dropped); the rest the kernel drops
+MAX_DATAGRAMS_PER_TICK = 256  # decoded per link per round of the ground thread (a round is 4 ticks: 64 a tick)
+MAX_DISCARD_PER_TICK = 2048  # beyond that, read and dropped (counted: flood_dropped); the rest the kernel drops
 
 
 class MavlinkShellError(OSError):
