@@ -164,28 +164,24 @@ class CoreProxy:
     def command(self, now: float, cmd: cmds.Command) -> cmds.CommandResult:
         if isinstance(cmd, cmds.StartMission) and cmd.checked_against is None:
             envelope = self._core.envelope
-            errors = validate(cmd.mission, envelope)  # the long part, here rather than on the loop
-            if errors:
-                cmd = cmds.StartMission(cmd.mission, cmd.mission_id)  # the core refuses it with every reason
-            else:
+            if not validate(cmd.mission, envelope):  # the long part, here rather than on the loop
                 cmd = cmds.StartMission(cmd.mission, cmd.mission_id, envelope)
+            # else unchanged: the core checks it again and refuses it with every reason
         core = self._core
-        try:
-            return self._gate.call(lambda t: core.command(t, cmd), self._timeout_s)
-        except LoopNotAnswering as exc:
-            return cmds.refused(str(exc))
+        return self._act(lambda t: core.command(t, cmd))
 
     def apply_settings(self, now: float, settings) -> cmds.CommandResult:
         core = self._core
-        try:
-            return self._gate.call(lambda t: core.apply_settings(t, settings), self._timeout_s)
-        except LoopNotAnswering as exc:
-            return cmds.refused(str(exc))
+        return self._act(lambda t: core.apply_settings(t, settings))
 
     def reboot(self, now: float, why: str) -> cmds.CommandResult:
         core = self._core
+        return self._act(lambda t: core.reboot(t, why))
+
+    def _act(self, fn: Callable[[float], cmds.CommandResult]) -> cmds.CommandResult:
+        """`fn` on the loop thread; a loop that does not answer in time is a refusal that says so."""
         try:
-            return self._gate.call(lambda t: core.reboot(t, why), self._timeout_s)
+            return self._gate.call(fn, self._timeout_s)
         except LoopNotAnswering as exc:
             return cmds.refused(str(exc))
 

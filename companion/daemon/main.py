@@ -455,11 +455,11 @@ class Daemon:
             except (OSError, AttributeError) as exc:
                 self.log(f"cannot use SCHED_FIFO priority {loop.realtime_priority}: {exc}")
             else:
-                self._other_threads_realtime()
+                self._other_threads_ahead()
         gc.collect()
         gc.freeze()
 
-    def _other_threads_realtime(self) -> None:
+    def _other_threads_ahead(self) -> None:
         """Every other thread of the process (Zenoh's) at nice OTHER_THREADS_NICE: first among the
         normal threads of the machine, never real-time. They share the GIL with the loop: a thread
         preempted by another process while it holds the GIL stalls the loop until it runs again.
