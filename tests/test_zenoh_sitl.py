@@ -22,7 +22,9 @@ import numpy as np
 import pytest
 import zenoh
 
+from companion.control.gains import load_gains
 from companion.links import zenoh_contract as zc
+from companion.vehicle import GRAVITY_M_S2, VehicleParams
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.worldfile import load_world
 from tests.zenoh_helpers import (BIN, DEPLOY, ROOT, BarePty, Sim, daemon_config, free_port, lab_config, make_certs,
@@ -125,13 +127,28 @@ def test_telemetry_shows_the_fold_and_the_carried_box(grasp_run):
     assert closing and max(t.fold_rad for t in closing) > math.radians(69.0)
     carrying = [t for t in history if t.step_index == 3]  # the 1 m carry along y
     assert min(t.fold_rad for t in carrying) > math.radians(69.0)  # the gripper stays closed on the box
-    hover = [t.mass_estimate_kg for t in history if t.step_index == 0]
-    carry = [t.mass_estimate_kg for t in carrying[len(carrying) // 2:]]
-    box = load_world(str(DEPLOY / "worlds" / "grasp.toml")).payload[0].mass_kg
-    rise = float(np.mean(carry) - np.mean(hover))
-    assert rise == pytest.approx(box, abs=0.025), (np.mean(hover), np.mean(carry), box)
     released = [t for t in history if t.step_kind == "release"]
     assert released[-1].fold_rad < math.radians(1.0)
+    # m̂ learns the box, which only the world file knows. It is identified to within the law's dead
+    # zone, not exactly: inside the boundary layer (|s1| ≤ σ1) eq. 23 adapts on Δ1 = 0 and stops, and
+    # the switching term K_p2 sat(s1/σ1) carries up to K_p2,z of force error, so m̂ may rest anywhere
+    # within K_p2,z / g of the mass it sees (46 g with the shipped gains). Where in that band it rests
+    # depends on how it got there (CI: 0.789 kg in the hover after the climb, 33 g low; 0.891 kg
+    # carrying, 9 g low): the rise is the box's mass within one dead zone, and so is the fall when
+    # the box is let go. The mass it sees is (m + box) / k_f-scale (the adaptation identifies m/k_f).
+    world = load_world(str(DEPLOY / "worlds" / "grasp.toml"))
+    box = world.payload[0].mass_kg
+    dead_zone = load_gains(DEPLOY / "gains.toml").asmc.k_p2[2] / GRAVITY_M_S2
+    seen_empty = VehicleParams().mass_kg / world.mismatch.thrust_scale
+    hover = float(np.mean([t.mass_estimate_kg for t in history if t.step_index == 0]))
+    carry = float(np.mean([t.mass_estimate_kg for t in carrying[len(carrying) // 2:]]))
+    opened = [t for t in released if t.phase == "open gripper" and t.fold_rad < math.radians(1.0)]
+    let_go = float(np.mean([t.mass_estimate_kg for t in opened[len(opened) // 2:]]))
+    figures = dict(hover=hover, carry=carry, let_go=let_go, box=box, dead_zone=dead_zone, seen_empty=seen_empty)
+    assert abs(hover - seen_empty) <= dead_zone and abs(let_go - seen_empty) <= dead_zone, figures
+    assert abs(carry - (seen_empty + box / world.mismatch.thrust_scale)) <= dead_zone, figures
+    assert carry - hover == pytest.approx(box, abs=dead_zone), figures
+    assert carry - let_go == pytest.approx(box, abs=dead_zone), figures
 
 
 class Lines:
