@@ -175,6 +175,8 @@ class Sitl:
         self._resetting = False
         self._restarted: dict[int, float] = {}
         self._fault_log: list[tuple[float, str]] = []
+        self._world_events = 0  # the plant's events (grasped, released, dropped) printed so far
+        self._contacts = 0  # the plant's contacts printed so far
         self.latencies_s: list[float] = []
         self._imu_written: list[float] = []
         os.set_blocking(master_fd, False)
@@ -259,7 +261,16 @@ class Sitl:
         return f"latency: imu to actuator frame p50 {pick(0.5):.3f} ms p99 {pick(0.99):.3f} ms over {len(values)} samples"
 
     def run(self) -> None:
-        """Fly until `duration_s` of simulated time have passed."""
+        """Fly until `duration_s` of simulated time have passed (or Ctrl-C), then say what the
+        world saw and close."""
+        try:
+            self._fly()
+        finally:
+            if self.world_summary():
+                print(self.world_summary(), flush=True)
+            self.close()
+
+    def _fly(self) -> None:
         plant, cfg = self.plant, self.config
         dt = plant.dt_s
         steps = int(round(cfg.duration_s / dt))
@@ -315,7 +326,6 @@ class Sitl:
                 print(f"watchdog: motors stopped at {stopped:.4f} s, {stopped - last:.4f} s after the last valid command",
                       flush=True)
             self._step_plant(command, self.injector.battery.voltage_v)
-        self.close()
 
     def _board_faults(self, now: float) -> bytes:
         """The board's own faults (sim_bridge/faults.py BoardRestart, BoardClockJump) at `now`;
@@ -345,6 +355,14 @@ class Sitl:
         if len(plant.touchdowns) > touchdowns:
             at, speed = plant.touchdowns[-1]
             print(f"touchdown: at {at:.4f} s, {speed:.3f} m/s down", flush=True)
+        while len(plant.events) > self._world_events:  # what only the world knows: say it as it happens
+            at, text = plant.events[self._world_events]
+            print(f"world: {text} at {at:.4f} s", flush=True)
+            self._world_events += 1
+        while len(plant.contacts.contacts) > self._contacts:
+            at, obstacle, what = plant.contacts.contacts[self._contacts]
+            print(f"contact: {what} touched {obstacle} at {at:.4f} s", flush=True)
+            self._contacts += 1
         if self._truth and plant.steps % 10 == 0:
             if plant.steps % 1000 == 0:
                 self._truth.flush()
@@ -353,6 +371,19 @@ class Sitl:
             self._truth.write(f"{plant.time_s:.4f},{x:.6f},{y:.6f},{z:.6f},{math.degrees(plant.fold_rad):.3f},"
                               f"{int(command.armed)},{int(plant.on_ground)},{qw:.6f},{qx:.6f},{qy:.6f},{qz:.6f},"
                               f"{battery_v:.3f}\n")
+
+    def world_summary(self) -> str:
+        """One line for the end of a run: contacts and the closest approach (worlds with obstacles),
+        and what the gripper holds (worlds with payload)."""
+        plant, parts = self.plant, []
+        if self.world.wall:
+            clearance = plant.contacts.min_clearance_m
+            parts.append(f"{len(plant.contacts.contacts)} contacts, closest approach "
+                         + (f"{clearance:.4f} m" if math.isfinite(clearance) else "none within range"))
+        if self.world.payload:
+            held = plant.payload
+            parts.append(f"holding {held.name}" if held else "holding nothing")
+        return "world: " + "; ".join(parts) if parts else ""
 
     def close(self) -> None:
         if self._truth:
