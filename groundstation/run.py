@@ -110,6 +110,9 @@ def fail(code: int, text: str) -> int:
     return code
 
 
+SERIOUS = ("emergency", "alert", "critical", "error")  # MAV_SEVERITY names that stop a take-off
+
+
 def run_mission(fleet: Fleet, path: str, options: RunOptions) -> int:
     """The whole `mq-gcs run` (see the module docstring); returns the exit status."""
     vid = options.vehicle_id
@@ -154,6 +157,8 @@ def launch(fleet: Fleet, vid: str, text: str, file_name: str, mission: Mission, 
 
 def _take_off(fleet: Fleet, vid: str, altitude_m: float, timeout_s: float, progress) -> tuple[int, str]:
     t = fleet.latest(vid)
+    events = fleet.events(vid)
+    last_seq = events[-1].sequence if events else -1
     if not t.armed:
         r = fleet.command(vid, "arm")
         if not r.accepted:
@@ -163,9 +168,26 @@ def _take_off(fleet: Fleet, vid: str, altitude_m: float, timeout_s: float, progr
         fleet.command(vid, "disarm")
         return EXIT_REFUSED, f"'{vid}' refused to take off:\n" + "\n".join(f"  {x}" for x in r.reasons)
     progress(f"taking off to {altitude_m:.2f} m")
-    start = fleet.latest(vid).time_s
-    ok = fleet.wait_for(lambda: vid not in fleet.vehicles() or ((x := fleet.latest(vid)) is not None and x.time_s > start
-                                                              and x.mode != "takeoff"), timeout_s)
+    # A reply can overtake telemetry the vehicle sent before it acted on the command: a sample
+    # that still says disarmed or idle is not the end of the take-off (seen with the emulated
+    # firmware in lockstep: "take-off ended in mode disarmed" a second after arming). Wait to see
+    # the take-off begin (or anything serious the vehicle says after the command), then end.
+    deadline = time.monotonic() + timeout_s
+
+    def gone() -> bool:
+        return vid not in fleet.vehicles()
+
+    def serious() -> list[str]:
+        return [e.text for e in fleet.events(vid) if e.sequence > last_seq and e.severity in SERIOUS]
+
+    def mode() -> str:
+        x = fleet.latest(vid)
+        return x.mode if x is not None else ""
+
+    began = fleet.wait_for(lambda: gone() or bool(serious()) or mode() not in ("disarmed", "idle"), timeout_s)
+    if began and not gone() and mode() in ("disarmed", "idle"):
+        return EXIT_REFUSED, f"take-off did not begin: {'; '.join(serious())}"
+    ok = began and fleet.wait_for(lambda: gone() or mode() != "takeoff", max(0.0, deadline - time.monotonic()))
     t = fleet.latest(vid)
     if vid not in fleet.vehicles():
         return EXIT_VEHICLE, f"'{vid}' went away during take-off"
@@ -192,7 +214,7 @@ def _follow(fleet: Fleet, vid: str, mission: Mission, mission_id: str, options: 
         if fresh:
             last_seq = fresh[-1].sequence
         for e in fresh:
-            if e.severity in ("emergency", "alert", "critical", "error", "warning"):
+            if e.severity in SERIOUS or e.severity == "warning":
                 problems.append(e.text)
                 say(f"{e.severity}: {e.text}")
             if e.mission_id == mission_id and e.result in ("completed", "landed"):
