@@ -75,8 +75,9 @@ clean:
 # `make firmware` builds the sketch for the Nano (ATmega328P, 16 MHz) with Debian's avr-gcc and the
 # Arduino AVR core, warnings as errors in our sources, checks flash and RAM against the Nano's
 # budgets, and leaves build/firmware/morphquad_link.hex for avrdude (deploy/README.md). It also
-# builds a test variant that hangs loop() once (MQ_TEST_HANG_AFTER_MS) and the libsimavr harness
-# that runs either ELF in the loop (mq-sim sitl --firmware).
+# builds two test variants that hang loop() once (MQ_TEST_HANG_AFTER_MS: 1 s after power-on for the
+# board alone, 9 s for a flight) and the libsimavr harness that runs any ELF in the loop (mq-sim sitl
+# --firmware).
 FW_PACKAGES := gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev libelf-dev pkg-config
 AVR_HOME    := /usr/share/arduino/hardware/arduino/avr
 FW          := build/firmware
@@ -95,6 +96,7 @@ CORE_SRC    := $(filter-out %/WString.cpp %/CDC.cpp %/USBCore.cpp %/PluggableUSB
 CORE_OBJ    := $(patsubst $(AVR_HOME)/%,$(FW)/core/%.o,$(CORE_SRC))
 SKETCH_DEPS := $(SKETCH)/morphquad_link.ino $(SKETCH)/mq_frame.cpp $(SKETCH)/mq_frame.h
 HANG_MS     := 1000
+HANG_FLIGHT_MS := 9000
 
 firmware-tools:
 	@missing=""; for p in $(FW_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -103,7 +105,8 @@ firmware-tools:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q $$missing; fi
 
 firmware: firmware-tools
-	@$(MAKE) --no-print-directory $(FW)/morphquad_link.hex $(FW)/morphquad_link_hang.elf $(FW)/libmqfw.so
+	@$(MAKE) --no-print-directory $(FW)/morphquad_link.hex $(FW)/morphquad_link_hang.elf \
+	  $(FW)/morphquad_link_hang_flight.elf $(FW)/libmqfw.so
 	@sh deploy/arduino/check_size.sh $(FW)/morphquad_link.elf
 
 $(FW)/core/%.c.o: $(AVR_HOME)/%.c
@@ -127,11 +130,17 @@ $(FW)/sketch.o: $(SKETCH_DEPS) $(FW)/mq_frame.o
 $(FW)/sketch_hang.o: $(SKETCH_DEPS) $(FW)/mq_frame.o
 	avr-g++ $(AVR_FLAGS) $(AVR_CXX) $(OUR_WARN) $(AVR_INC) -I$(SKETCH) -DMQ_TEST_HANG_AFTER_MS=$(HANG_MS) -x c++ -c $< -o $@
 
+$(FW)/sketch_hang_flight.o: $(SKETCH_DEPS) $(FW)/mq_frame.o
+	avr-g++ $(AVR_FLAGS) $(AVR_CXX) $(OUR_WARN) $(AVR_INC) -I$(SKETCH) -DMQ_TEST_HANG_AFTER_MS=$(HANG_FLIGHT_MS) -x c++ -c $< -o $@
+
 $(FW)/morphquad_link.elf: $(FW)/sketch.o $(FW)/mq_frame.o $(FW)/core.a
 	avr-gcc -mmcu=atmega328p -Os -Wl,--gc-sections -o $@ $(FW)/sketch.o $(FW)/mq_frame.o $(FW)/core.a -lm
 
 $(FW)/morphquad_link_hang.elf: $(FW)/sketch_hang.o $(FW)/mq_frame.o $(FW)/core.a
 	avr-gcc -mmcu=atmega328p -Os -Wl,--gc-sections -o $@ $(FW)/sketch_hang.o $(FW)/mq_frame.o $(FW)/core.a -lm
+
+$(FW)/morphquad_link_hang_flight.elf: $(FW)/sketch_hang_flight.o $(FW)/mq_frame.o $(FW)/core.a
+	avr-gcc -mmcu=atmega328p -Os -Wl,--gc-sections -o $@ $(FW)/sketch_hang_flight.o $(FW)/mq_frame.o $(FW)/core.a -lm
 
 $(FW)/morphquad_link.hex: $(FW)/morphquad_link.elf
 	avr-objcopy -O ihex -R .eeprom $< $@

@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BUILD = ROOT / "build" / "firmware"
 ELF = BUILD / "morphquad_link.elf"
 HANG_ELF = BUILD / "morphquad_link_hang.elf"  # loop() hangs once (MQ_TEST_HANG_AFTER_MS in the Makefile)
+HANG_FLIGHT_ELF = BUILD / "morphquad_link_hang_flight.elf"  # ... 9 s after power-on, in flight (HANG_FLIGHT_MS)
 LIBRARY = BUILD / "libmqfw.so"
 SKETCH = ROOT / "deploy" / "arduino" / "morphquad_link" / "morphquad_link.ino"
 

@@ -91,6 +91,8 @@ class FirmwareSitl(Sitl):
         self.esc_stops: list[tuple[float, float]] = []  # (all at minimum at, seconds after the last command)
         self._driving = False
         self._daemon_next_tick: float | None = None
+        self._board_base_s = 0.0  # the daemon's time of the board's newest (re)start (sensor clock)
+        self._last_sample_s = 0.0  # the newest IMU sample's time on the daemon's clock
         self.wall_s = 0.0
 
     def _ticks_for(self, sample_s: float) -> int:
@@ -111,9 +113,16 @@ class FirmwareSitl(Sitl):
         expected = 0
         for msg in self.uplink.feed(data):
             if isinstance(msg, wire.ImuSample):
-                expected += self._ticks_for(msg.time_us * 1e-6)
+                self._last_sample_s = self._board_base_s + msg.time_us * 1e-6
+                expected += self._ticks_for(self._last_sample_s)
             elif isinstance(msg, wire.Error):
                 if msg.code == wire.ErrorCode.BOOT:
+                    # micros() starts again from 0; on the sensor clock the daemon continues its
+                    # time from the last sample before the BOOT (companion/links/board_clock.py),
+                    # and so does this model of its ticks (without it no sample after a watchdog
+                    # reset looked due, the lockstep stopped reading the daemon's commands, and
+                    # the board's motor watchdog tripped in flight).
+                    self._board_base_s = self._last_sample_s
                     self.boots.append(until_s)
                     print(f"board: BOOT (protocol {msg.detail}) at {until_s:.4f} s", flush=True)
                 elif msg.code == wire.ErrorCode.TX_OVERRUN:
@@ -185,6 +194,8 @@ class FirmwareSitl(Sitl):
         finally:
             self.wall_s = time.monotonic() - wall0
             print(self.summary(), flush=True)
+            if self.world_summary():
+                print(self.world_summary(), flush=True)
             self.close()
 
     def summary(self) -> str:

@@ -100,3 +100,16 @@ def test_a_restart_with_boot_starts_a_new_time_base_at_once() -> None:
 def test_the_sensor_clock_is_the_board_clock() -> None:
     clock = BoardClock(sensor_clock=True)
     assert clock.time_s(2_500_000, 0.0) == pytest.approx(2.5)
+
+
+def test_on_the_sensor_clock_a_restart_continues_the_time_and_shows_the_gap() -> None:
+    """Lockstep with the emulated firmware: after a watchdog reset micros() counts from 0 again;
+    the daemon's time must not go back (its ticks would stop for as long as it had flown), and
+    the board's time since its restart shows as a gap the IMU-age failsafes see."""
+    clock = BoardClock(sensor_clock=True)
+    before = [clock.time_s(us, 0.0) for us in range(2_500, 9_000_001, 2_500)]
+    clock.restart()
+    after = [clock.time_s(us, 0.0) for us in range(45_000, 100_001, 2_500)]  # the first sample 45 ms after boot
+    assert after[0] == pytest.approx(before[-1] + 0.045)
+    assert all(b - a == pytest.approx(0.0025) for a, b in zip(after, after[1:]))
+    assert clock.stats.restarts == 1 and clock.stats.dropped == 0

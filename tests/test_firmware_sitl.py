@@ -13,7 +13,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from sim_bridge.firmware import ELF
+from sim_bridge.firmware import ELF, HANG_FLIGHT_ELF
 from sim_bridge.scenarios import run_scenario
 from tests.test_sitl import BIN, ROOT, WORLD, circle_metrics, daemon_config, free_udp_port, run_dirs, start_daemon
 
@@ -23,12 +23,12 @@ CIRCLE_BOUNDS = {"max_track_err_m": 0.050, "rms_track_err_m": 0.020}  # tests/te
 class FirmwareSim:
     """`mq-sim sitl --firmware` as a child process; its stdout is collected as it comes."""
 
-    def __init__(self, tmp: Path, duration_s: float, port: int, *extra: str) -> None:
-        if not ELF.exists():
-            raise FileNotFoundError(f"{ELF} is not built: run `make firmware`")
+    def __init__(self, tmp: Path, duration_s: float, port: int, *extra: str, elf: Path = ELF) -> None:
+        if not elf.exists():
+            raise FileNotFoundError(f"{elf} is not built: run `make firmware`")
         self.truth = tmp / "truth.csv"
         self.proc = subprocess.Popen(
-            [str(BIN / "mq-sim"), "sitl", "--lockstep", "--firmware", "--world", str(WORLD), "--duration",
+            [str(BIN / "mq-sim"), "sitl", "--lockstep", "--firmware", str(elf), "--world", str(WORLD), "--duration",
              str(duration_s), "--mocap-port", str(port), "--truth-log", str(self.truth), *extra],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         line = self.proc.stdout.readline()
@@ -112,3 +112,31 @@ def test_kill_9_in_flight_every_esc_pulse_is_at_minimum_within_100_ms_and_a_rest
     assert "restart after an unclean stop" in restarted_err and "not resuming the mission" in restarted_err
     second = pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv")
     assert len(second) > 100 and set(second["mode"]) == {"disarmed"}  # it ran, and sent the board disarmed commands
+
+
+HANG_FLIGHT_S = 9.0  # the Makefile's HANG_FLIGHT_MS: that test build's loop() stops this long after power-on
+
+
+def test_a_firmware_hang_in_flight_is_reset_by_the_avr_watchdog_and_the_daemon_lands(tmp_path):
+    """The test build's loop() stops 9 s after power-on, in the circle; the AVR watchdog resets the
+    board; the daemon sees BOOT and lands (failsafe `board_restart`), as SAFETY.md's table says."""
+    port = free_udp_port()
+    sim = FirmwareSim(tmp_path, 24.0, port, elf=HANG_FLIGHT_ELF)
+    daemon = start_daemon(daemon_config(tmp_path, "sensor"), sim, port)
+    out, err = sim.finish(timeout=600)
+    _, daemon_err = daemon.communicate(timeout=30)
+    assert sim.proc.returncode == 0, err
+    boots = [float(t) for t in re.findall(r"board: BOOT \(protocol 1\) at ([\d.]+) s", out)]
+    assert len(boots) == 2 and HANG_FLIGHT_S + 0.050 <= boots[1] <= HANG_FLIGHT_S + 0.150, out  # 60 ms watchdog, then boot
+    assert "failsafe: the Arduino restarted in flight" in daemon_err, daemon_err[-3000:]
+    assert "terminate" not in daemon_err and "IMU lost for good" not in daemon_err, daemon_err[-3000:]
+    flight, truth = pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv"), pd.read_csv(sim.truth)
+    assert "landed" in " ".join(flight.events.dropna()) and flight["mode"].iloc[-1] == "disarmed"
+    hung = truth[(truth.time_s > HANG_FLIGHT_S - 1.0) & (truth.time_s < HANG_FLIGHT_S)]
+    assert hung.z_m.min() > 1.0 and hung.armed.min() == 1  # it was flying the circle when the board hung
+    touchdowns = [(float(t), float(v)) for t, v in re.findall(r"touchdown: at ([\d.]+) s, ([\d.]+) m/s down", out)]
+    landing = [(t, v) for t, v in touchdowns if t > HANG_FLIGHT_S]
+    assert landing and landing[0][1] < 1.0, touchdowns  # it came down on the landing, softly
+    after = truth[truth.time_s > boots[1] + 0.5]
+    assert after.z_m.max() < hung.z_m.max() + 0.2  # and never climbed away after the reset
+    assert truth.on_ground.iloc[-1] == 1 and truth.armed.iloc[-1] == 0

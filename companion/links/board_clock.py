@@ -20,6 +20,11 @@ What the board's clock can do, and what this does about it:
   their true, older times, so the IMU-age failsafes see the delay; a sample older than the one
   before it is dropped (the core's samples stay in time order).
 
+On the sensor clock (lockstep with a simulator) board time is the daemon's time, and there is no
+arrival time to map with: after a BOOT the new ``micros()`` count continues from the last sample
+before it, so the daemon's clock never goes back and the gap shows as at least the board's time
+since its restart (a watchdog reset of the emulated firmware: 60 ms of hang, then its start-up).
+
 Pure: no I/O, no clock of its own (arrival times are the caller's).
 """
 
@@ -50,6 +55,8 @@ class BoardClock:
     def __init__(self, sensor_clock: bool = False) -> None:
         self.sensor_clock = sensor_clock  # lockstep: board time is the daemon's time (no offset)
         self.stats = BoardClockStats()
+        self._sensor_base_s = 0.0  # sensor clock: daemon time of the board's newest (re)start
+        self._sensor_last_s = 0.0  # sensor clock: the newest sample's time
         self._reset()
 
     def _reset(self) -> None:
@@ -66,6 +73,7 @@ class BoardClock:
     def restart(self) -> None:
         """The board said BOOT: its micros() starts again from zero."""
         self.stats.restarts += 1
+        self._sensor_base_s = self._sensor_last_s
         self._reset()
 
     def _unwrap(self, time_us: int) -> float:
@@ -77,7 +85,7 @@ class BoardClock:
 
     def time_s(self, time_us: int, arrival_s: float) -> float | None:
         if self.sensor_clock:
-            t = self._unwrap(time_us)
+            t = self._sensor_last_s = self._sensor_base_s + self._unwrap(time_us)
             return t
         last_us, wraps = self._last_us, self._wraps
         board_s = self._unwrap(time_us)
