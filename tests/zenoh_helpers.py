@@ -51,13 +51,14 @@ def zenoh_peer(port: int) -> str:
 class Sim:
     """`mq-sim sitl` as a child process; its first line is the pty path."""
 
-    def __init__(self, tmp: Path, world: str, duration_s: float, mode: str = "lockstep", name: str = "sim") -> None:
+    def __init__(self, tmp: Path, world: str, duration_s: float, mode: str = "lockstep", name: str = "sim",
+                 extra: tuple[str, ...] = ()) -> None:
         self.mocap_port = free_port(socket.SOCK_DGRAM)
         self.truth = tmp / f"truth-{name}.csv"
         self.proc = subprocess.Popen(
             [str(BIN / "mq-sim"), "sitl", f"--{mode}", "--world", str(DEPLOY / "worlds" / f"{world}.toml"),
-             "--duration", str(duration_s), "--mocap-port", str(self.mocap_port), "--truth-log", str(self.truth)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+             "--duration", str(duration_s), "--mocap-port", str(self.mocap_port), "--truth-log", str(self.truth),
+             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         line = self.proc.stdout.readline()
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()
@@ -66,6 +67,16 @@ class Sim:
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.communicate(timeout=20)
+
+    def finish(self, timeout: float = 60.0) -> tuple[str, str]:
+        """Ctrl-C, as a user ends a run: what it printed after its first line (stdout, stderr)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            return self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return self.proc.communicate()
 
 
 class BarePty:
