@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -227,6 +228,10 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     return 0 if all(r["success"] for r in records) else 1
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def cmd_sitl(args: argparse.Namespace) -> int:
     from sim_bridge.faults import check_sitl, load_faults
     from sim_bridge.sitl import Sitl, SitlConfig, open_pty
@@ -259,6 +264,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     else:
         sitl = Sitl(params, world, config, master, truth_log=args.truth_log, faults=faults)
     print(f"serial: {path}", flush=True)
+    signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM (mq-sim stack, systemd) ends a run as Ctrl-C does
     try:
         sitl.run()
     except TimeoutError as exc:

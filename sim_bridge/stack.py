@@ -62,6 +62,7 @@ class Stack:
         self.host, self.port, self.out = host, port, out
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self.stopping = threading.Event()
+        self._echo_threads: list[threading.Thread] = []  # what the simulator and the panel print, passed on
 
     def say(self, text: str) -> None:
         print(f"mq-sim stack: {text}", file=self.out, flush=True)
@@ -81,7 +82,8 @@ class Stack:
         if not line.startswith("serial: "):
             raise RuntimeError(f"the simulator did not start: {line.strip() or 'no output'}")
         pty = line.split(": ", 1)[1].strip()
-        threading.Thread(target=self._echo, args=("sim", sim.stdout), daemon=True).start()
+        self._echo_threads.append(threading.Thread(target=self._echo, args=("sim", sim.stdout), daemon=True))
+        self._echo_threads[-1].start()
         self.say(f"simulator up ({self.world.name}), its Arduino on {pty}")
         self._spawn("daemon", [_program("mq-companion"), "--config", str(self.config), "--serial-port", pty,
                                "--mocap-port", str(port)])
@@ -98,7 +100,8 @@ class Stack:
             if "panel at " in line:
                 url = line.split("panel at ", 1)[1].split()[0]
                 break
-        threading.Thread(target=self._echo, args=("panel", panel.stdout), daemon=True).start()
+        self._echo_threads.append(threading.Thread(target=self._echo, args=("panel", panel.stdout), daemon=True))
+        self._echo_threads[-1].start()
         return url
 
     def _echo(self, name: str, stream) -> None:
@@ -127,6 +130,8 @@ class Stack:
                 self.say(f"{name} did not stop in {grace_s:g} s: killing it")
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
+        for thread in self._echo_threads:  # their last lines (the simulator's summary) before we return
+            thread.join(timeout=5.0)
 
 
 def run(world: str | None, missions: str | None, config: str | None, host: str, port: int,
