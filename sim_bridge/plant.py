@@ -36,6 +36,11 @@ from sim_bridge.world import ContactLog, PayloadSpec, World
 
 _FOLD_GRID = 701  # mass-property table: 0.1° steps over 0–70°
 _CONTACT_GRID = 71  # contact-geometry table: 1° steps
+# A touchdown is a landing: the vehicle had risen at least this far off the floor. The legs moving
+# with the fold (the servo taking its first command, a fold on the ground) lift or drop a resting
+# vehicle by fractions of a millimetre; that is not a touchdown (the emulated firmware's first
+# servo pulse made one at 0.03 m/s, and each 1 µs of its pulse jitter another).
+TOUCHDOWN_MIN_RISE_M = 0.005
 _GE_PER_ROTOR_BELOW_M = 0.5  # ground effect per rotor below this height, one evaluation above
 _MAX_ACCEL_M_S2 = 40.0  # bound on the vehicle's acceleration (thrust/weight < 4): for contact-check skipping
 _MAX_SKIP_S = 0.05
@@ -170,6 +175,7 @@ class Plant:
                                  np.array([math.cos(o.yaw_rad) for o in obstacles]),
                                  np.array([math.sin(o.yaw_rad) for o in obstacles]))
         self.touchdowns: list[tuple[float, float]] = []  # (time_s, downward speed m/s) at each touchdown
+        self._rise_m = 0.0  # the highest the lowest frame point has been above the floor since it left it
         # Hardware faults (sim_bridge/faults.py sets them): a stalled fold servo holds its angle
         # whatever it is commanded; a weak rotor (a damaged propeller) makes only this fraction
         # of its thrust and of its drag torque at a given speed.
@@ -632,9 +638,11 @@ class Plant:
         lowest = float(np.min(self._points_w(frame_points)[:, 2]))
         if lowest > 0.0 and not force_rest:
             self.on_ground = False
+            self._rise_m = max(self._rise_m, lowest)
             return
-        if not self.on_ground and self._v[2] < 0.0 and not force_rest:
+        if not self.on_ground and self._v[2] < 0.0 and not force_rest and self._rise_m >= TOUCHDOWN_MIN_RISE_M:
             self.touchdowns.append((self.time_s, -self._v[2]))
+        self._rise_m = 0.0
         qw, qx, qy, qz = self._q
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
         self._q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
