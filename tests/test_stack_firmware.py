@@ -1,0 +1,80 @@
+"""`mq-sim stack --firmware`: `make demo`'s three processes with the board the built sketch in an
+emulated ATmega328P, in real time. The stack comes up and serves the panel; a ground station
+over Zenoh arms the vehicle, takes off to 1 m and lands it through the emulated firmware; the
+simulator reports how well the emulation kept pace; Ctrl-C stops all three.
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+import socket
+import subprocess
+import threading
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from groundstation.fleet import Fleet, FleetConfig
+from sim_bridge.firmware import ELF
+from tests.zenoh_helpers import BIN, DEPLOY, ROOT, free_port
+
+pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
+
+
+def demo_config(tmp: Path, mocap: int, zenoh: int) -> Path:
+    """deploy/config/demo.toml with its files found from anywhere, its logs in ``tmp``, and ports of
+    its own (a `make demo` running on this machine keeps its own)."""
+    text = (DEPLOY / "config" / "demo.toml").read_text()
+    text = text.replace('vehicle_file = "../vehicle.toml"', f'vehicle_file = "{DEPLOY / "vehicle.toml"}"')
+    text = text.replace('gains_file = "../gains.toml"', f'gains_file = "{DEPLOY / "gains.toml"}"')
+    text = re.sub(r'directory = "[^"]*"', f'directory = "{tmp / "logs"}"', text)
+    text = re.sub(r"^listen_port = \d+", f"listen_port = {mocap}", text, flags=re.M)
+    text = text.replace('listen = ["tcp/127.0.0.1:7447"]', f'listen = ["tcp/127.0.0.1:{zenoh}"]')
+    path = tmp / "demo.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_stack_flies_through_the_emulated_firmware_in_real_time(tmp_path):
+    assert ELF.exists(), "make firmware builds it (make test does)"
+    zport, http = free_port(), free_port()
+    config = demo_config(tmp_path, free_port(socket.SOCK_DGRAM), zport)
+    stack = subprocess.Popen([str(BIN / "mq-sim"), "stack", "--config", str(config), "--port", str(http), "--firmware"],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(stack.stdout), daemon=True)
+    reader.start()
+    fleet = Fleet(FleetConfig(connect=(f"tcp/127.0.0.1:{zport}",), history_s=120.0)).open()
+    try:
+        assert fleet.wait_for_vehicle("sim1", 60.0), "".join(lines)
+        assert fleet.wait_for(lambda: any(f"open http://127.0.0.1:{http}" in x for x in lines), 30.0), "".join(lines)
+        page = urllib.request.urlopen(f"http://127.0.0.1:{http}/", timeout=10).read()
+        assert page  # the panel serves
+        assert fleet.wait_for(lambda: fleet.latest("sim1").estimate_converged, 60.0), "".join(lines)
+        arm = fleet.command("sim1", "arm")
+        assert arm.accepted, arm.reasons
+        assert fleet.command("sim1", "takeoff", altitude_m=1.0).accepted
+        assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "takeoff", 10.0)
+        assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "hold", 30.0), fleet.latest("sim1")
+        fleet.wait_for(lambda: False, 2.0)  # hover 2 s
+        hover = [t for t in fleet.history("sim1") if t.mode == "hold"][-100:]
+        assert len(hover) > 50 and all(abs(t.position_w_m[2] - 1.0) < 0.05 for t in hover), [t.position_w_m for t in hover[-5:]]
+        assert fleet.command("sim1", "land").accepted
+        assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "disarmed", 30.0), fleet.latest("sim1")
+        assert not [e.text for e in fleet.events("sim1") if "failsafe" in e.text]
+    finally:
+        fleet.close()
+        stack.send_signal(signal.SIGINT)
+        stack.wait(timeout=60)
+        reader.join(timeout=10)
+    out = "".join(lines)
+    assert stack.returncode == 0, out
+    assert "[sim] board: BOOT (protocol 1)" in out, out
+    # One touchdown, the landing: none while it sat on the floor (the servo's pulse jitter once made
+    # the simulated legs move, and the vehicle "touched down" many times a second at rest)
+    touchdowns = re.findall(r"\[sim\] touchdown: at [\d.]+ s, ([\d.]+) m/s down", out)
+    assert len(touchdowns) == 1 and float(touchdowns[0]) < 1.0, [x for x in out.splitlines() if "touchdown" in x or "armed" in x]
+    # How well the emulation kept pace is reported (a figure, not a pass mark: make bench measures it)
+    assert re.search(r"\[sim\] firmware: [\d.]+ s emulated in [\d.]+ s \(real-time factor [\d.]+\)", out), out
