@@ -75,8 +75,12 @@ class EscConfig:
     """How the board's ESC outputs carry the rotor command to the motors (sim_bridge/actuation.py).
 
     The defaults are the ideal board of every existing figure: the command reaches the rotors
-    at every plant step, exactly. The shipped sketch drives the ESCs with the Servo library:
-    one pulse every 20 ms (`refresh_hz` = 50) of a width in whole microseconds (`pulse_step_us` = 1).
+    at every plant step, exactly. The shipped sketch is close to that: each command starts an
+    ESC frame at once (at most 0.45 ms later, when the previous frame began under 2.05 ms ago),
+    400–488 Hz, widths in 0.5 µs steps (deploy/arduino/PROTOCOL.md §6, measured at the emulated
+    pins); the emulated firmware itself is `mq-sim sitl --firmware`. `refresh_hz` = 50 with
+    `pulse_step_us` = 1 is the Servo-library sketch before it (one pulse every 20 ms, whole
+    microseconds), which the robustness campaign still draws.
     """
 
     refresh_hz: float = 0.0  # ESC update rate (sample-and-hold with a seeded random phase); 0: every plant step
