@@ -37,12 +37,6 @@ ESC_PINS = 4  # PORTB bits 0..3 (D8..D11) are ESC outputs 0..3; bit 4 (D12) is t
 SERVO_PIN = 4
 ESC_MIN_US, ESC_MAX_US = 1000.0, 2000.0
 MIN_TOLERANCE_US = 2.0  # a pulse this close to 1000 µs is minimum (the measured edges are within 1 µs)
-# A hobby servo ignores a change of its pulse smaller than its dead band (MG995/MG996R-class
-# datasheets: 4–5 µs), which is what keeps it from hunting on a jittery pulse source. The
-# emulated sketch's servo pulses vary by up to 0.6 µs with interrupt latency; without the dead
-# band the simulated fold followed that jitter, and a vehicle at rest on the floor "touched down"
-# at 0.02–0.03 m/s many times a second as its legs moved by fractions of a millimetre.
-SERVO_DEADBAND_US = 4.0
 ESC_SIGNAL_LOSS_S = 0.1  # an ESC that sees no pulse for this long stops its motor (BLHeli: ~0.1–0.25 s)
 BATTERY_DIVIDER = 11.0  # 10k:1k (the sketch's kBatteryMvPerCountX1023)
 
@@ -229,8 +223,7 @@ class PulseDecoder:
 
     Each ESC follows its newest pulse: 1000–2000 µs is throttle 0–1. An ESC that has seen no
     pulse for ``ESC_SIGNAL_LOSS_S`` (a board in reset, pins floating) stops its motor. The servo
-    holds the angle of the pulse it last moved for (no pulse yet: the parked 0°), and moves only
-    for a width outside its dead band around that one (``SERVO_DEADBAND_US``)."""
+    holds the angle of its newest pulse (no pulse yet: the parked 0°)."""
 
     def __init__(self, servo_cal: ServoCal) -> None:
         self.servo_cal = servo_cal
@@ -244,10 +237,8 @@ class PulseDecoder:
             end_s = p.rise_s + p.width_us * 1e-6
             self.last_s[p.pin] = end_s
             if p.pin == SERVO_PIN:
-                held = self.servo_width_us
-                if held is None or abs(p.width_us - held) > SERVO_DEADBAND_US / 2.0:
-                    self.servo_width_us = p.width_us
-                    self.servo_deg = self.servo_cal.deg_from_us(p.width_us)
+                self.servo_width_us = p.width_us
+                self.servo_deg = self.servo_cal.deg_from_us(p.width_us)
             else:
                 self.width_us[p.pin] = p.width_us
 

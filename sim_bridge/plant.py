@@ -37,9 +37,10 @@ from sim_bridge.world import ContactLog, PayloadSpec, World
 _FOLD_GRID = 701  # mass-property table: 0.1° steps over 0–70°
 _CONTACT_GRID = 71  # contact-geometry table: 1° steps
 # A touchdown is a landing: the vehicle had risen at least this far off the floor. The legs moving
-# with the fold (the servo taking its first command, a fold on the ground) lift or drop a resting
-# vehicle by fractions of a millimetre; that is not a touchdown (the emulated firmware's first
-# servo pulse made one at 0.03 m/s, and each 1 µs of its pulse jitter another).
+# with the fold (the servo taking its first command, a fold on the ground, the emulated sketch's
+# servo pulses jittering by 0.6 µs) lift or drop a resting vehicle by fractions of a millimetre;
+# that is not a touchdown (mq-sim stack --firmware printed one at 0.02-0.03 m/s many times a second
+# while the vehicle sat on the floor).
 TOUCHDOWN_MIN_RISE_M = 0.005
 _GE_PER_ROTOR_BELOW_M = 0.5  # ground effect per rotor below this height, one evaluation above
 _MAX_ACCEL_M_S2 = 40.0  # bound on the vehicle's acceleration (thrust/weight < 4): for contact-check skipping
