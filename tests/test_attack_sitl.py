@@ -30,8 +30,7 @@ from companion.daemon.config import ZenohConfig
 from companion.links import zenoh_contract as zc
 from companion.links.mavlink_mocap import MocapEncoder
 from companion.messages import MocapPose
-from tests.test_mavlink_sitl import _hardware_priority
-from tests.zenoh_helpers import BIN, DEPLOY, ROOT, daemon_config, free_port, zenoh_peer
+from tests.helpers import BIN, DEPLOY, ROOT, daemon_config, free_port, hardware_priority, zenoh_peer
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
@@ -118,7 +117,7 @@ def test_floods_a_long_mission_and_spoofed_poses_do_not_move_the_hovering_vehicl
     sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--world", str(DEPLOY / "worlds" / "hover-morph.toml"),
                             "--duration", "60", "--mocap-port", str(mocap_port), "--truth-log", str(truth_path)],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                           preexec_fn=_hardware_priority)
+                           preexec_fn=hardware_priority)
     line = sim.stdout.readline()
     assert line.startswith("serial: "), line + sim.stderr.read()
     sim_t0 = time.monotonic()

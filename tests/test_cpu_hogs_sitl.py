@@ -19,8 +19,8 @@ import time
 import pandas as pd
 import pytest
 
-from tests.test_mavlink_sitl import _hardware_priority
-from tests.test_sitl import BIN, ROOT, daemon_config, free_udp_port, run_dirs
+from tests.helpers import free_udp_port, hardware_priority
+from tests.test_sitl import BIN, ROOT, daemon_config, run_dirs
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
@@ -50,7 +50,7 @@ def test_take_off_hover_and_land_with_two_cpu_hogs_beside_the_daemon(tmp_path):
         sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--world",
                                 str(ROOT / "deploy" / "worlds" / "hover-morph.toml"), "--duration", "30",
                                 "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               cwd=ROOT, preexec_fn=_hardware_priority)
+                               cwd=ROOT, preexec_fn=hardware_priority)
         line = sim.stdout.readline()
         assert line.startswith("serial: "), line + sim.stderr.read()
         daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(daemon_config(tmp_path, "wall")),

@@ -31,6 +31,7 @@ from sim_bridge.config import PlantConfig
 from sim_bridge.lockstep import LockstepSim, hold_command
 from sim_bridge.plant import Plant
 from sim_bridge.worldfile import parse_world
+from tests.helpers import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -278,14 +279,6 @@ steps:
   - {kind: land}
 """
 SITL_INJECT_S = 5.0  # the vehicle hovers at 1 m by then (converged ~0.3 s, climbed at 0.5 m/s)
-
-
-def free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def sitl_flight(tmp: Path, faults: str, duration_s: float = 14.0) -> dict:

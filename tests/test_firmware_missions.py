@@ -26,7 +26,7 @@ from companion.vehicle import VehicleParams
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.firmware import ELF, HANG_FLIGHT_ELF
 from sim_bridge.worldfile import load_world
-from tests.zenoh_helpers import DEPLOY, Sim, daemon_config, free_port, mq_gcs, start_daemon, stop_daemon, zenoh_peer
+from tests.helpers import DEPLOY, Sim, daemon_config, free_port, mq_gcs, start_daemon, stop_daemon, zenoh_peer
 
 HANG_FLIGHT_S = 9.0  # the Makefile's HANG_FLIGHT_MS: that build's loop() stops this long after power-on
 

@@ -15,7 +15,8 @@ import pytest
 
 from sim_bridge.firmware import ELF, HANG_FLIGHT_ELF
 from sim_bridge.scenarios import run_scenario
-from tests.test_sitl import BIN, ROOT, WORLD, circle_metrics, daemon_config, free_udp_port, run_dirs, start_daemon
+from tests.helpers import free_udp_port
+from tests.test_sitl import BIN, ROOT, WORLD, circle_metrics, daemon_config, run_dirs, start_daemon
 
 CIRCLE_BOUNDS = {"max_track_err_m": 0.050, "rms_track_err_m": 0.020}  # tests/test_scenarios.py's circle-morph bounds
 

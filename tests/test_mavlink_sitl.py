@@ -15,7 +15,6 @@ import os
 import random
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.params import build_registry, shipped_settings
+from tests.helpers import free_udp_port, hardware_priority
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -40,12 +40,6 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, LandedState  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # on the wall clock: make test runs these alone
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def daemon_config(tmp: Path, links: list[dict]) -> Path:
@@ -70,17 +64,6 @@ def daemon_config(tmp: Path, links: list[dict]) -> Path:
     return path
 
 
-def _hardware_priority() -> None:
-    """The simulator plays hardware, which never stalls: SCHED_FIFO 40, below the daemon's 50, when
-    root (as CI is). On a loaded 2-core machine a normal-priority simulator is sometimes held off
-    the CPU for more than the IMU timeout (50 ms), and the daemon's failsafe then rightly stops
-    the motors in flight; that is a fault test's business, not this one's."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
-    except (OSError, AttributeError):
-        pass
-
-
 class Sim:
     """`mq-sim sitl --realtime` as a child process; its first line is the pty path."""
 
@@ -89,7 +72,7 @@ class Sim:
         self.proc = subprocess.Popen(
             [str(BIN / "mq-sim"), "sitl", "--realtime", "--world", str(WORLD), "--duration", str(duration_s),
              "--mocap-port", str(port), "--truth-log", str(self.truth)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_hardware_priority)
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=hardware_priority)
         line = self.proc.stdout.readline()
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()

@@ -26,7 +26,8 @@ import numpy as np
 import pytest
 
 from companion.flight import FlightConfig
-from tests.test_mavlink_sitl import daemon_config, first, free_udp_port, start_daemon, stop_daemon
+from tests.helpers import free_udp_port
+from tests.test_mavlink_sitl import daemon_config, first, start_daemon, stop_daemon
 from tests.test_mavlink_tools_sitl import LockstepSim
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402

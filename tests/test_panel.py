@@ -16,7 +16,7 @@ import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.worldfile import load_world
-from tests.zenoh_helpers import BIN, DEPLOY, ROOT, Sim, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
+from tests.helpers import BIN, DEPLOY, ROOT, Sim, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone

@@ -229,7 +229,7 @@ def test_the_record_keeps_the_last_flight_in_mission_time():
 
 
 def test_mq_gcs_replay_refuses_a_file_that_is_not_a_flight_log(tmp_path):
-    from tests.zenoh_helpers import mq_gcs
+    from tests.helpers import mq_gcs
 
     bad = tmp_path / "notes.csv"
     bad.write_text("when,what\n1,hello\n")

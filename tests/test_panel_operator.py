@@ -34,8 +34,8 @@ import pandas as pd
 import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
-from tests.test_mavlink_sitl import _hardware_priority
-from tests.zenoh_helpers import DEPLOY, ROOT, Sim, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
+from tests.helpers import (DEPLOY, ROOT, Sim, daemon_config, free_port, hardware_priority, start_daemon, stop_daemon,
+                           zenoh_peer)
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
@@ -54,7 +54,7 @@ class MocapRelay:
         # outruns the wall clock, and a relay held off the CPU by the browser for 30 ms of wall time
         # starved the vehicle of 200 ms of mocap (a "motion capture lost" descent in the take-off).
         self.proc = subprocess.Popen([sys.executable, "-m", "tests.mocap_relay", str(from_port), str(to_port)],
-                                     stdout=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_hardware_priority)
+                                     stdout=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=hardware_priority)
         assert self.proc.stdout.readline().strip() == "relay up"
 
     def switch_on(self) -> None:

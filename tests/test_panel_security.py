@@ -31,7 +31,7 @@ import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
 from groundstation.panel_access import COOKIE, make_policy
-from tests.zenoh_helpers import BIN, DEPLOY, ROOT, BarePty, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
+from tests.helpers import BIN, DEPLOY, ROOT, BarePty, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
 websockets_sync = pytest.importorskip("websockets.sync.client")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,6 +17,7 @@ import pytest
 from companion.daemon.logs import FLIGHT_LOG_COLUMNS
 from companion.links import arduino as wire
 from sim_bridge.scenarios import run_scenario
+from tests.helpers import free_udp_port, hardware_priority
 
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
 
@@ -25,12 +25,6 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 MISSION = ROOT / "deploy" / "missions" / "circle-morph-flight.yaml"
 WORLD = ROOT / "deploy" / "worlds" / "circle-morph.toml"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def daemon_config(tmp: Path, clock: str) -> Path:
@@ -54,7 +48,8 @@ class Sim:
         self.proc = subprocess.Popen(
             [str(BIN / "mq-sim"), "sitl", f"--{mode}", "--world", str(WORLD), "--duration", str(duration_s),
              "--mocap-port", str(port), "--truth-log", str(self.truth)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+            preexec_fn=hardware_priority if mode == "realtime" else None)  # a board is never held off its CPU
         line = self.proc.stdout.readline()
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()

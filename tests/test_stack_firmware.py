@@ -18,7 +18,7 @@ import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.firmware import ELF
-from tests.zenoh_helpers import BIN, DEPLOY, ROOT, free_port
+from tests.helpers import BIN, DEPLOY, ROOT, free_port
 
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
 

@@ -15,7 +15,8 @@ import time
 
 import pytest
 
-from tests.test_sitl import BIN, ROOT, WORLD, daemon_config, free_udp_port
+from tests.helpers import free_udp_port, hardware_priority
+from tests.test_sitl import BIN, ROOT, WORLD, daemon_config
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
@@ -23,7 +24,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 def held_daemon(tmp, clock: str, stalls: int = 4, stall_s: float = 0.1) -> str:
     port = free_udp_port()
     sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--world", str(WORLD), "--duration", "14",
-                            "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                            "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                           preexec_fn=hardware_priority)
     line = sim.stdout.readline()
     assert line.startswith("serial: "), line + sim.stderr.read()
     daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(daemon_config(tmp, clock)), "--serial-port",

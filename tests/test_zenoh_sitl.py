@@ -27,7 +27,7 @@ from companion.links import zenoh_contract as zc
 from companion.vehicle import GRAVITY_M_S2, VehicleParams
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.worldfile import load_world
-from tests.zenoh_helpers import (BIN, DEPLOY, ROOT, BarePty, Sim, daemon_config, free_port, lab_config, make_certs,
+from tests.helpers import (BIN, DEPLOY, ROOT, BarePty, Sim, daemon_config, free_port, lab_config, make_certs,
                                  mq_gcs, start_daemon, stop_daemon, zenoh_peer)
 
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone

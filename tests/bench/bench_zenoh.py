@@ -31,7 +31,7 @@ from companion.daemon.zenoh_shell import embedded_config, vehicle_info  # noqa: 
 from companion.flight import FlightConfig  # noqa: E402
 from companion.links import zenoh_contract as zc  # noqa: E402
 from groundstation.fleet import Fleet, FleetConfig  # noqa: E402
-from tests.zenoh_helpers import BarePty, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer  # noqa: E402
+from tests.helpers import BarePty, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer  # noqa: E402
 
 PUBLISH_S = 5.0
 RATE_HZ = 50.0

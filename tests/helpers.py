@@ -1,7 +1,6 @@
-"""Processes for the Zenoh tests: the simulator, the daemon, a router, lab certificates.
-
-Small copies of tests/test_sitl.py's helpers, plus a ``[zenoh]`` section per daemon so that
-parallel runs never share a port.
+"""What the tests that start processes share: free ports, the simulator's priority, and for the
+Zenoh tests the simulator, the daemon (with a ``[zenoh]`` section each, so that parallel runs
+never share a port), a router and lab certificates.
 """
 
 from __future__ import annotations
@@ -24,6 +23,22 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def free_udp_port() -> int:
+    return free_port(socket.SOCK_DGRAM)
+
+
+def hardware_priority() -> None:
+    """The simulator plays hardware, which never stalls: SCHED_FIFO 40, below the daemon's 50, when
+    root (as CI is); a ``preexec_fn`` for the real-time simulator. On a loaded 2-core machine a
+    normal-priority simulator is sometimes held off the CPU for more than the IMU timeout (50 ms),
+    and the daemon's failsafe then rightly stops the motors in flight, or its loop counts the
+    simulator's lateness as its own overruns; that is a fault test's business, not these."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+    except (OSError, AttributeError):
+        pass
 
 
 def daemon_config(tmp: Path, name: str, clock: str = "sensor", vehicle_id: str = "sim1", zenoh: str = "") -> Path:
@@ -58,7 +73,8 @@ class Sim:
         self.proc = subprocess.Popen(
             [str(BIN / "mq-sim"), "sitl", f"--{mode}", "--world", str(DEPLOY / "worlds" / f"{world}.toml"),
              "--duration", str(duration_s), "--mocap-port", str(self.mocap_port), "--truth-log", str(self.truth),
-             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+            preexec_fn=hardware_priority if mode == "realtime" else None)
         line = self.proc.stdout.readline()
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()
