@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 # the ones on the wall clock (real-time SITL, the browser) then run alone, as they would fly.
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: setup test test-fast fuzz demo figures bench robustness attack browser clean firmware firmware-tools
+.PHONY: setup lint test test-fast fuzz demo figures bench robustness attack browser clean firmware firmware-tools
 
 # The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
 CHROMIUM := /usr/bin/chromium
@@ -30,7 +30,11 @@ browser:
 # The fuzzers run at 40 % of their depth here (tests/fuzzing.py); make fuzz runs them in full.
 FUZZ_SCALE ?= 0.4
 
-test: $(STAMP) browser firmware
+# Static checks (pyproject.toml [tool.ruff]): seconds, so make test runs them first.
+lint: $(STAMP)
+	$(BIN)/ruff check companion groundstation sim_bridge tests
+
+test: $(STAMP) browser firmware lint
 	MQ_FUZZ_SCALE=$(FUZZ_SCALE) $(BIN)/python -m pytest -m "not realtime" -n $(JOBS) $(PYTEST_ARGS)
 	$(BIN)/python -m pytest -m realtime $(PYTEST_ARGS)
 

@@ -105,8 +105,6 @@ class OffboardSetpoint:
 
 Command: TypeAlias = (Arm | Disarm | Kill | Takeoff | Land | Hold | Resume | StartMission | Abort | SetFold
                       | Gripper | SetOffboard | OffboardSetpoint)
-COMMAND_TYPES: tuple[type, ...] = (Arm, Disarm, Kill, Takeoff, Land, Hold, Resume, StartMission, Abort, SetFold,
-                                   Gripper, SetOffboard, OffboardSetpoint)
 
 
 @dataclass(frozen=True, slots=True)

@@ -35,8 +35,7 @@ from companion.mission.schema import Land as StepLand
 from companion.mission.schema import Mission, MissionError
 from companion.mission.schema import Takeoff as StepTakeoff
 from companion.reference import BRAKE_FRACTION, ReferenceGenerator, ReferenceLimits, stopping_speed_m_s
-from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, SafetyConfig, arming_checks,
-                              geofence_excess_m)
+from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, SafetyConfig, arming_checks)
 
 DISARMED, IDLE, TAKEOFF, MISSION, HOLD, LAND, OFFBOARD, DESCEND = (
     "disarmed", "idle", "takeoff", "mission", "hold", "land", "offboard", "descend")

@@ -232,7 +232,6 @@ class FailsafeRule:
     trigger_text: str  # for deploy/SAFETY.md
     delay_text: str
     clears_text: str
-    in_air_only: bool = True  # on the ground (armed, idle) an action ≥ LAND disarms instead
 
 
 def _mocap_stale(h: Health, c: SafetyConfig) -> str | None:

@@ -11,18 +11,6 @@ import math
 GROUND_EFFECT_MAX = 1.6
 
 
-def ground_effect_single(height_m: float, rotor_radius_m: float) -> float:
-    """Cheeseman & Bennett (1955, ARC R&M 3021): T_IGE / T_OGE = 1 / (1 − (R / 4z)²).
-
-    z is the rotor's height above the ground, R its radius. Returns 1 far from the ground,
-    capped at GROUND_EFFECT_MAX close to it.
-    """
-    if height_m <= 0.0:
-        return GROUND_EFFECT_MAX
-    denominator = 1.0 - (rotor_radius_m / (4.0 * height_m)) ** 2
-    return GROUND_EFFECT_MAX if denominator <= 1.0 / GROUND_EFFECT_MAX else 1.0 / denominator
-
-
 def ground_effect_multirotor(height_m: float, rotor_radius_m: float, rotor_spacing_m: float,
                              body_distance_m: float, body_coefficient: float) -> float:
     """Sanchez-Cuevas, Heredia & Ollero (2017, Int. J. Aerospace Eng., art. 1823056) for a quadrotor.
@@ -60,12 +48,6 @@ def interaction_severity(tip_gap_m: float, prop_diameter_m: float, decay_diamete
     """
     gap_ratio = max(0.0, tip_gap_m) / prop_diameter_m
     return math.exp(-gap_ratio / decay_diameters)
-
-
-def interaction_thrust_loss(tip_gap_m: float, prop_diameter_m: float, decay_diameters: float,
-                            loss_at_contact: float) -> float:
-    """Mean fraction of thrust lost to the neighbours' wakes: loss_at_contact · severity."""
-    return loss_at_contact * interaction_severity(tip_gap_m, prop_diameter_m, decay_diameters)
 
 
 def gauss_markov_coefficients(dt_s: float, corner_hz: float) -> tuple[float, float]:

@@ -56,19 +56,6 @@ class At:
 
 
 @dataclass(frozen=True, slots=True)
-class SetWind:
-    """Change the mean wind and gust strength from now on."""
-
-    mean_w_m_s: tuple[float, float, float]
-    gust_std_m_s: float = 0.0
-
-    def apply(self, sim: "LockstepSim") -> None:
-        from dataclasses import replace
-        aero = replace(sim.plant.config.aero, wind_mean_w_m_s=self.mean_w_m_s, wind_gust_std_m_s=self.gust_std_m_s)
-        sim.plant.config = replace(sim.plant.config, aero=aero)
-
-
-@dataclass(frozen=True, slots=True)
 class Trajectory:
     """A logged run: arrays sampled at the log rate, plus what happened."""
 

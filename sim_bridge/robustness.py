@@ -36,9 +36,9 @@ import numpy as np
 
 from companion.control.gains import ControlGains
 from companion.safety import Action
-from sim_bridge.config import AeroConfig, EscConfig, LoopStall, LoopTiming, Mismatch, MocapConfig, PlantConfig
+from sim_bridge.config import AeroConfig, EscConfig, LoopStall, LoopTiming, MocapConfig, PlantConfig
 from sim_bridge.scenarios import SCENARIOS, load_scenario, run_scenario
-from sim_bridge.steps import STEP_CASES, StepCase, describe_failure, run_step, step_suite
+from sim_bridge.steps import STEP_CASES, StepCase, describe_failure, run_step
 
 CASES = SCENARIOS + ("steps",)
 MAX_N = 10_000

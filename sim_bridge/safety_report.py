@@ -405,11 +405,6 @@ def measure(case: Case, seed: int = 0, params: vm.VehicleParams | None = None,
     return outcome, main
 
 
-def measure_all(seed: int = 0, params: vm.VehicleParams | None = None,
-                cases: tuple[Case, ...] = CASES) -> list[Outcome]:
-    return [measure(case, seed, params)[0] for case in cases]
-
-
 # --- the document -----------------------------------------------------------------------------
 
 COLUMNS = ("Fault", "Trigger", "Documented delay", "Documented action", "Detected after", "Motors changed after",

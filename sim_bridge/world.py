@@ -25,9 +25,6 @@ class Obstacle:
     half_extents_m: Vec3
     yaw_rad: float = 0.0
 
-    def bounding_radius_m(self) -> float:
-        return math.sqrt(sum(h * h for h in self.half_extents_m))
-
     def point_distance(self, x: float, y: float, z: float) -> float:
         """Distance from one point to the box (0 inside), in plain floats for the broad phase."""
         c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)

@@ -11,15 +11,12 @@ only from its source. Each attack here runs while the vehicle hovers; the vehicl
 
 from __future__ import annotations
 
-import math
 import random
 import re
 import signal
 import socket
 import subprocess
-import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd

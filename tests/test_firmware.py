@@ -7,7 +7,6 @@ the Status out of UART0. tests/test_firmware_sitl.py flies it with the real daem
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess

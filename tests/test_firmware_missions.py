@@ -14,7 +14,6 @@ daemon sees the BOOT message and lands, as the failsafe table says.
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 
@@ -24,7 +23,7 @@ import pytest
 
 from companion.vehicle import VehicleParams
 from groundstation.fleet import Fleet, FleetConfig
-from sim_bridge.firmware import ELF, HANG_FLIGHT_ELF
+from sim_bridge.firmware import ELF
 from sim_bridge.worldfile import load_world
 from tests.helpers import DEPLOY, Sim, daemon_config, free_port, mq_gcs, start_daemon, stop_daemon, zenoh_peer
 

@@ -12,7 +12,6 @@ import pytest
 from companion import vehicle as vm
 from companion.commands import (Abort, Arm, Disarm, Gripper, Hold, Kill, Land, OffboardSetpoint, Resume, SetFold,
                                 SetOffboard, StartMission, Takeoff)
-from companion.control.gains import ControlGains
 from companion.flight import FlightCore, FlightInputs
 from companion.messages import LinkStatus, MocapPose
 from companion.mission import Goto, Hover, Mission

@@ -13,7 +13,6 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as C
 
 from companion.links.geodesy import GeoOrigin, GeodesyError, from_deg_e7, geodetic_from_ned, ned_from_geodetic, \

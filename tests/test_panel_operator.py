@@ -258,7 +258,6 @@ def test_follow_mode_keeps_the_vehicle_in_the_central_third_during_circle_morph(
 
 
 def test_replay_of_the_sitl_flight_log_shows_the_logged_rows(stack):
-    from playwright.sync_api import expect
 
     from groundstation.flight_log import read_flight_log
     from groundstation.replay import Replay

@@ -4,7 +4,6 @@ same ticks from a real FlightCore; the flush guarantee; the cost and size agains
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import subprocess

@@ -24,7 +24,6 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 from companion import vehicle as vm
 from companion.config_file import ConfigError

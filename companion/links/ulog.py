@@ -15,6 +15,8 @@ topic (for ``mq-sim plot``; tests read it with pyulog too). No I/O here beyond t
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import struct
 from dataclasses import dataclass
 
@@ -76,7 +78,9 @@ class UlogEncoder:
         self.topics = topics
         self._packers = {t.name: (i, t.struct()) for i, t in enumerate(topics)}
 
-    def start(self, time_us: int, info: dict[str, str] = {}, params: dict[str, float | int] = {}) -> bytes:
+    def start(self, time_us: int, info: Mapping[str, str] | None = None,
+              params: Mapping[str, float | int] | None = None) -> bytes:
+        info, params = info or {}, params or {}
         out = [MAGIC + bytes((VERSION,)) + struct.pack("<Q", time_us),
                _message(b"B", bytes(16) + bytes(24))]  # flag bits: nothing incompatible, no appended data
         for topic in self.topics:

@@ -285,10 +285,6 @@ def _enc_vec(v) -> list | None:
     return values
 
 
-def _enc_plain(x):
-    return x
-
-
 def _enc_list(v) -> list:
     return list(v)
 
