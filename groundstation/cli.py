@@ -26,6 +26,7 @@ import sys
 import threading
 from pathlib import Path
 
+from companion.extras import missing_extra
 from companion.mission import MissionRejected, load_mission, read_mission_file
 
 #: Missions shipped with a source checkout (the panel's default chooser folder).
@@ -123,6 +124,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_panel(args: argparse.Namespace) -> int:
     import os
 
+    import viser  # noqa: F401 - the 'ground' extra, checked before any link opens (main() says what to install)
+
     from groundstation.panel import serve
     from groundstation.panel_access import AccessError, make_policy
     from groundstation.panel_front import FrontError
@@ -148,6 +151,7 @@ def cmd_panel(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    import viser  # noqa: F401 - the 'ground' extra
     from groundstation.flight_log import FlightLogError, read_flight_log
     from groundstation.replay import serve_replay
 
@@ -230,7 +234,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     commands = {"validate": cmd_validate, "vehicles": cmd_vehicles, "run": cmd_run, "panel": cmd_panel, "replay": cmd_replay,
                 "router": cmd_router}
-    return commands[args.command](args)
+    try:
+        return commands[args.command](args)
+    except ModuleNotFoundError as exc:
+        message = missing_extra(exc, f"mq-gcs {args.command}")
+        if message is None:
+            raise
+        print(message, file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ import numpy as np
 
 from companion import vehicle as vm
 from companion.config_file import ConfigError
+from companion.extras import missing_extra
 
 #: The shipped parameter file, next to the packages in a source checkout.
 SHIPPED_PARAMS = Path(__file__).resolve().parents[1] / "deploy" / "vehicle.toml"
@@ -100,8 +101,14 @@ def cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _figures_possible() -> None:
+    """Fail at once, not after the flights, when the figures' extra is not installed."""
+    import matplotlib  # noqa: F401 - the 'sim' extra (main() turns its absence into a message)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     """The model stretched and folded, then the paper's four experiments with their figures."""
+    _figures_possible()
     from sim_bridge.plots import plot_result
     from sim_bridge.scenarios import SCENARIOS, run_scenario
 
@@ -127,6 +134,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_scenario(args: argparse.Namespace) -> int:
     from sim_bridge.scenarios import run_scenario
 
+    if args.plot:
+        _figures_possible()
     params = _load_params(args.params)
     result = run_scenario(args.name, args.controller, args.seed, params=params)
     if args.plot:
@@ -162,6 +171,7 @@ _STEP_HEADER = ("| step | success | within limits | final err cm | overshoot % |
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
+    _figures_possible()  # the campaign's figure is written at the end of hours of flights
     from sim_bridge import robustness as rb
     from sim_bridge.steps import STEP_CASES, step_case
 
@@ -290,6 +300,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    _figures_possible()
     from sim_bridge.logplot import plot_flight_log
 
     try:
@@ -458,7 +469,14 @@ def main(argv: list[str] | None = None) -> int:
     commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot,
                 "safety-report": cmd_safety_report, "stack": cmd_stack, "margins": cmd_margins,
                 "robustness": cmd_robustness}
-    return commands[args.command](args)
+    try:
+        return commands[args.command](args)
+    except ModuleNotFoundError as exc:
+        message = missing_extra(exc, f"mq-sim {args.command}")
+        if message is None:
+            raise
+        print(message, file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("companion", "groundstation", "sim_bridge")
 #: What the ground station may take from the companion.
-GROUNDSTATION_ALLOWED = ("companion.mission", "companion.links.zenoh", "companion.config_file")
+GROUNDSTATION_ALLOWED = ("companion.mission", "companion.links.zenoh", "companion.config_file", "companion.extras")
 
 
 def imports_of(path: Path) -> list[tuple[int, str]]:
@@ -78,3 +78,51 @@ def test_packages_respect_the_import_rules():
 ])
 def test_the_rule_checker_itself(package, module, bad):
     assert (violation(package, module) is not None) == bad
+
+
+# --- what each machine installs (pyproject.toml) ------------------------------------------------
+
+#: The extras' packages; the vehicle must run without any of them (and without the test tools).
+NOT_ON_THE_VEHICLE = ("viser", "matplotlib", "trimesh", "PIL", "pandas", "playwright", "mavsdk", "pytest")
+_BLOCK = "import sys\nfor name in %r:\n    sys.modules[name] = None  # import name -> ModuleNotFoundError\n" % (NOT_ON_THE_VEHICLE,)
+
+
+def _python(code: str) -> "subprocess.CompletedProcess[str]":
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-c", _BLOCK + code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+def test_the_vehicle_installs_only_what_it_runs() -> None:
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    base = {d.split(">")[0].split("<")[0].split("=")[0].strip().lower() for d in project["dependencies"]}
+    assert base == {"numpy", "pyyaml", "pymavlink", "pyserial", "eclipse-zenoh"}, base
+    extras = project["optional-dependencies"]
+    assert any(d.startswith("viser") for d in extras["ground"]) and any(d.startswith("matplotlib") for d in extras["sim"])
+
+
+def test_every_companion_module_and_the_daemon_run_without_the_extras() -> None:
+    """Import every module of companion/ with the extras' and the tests' packages made absent, then
+    run the daemon's own check of the shipped SITL config as far as its arguments (its --help)."""
+    done = _python("import importlib, pkgutil, companion\n"
+                   "names = [m.name for m in pkgutil.walk_packages(companion.__path__, 'companion.')]\n"
+                   "for name in names:\n    importlib.import_module(name)\n"
+                   "print(len(names), 'modules')\n"
+                   "from companion.daemon.main import main\n"
+                   "try:\n    main(['--help'])\nexcept SystemExit as exc:\n    print('exit', exc.code)\n")
+    assert done.returncode == 0, done.stderr
+    assert "exit 0" in done.stdout and int(done.stdout.split()[0]) > 30, done.stdout
+
+
+def test_a_command_that_needs_an_extra_says_which_before_it_starts() -> None:
+    panel = _python("from groundstation.cli import main\nraise SystemExit(main(['panel', '--port', '0']))")
+    assert panel.returncode == 2, panel.stderr
+    assert "mq-gcs panel: needs viser" in panel.stderr and "pip install 'morphquad[ground]'" in panel.stderr
+    assert "Traceback" not in panel.stderr
+    plot = _python("from sim_bridge.cli import main\nraise SystemExit(main(['robustness', '--n', '1']))")
+    assert plot.returncode == 2, plot.stderr
+    assert "mq-sim robustness: needs matplotlib" in plot.stderr and "morphquad[sim]" in plot.stderr
+    assert "flights in" not in plot.stdout  # refused before the first flight
