@@ -9,6 +9,9 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -87,16 +90,11 @@ NOT_ON_THE_VEHICLE = ("viser", "matplotlib", "trimesh", "PIL", "pandas", "playwr
 _BLOCK = "import sys\nfor name in %r:\n    sys.modules[name] = None  # import name -> ModuleNotFoundError\n" % (NOT_ON_THE_VEHICLE,)
 
 
-def _python(code: str) -> "subprocess.CompletedProcess[str]":
-    import subprocess
-    import sys
-
+def _python(code: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-c", _BLOCK + code], capture_output=True, text=True, cwd=ROOT, timeout=120)
 
 
 def test_the_vehicle_installs_only_what_it_runs() -> None:
-    import tomllib
-
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     base = {d.split(">")[0].split("<")[0].split("=")[0].strip().lower() for d in project["dependencies"]}
     assert base == {"numpy", "pyyaml", "pymavlink", "pyserial", "eclipse-zenoh"}, base
