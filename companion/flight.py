@@ -26,7 +26,7 @@ from companion.control.controller import Controller, make_controller
 from companion.control.gains import ControlGains
 from companion.control.types import ControlOutput, Setpoint, VehicleState
 from companion.estimation import Estimate, Estimator, EstimatorConfig
-from companion.messages import ActuatorCommand, Event, ImuSample, LinkStatus, MocapPose, Vec3
+from companion.messages import ActuatorCommand, Event, EventKind, ImuSample, LinkStatus, MocapPose, Vec3
 from companion.mission.envelope import Envelope, validate
 from companion.mission.executor import ExecutorLimits, MissionCommand, MissionExecutor
 from companion.commands import (ACCEPTED, Abort, Arm, Command, CommandResult, Disarm, Gripper, Hold, Kill, Land,
@@ -358,11 +358,11 @@ class FlightCore:
         """Queue an event from the shell (a restart, a link problem) so every ground tool sees it."""
         self._event(severity, text)
 
-    def _event(self, severity: str, text: str) -> None:
-        self._events.append(Event(self._now, severity, text))
+    def _event(self, severity: str, text: str, kind: str = "", subject: str = "") -> None:
+        self._events.append(Event(self._now, severity, text, kind, subject))
 
     def _refuse(self, what: str, *reasons: str) -> CommandResult:
-        self._event("warning", f"{what} refused: {'; '.join(reasons)}")
+        self._event("warning", f"{what} refused: {'; '.join(reasons)}", EventKind.REFUSED, what)
         return refused(*reasons)
 
     def _flying_blocked(self) -> tuple[str, ...]:
@@ -403,7 +403,7 @@ class FlightCore:
             self.controller.reset()
             self._hold_w_m = self.estimator.estimate().position_w_m
             self._yaw_sp = self._yaw_now()
-            self._event("info", "armed")
+            self._event("info", "armed", EventKind.ARMED)
             return ACCEPTED
         if isinstance(cmd, Disarm):
             if mode == DISARMED:
@@ -440,7 +440,7 @@ class FlightCore:
             if mode == LAND:
                 return ACCEPTED
             if isinstance(cmd, Abort) and self._mission is not None:
-                self._event("warning", f"mission '{self._mission.name}' aborted")
+                self._event("warning", f"mission '{self._mission.name}' aborted", EventKind.MISSION_ENDED, self._mission.name)
             self._mission, self._mission_id, self._paused_step = None, "", -1
             self._land(now)
             return ACCEPTED
@@ -628,7 +628,7 @@ class FlightCore:
             return self._refuse(f"mission '{mission.name}'", *blocked)
         self._run(now, mission, MISSION)
         self._mission, self._mission_id, self._paused_step = mission, mission_id, -1
-        self._event("info", f"mission '{mission.name}' started")
+        self._event("info", f"mission '{mission.name}' started", EventKind.MISSION_STARTED, mission.name)
         return ACCEPTED
 
     def _run(self, now: float, mission: Mission, mode: str) -> None:
@@ -655,11 +655,11 @@ class FlightCore:
         self.mode = HOLD
         self._event("info", text)
 
-    def _disarm(self, severity: str, text: str) -> None:
+    def _disarm(self, severity: str, text: str, kind: str = EventKind.DISARMED) -> None:
         self.mode = DISARMED
         self._executor = None
         if self._mission is not None and self._paused_step < 0 and severity != "info":
-            self._event("warning", f"mission '{self._mission.name}' ended: {text}")
+            self._event("warning", f"mission '{self._mission.name}' ended: {text}", EventKind.MISSION_ENDED, self._mission.name)
         self._mission, self._mission_id, self._paused_step = None, "", -1
         self._touchdown_since = None
         self._payload_peak_kg = 0.0
@@ -668,7 +668,7 @@ class FlightCore:
             self.gains, self._pending_gains = self._pending_gains, None
             self.controller = make_controller(self.config.controller, self.params, self.gains)
             self._event("info", "new controller gains applied")
-        self._event(severity, text)
+        self._event(severity, text, kind)
 
     # --- the tick ----------------------------------------------------------------------
 
@@ -815,10 +815,10 @@ class FlightCore:
             fs = self._failsafe
             fs = self._failsafe = FailsafeState(fs.action, fs.active, (), (), fs.names) if fs.raised or fs.cleared else fs
         if fs.raised or fs.cleared:
-            for action, reason in fs.raised:
-                self._event(_FAILSAFE_SEVERITY[action], f"failsafe: {reason}: {action.label}")
+            for (action, reason), name in zip(fs.raised, fs.raised_names):
+                self._event(_FAILSAFE_SEVERITY[action], f"failsafe: {reason}: {action.label}", EventKind.FAILSAFE, name)
             for name in fs.cleared:
-                self._event("notice", f"failsafe cleared: {name}")
+                self._event("notice", f"failsafe cleared: {name}", EventKind.FAILSAFE_CLEARED, name)
             if "estimator_diverged" in fs.raised_names and now - self._last_pose_s <= self.config.safety.mocap_timeout_s:
                 # PX4's EKF resets a state whose innovations fail: restart from the next pose.
                 estimator.reset()
@@ -844,12 +844,13 @@ class FlightCore:
                     self._event("info", f"step {command.step_index + self._step_offset + 1}/{total}: {command.step_kind}")
             self._hold_w_m = setpoint.position_w_m
             if command.landed:
-                self._disarm("info", "landed")
+                self._disarm("info", "landed", EventKind.LANDED)
             elif command.finished:
                 self._executor = None
                 self.mode = HOLD
                 if mode == MISSION and self._mission is not None:
-                    self._event("info", f"mission '{self._mission.name}' complete")
+                    self._event("info", f"mission '{self._mission.name}' complete", EventKind.MISSION_COMPLETE,
+                                self._mission.name)
                     self._mission, self._paused_step = None, -1
                 elif mode == TAKEOFF:
                     self._event("info", "takeoff complete: holding")
@@ -904,7 +905,10 @@ class FlightCore:
             self._track_flight(now, control, est, command is not None and command.step_kind == "grasp")
             if (self.mode in (LAND, DESCEND) or (command is not None and command.step_kind == "land")) \
                     and self._land_detect(now, control, est, setpoint):
-                self._disarm("info", "landed" if self.mode != DESCEND else "touched down (blind descent): disarmed")
+                if self.mode != DESCEND:
+                    self._disarm("info", "landed", EventKind.LANDED)
+                else:
+                    self._disarm("info", "touched down (blind descent): disarmed", EventKind.TOUCHED_DOWN)
                 rotors = (0.0, 0.0, 0.0, 0.0)
                 armed = False
         self._finite_out = math.isfinite(rotors[0] + rotors[1] + rotors[2] + rotors[3])

@@ -47,17 +47,39 @@ class ActuatorCommand:
 SEVERITIES = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")  # MAV_SEVERITY order
 
 
+class EventKind:
+    """What an event is, for code: the text is for people and may be reworded freely.
+
+    Consumers (the Zenoh shell's mission results, the safety report, the soak test) decide on
+    `Event.kind` and `Event.subject`, never on the text. Events without a kind are only to be read.
+    """
+
+    ARMED = "armed"
+    DISARMED = "disarmed"  # subject: "" (the text says why)
+    LANDED = "landed"  # touched down and disarmed at the end of a landing
+    TOUCHED_DOWN = "touched_down"  # on the floor and disarmed at the end of a blind descent
+    REFUSED = "refused"  # subject: what was refused ("arming", "takeoff", "mission 'x'", ...)
+    MISSION_STARTED = "mission_started"  # subject: the mission's name
+    MISSION_COMPLETE = "mission_complete"  # subject: the mission's name (every step flown)
+    MISSION_ENDED = "mission_ended"  # subject: the mission's name (aborted, or ended by a disarm)
+    FAILSAFE = "failsafe"  # subject: the rule's name (companion/safety.py FAILSAFE_RULES)
+    FAILSAFE_CLEARED = "failsafe_cleared"  # subject: the rule's name
+
+
 @dataclass(frozen=True, slots=True)
 class Event:
     """Something a pilot must see (arming refused, failsafe, mission step, fold done).
 
     `severity` is one of SEVERITIES (MAVLink's MAV_SEVERITY names, most severe first); the
     MAVLink shell sends it as STATUSTEXT, the Zenoh shell on the event stream, the log prints it.
+    `kind` (EventKind) and `subject` say what it is to code; `text` says it to people.
     """
 
     time_s: float
     severity: str
     text: str
+    kind: str = ""
+    subject: str = ""
 
 
 @dataclass(frozen=True, slots=True)

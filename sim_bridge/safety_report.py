@@ -40,7 +40,7 @@ from typing import Callable
 from companion import vehicle as vm
 from companion.commands import Arm, Land, OffboardSetpoint, SetFold, SetOffboard, StartMission, Takeoff
 from companion.flight import FlightConfig, FlightCore, FlightInputs, FlightOutputs
-from companion.messages import ActuatorCommand
+from companion.messages import ActuatorCommand, EventKind
 from companion.mission.schema import Goto, Hover, Mission
 from companion.safety import FAILSAFE_RULES, Action, SafetyConfig, geofence_excess_m
 from sim_bridge import faults as fl
@@ -170,7 +170,7 @@ class Flight:
     onset_s: float = math.nan
     reached: Action = Action.NONE
     modes: list = field(default_factory=list)  # (time_s, mode) at each change
-    events: list = field(default_factory=list)  # (time_s, severity, text)
+    events: list = field(default_factory=list)  # the core's Events
     touchdowns: tuple = ()
     outside_m: float = 0.0
     landed: bool = False
@@ -235,7 +235,7 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
         out = core.step(now, FlightInputs(obs.mocap, obs.imu, obs.links))
         tel = out.telemetry
         for event in out.events:
-            rec.events.append((event.time_s, event.severity, event.text))
+            rec.events.append(event)
         if tel.mode != state["mode"]:
             state["mode"] = tel.mode
             rec.modes.append((now, tel.mode))
@@ -322,20 +322,11 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
     return rec
 
 
-_PREFIXES = {
-    "mocap_lost": "motion capture lost", "mocap_jump": "motion capture jumped", "imu_lost": "IMU lost (", "imu_lost_long": "IMU lost for good",
-    "serial_lost": "serial link", "arduino_watchdog": "the Arduino's motor watchdog", "ground_link_lost": "ground link lost",
-    "ground_link_lost_in_mission": "ground link lost", "offboard_lost": "offboard setpoints stopped",
-    "geofence": "geofence: ", "geofence_hard": "fly-away", "battery_low": "battery low", "battery_critical": "battery critical",
-    "estimator_diverged": "estimator diverged", "not_finite": "NaN or infinity", "fold_servo": "fold servo",
-    "payload_lost": "payload lost", "saturation": "rotors saturated",
-}
 
 
-_unknown = sorted({n for case in CASES for n in case.rules} - set(_PREFIXES)) + sorted(
-    {n for case in CASES for n in case.rules} - set(RULES))
+_unknown = sorted({n for case in CASES for n in case.rules} - set(RULES))
 if _unknown:  # a rule renamed in companion/safety.py: say so at once, not as a never-detected fault
-    raise RuntimeError(f"sim_bridge/safety_report.py: no such failsafe rule (or no reason prefix for it): {_unknown}")
+    raise RuntimeError(f"sim_bridge/safety_report.py: no such failsafe rule: {_unknown}")
 
 
 def _matches(case: Case, tel) -> bool:
@@ -392,8 +383,7 @@ def measure(case: Case, seed: int = 0, params: vm.VehicleParams | None = None,
             if rotors != rotors2 or armed != armed2:
                 reaction = t - main.inject_s
                 break
-    event = next((text for _, _, text in main.events if text.startswith("failsafe: ")
-                  and any(text[len("failsafe: "):].startswith(_PREFIXES[n]) for n in case.rules)), "")
+    event = next((e.text for e in main.events if e.kind == EventKind.FAILSAFE and e.subject in case.rules), "")
     rule = RULES[case.rule]
     touchdown = max((v for _, v in main.touchdowns), default=math.nan)
     outcome = Outcome(

@@ -22,7 +22,7 @@ from companion.control.gains import ControlGains
 from companion.commands import Arm, StartMission
 from companion.messages import LinkStatus
 from companion.flight import FlightConfig, FlightCore, FlightInputs
-from companion.messages import ActuatorCommand
+from companion.messages import ActuatorCommand, EventKind
 from companion.mission import Mission, load_mission
 from companion.mission.schema import Goto, Hover, Takeoff
 from companion.safety import Action
@@ -101,7 +101,7 @@ def pre_roll_mission(ground_w_m, start_w_m, settle_s: float = SETTLE_S) -> Missi
 _ACTIONS = {action.label: action for action in Action}
 _SERIOUS = ("emergency", "alert", "critical", "error", "warning")
 _AIRBORNE = ("takeoff", "mission", "hold", "land", "offboard", "descend")
-_TOUCHDOWNS = ("landed", "touched down")  # the core's disarm events on the floor (companion/flight.py)
+_TOUCHDOWNS = (EventKind.LANDED, EventKind.TOUCHED_DOWN)  # the core's disarms on the floor
 
 
 class FlightWatch:
@@ -125,7 +125,7 @@ class FlightWatch:
         if action > self.worst:
             self.worst, self.worst_reasons, self.worst_at_s = action, telemetry.failsafe_reasons, telemetry.time_s
         if telemetry.mode == "disarmed" and self._mode in _AIRBORNE and self.disarmed_in_air_s is None \
-                and not any(event.text.startswith(_TOUCHDOWNS) for event in events):
+                and not any(event.kind in _TOUCHDOWNS for event in events):
             self.disarmed_in_air_s = telemetry.time_s  # not a touchdown the core detected: terminate or kill
         self._mode = telemetry.mode
 

@@ -74,7 +74,7 @@ def test_the_documented_action_is_reached_within_its_delay(name, logs):
     assert not math.isnan(o.detection_s), f"{name}: the {o.rule} failsafe never fired; events {flight.events}"
     assert o.reached == o.documented_action, (
         f"{name}: reached {o.reached}, documented {o.documented_action}; events after injection "
-        f"{[e for e in flight.events if e[0] >= flight.inject_s]}")
+        f"{[e.text for e in flight.events if e.time_s >= flight.inject_s]}")
     # The machine's hold-off: from the moment the trigger held to the failsafe, the rule's delay.
     assert o.detection_s - o.onset_s <= o.rule_delay_s + SLACK + EPS, (o.detection_s, o.onset_s, o.rule_delay_s)
     # End to end, where the fault's timing is known: the threshold (a timeout, a pose count).

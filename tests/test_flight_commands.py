@@ -13,7 +13,7 @@ from companion import vehicle as vm
 from companion.commands import (Abort, Arm, Disarm, Gripper, Hold, Kill, Land, OffboardSetpoint, Resume, SetFold,
                                 SetOffboard, StartMission, Takeoff)
 from companion.flight import FlightCore, FlightInputs
-from companion.messages import LinkStatus, MocapPose
+from companion.messages import EventKind, LinkStatus, MocapPose
 from companion.mission import Goto, Hover, Mission
 from companion.mission.schema import Takeoff as TakeoffStep
 from sim_bridge.config import PlantConfig
@@ -31,7 +31,8 @@ class Pilot:
         self.core = FlightCore(self.params)
         lowest = float(min(vm.frame_points_c_m(self.params, 0.0)[:, 2]))
         self.plant = Plant(self.params, PlantConfig(seed=seed), position_w_m=(0.0, 0.0, -lowest))
-        self.events: list[str] = []
+        self.events: list[str] = []  # their texts, for people
+        self.records: list = []  # the Events themselves: kind and subject for code
         self.telemetry = []
         self.script = None
         self.sim = LockstepSim(self.plant, self._fly)
@@ -39,6 +40,7 @@ class Pilot:
     def _fly(self, now, observation):
         out = self.core.step(now, FlightInputs(observation.mocap, observation.imu, LINKS))
         self.events.extend(e.text for e in out.events)
+        self.records.extend(out.events)
         self.telemetry.append(out.telemetry)
         if self.script is not None:
             self.script(now, out.telemetry)
@@ -69,6 +71,7 @@ def test_arm_take_off_hold_land_and_disarm():
     assert pilot.command(Land()).accepted
     traj = pilot.fly(8.0)
     assert pilot.core.mode == "disarmed" and "landed" in pilot.events
+    assert [e.kind for e in pilot.records if e.kind] == [EventKind.ARMED, EventKind.LANDED]
     assert traj.touchdowns and max(speed for _, speed in traj.touchdowns) < 0.5
 
 
@@ -114,6 +117,8 @@ def test_hold_pauses_a_mission_and_resume_finishes_it():
     pilot.fly(15.0, until=lambda: pilot.core.mode == "hold")
     assert "mission 'square' complete" in pilot.events
     assert "mission 'square' resumed at step 3" in pilot.events
+    assert [(e.kind, e.subject) for e in pilot.records if e.kind.startswith("mission")] == [
+        (EventKind.MISSION_STARTED, "square"), (EventKind.MISSION_COMPLETE, "square")]
     assert math.dist(pilot.plant.centre_position(), (1.0, 1.0, 1.0)) < 0.05
 
 
@@ -138,6 +143,8 @@ def test_offboard_follows_setpoints_and_holds_when_they_stop():
     pilot.fly(1.0, stream)
     assert pilot.core.mode == "hold"
     assert any(e.startswith("failsafe: offboard setpoints stopped") for e in pilot.events)
+    raised = [e for e in pilot.records if e.kind == EventKind.FAILSAFE]
+    assert [e.subject for e in raised] == ["offboard_lost"]
     held = [t for t in pilot.telemetry if t.mode == "hold" and t.time_s > stop_at]
     assert held[0].time_s - stop_at == pytest.approx(0.5, abs=0.01)
 

@@ -34,7 +34,9 @@ import pytest
 from companion import vehicle as vm
 from companion.commands import Arm, StartMission
 from companion.flight import FlightCore, FlightInputs
+from companion.messages import EventKind
 from companion.mission.schema import Circle, Goto, Hover, Land, Mission, Morph, Takeoff
+from companion.safety import FAILSAFE_RULES
 from sim_bridge import faults as fl
 from sim_bridge.config import PlantConfig
 from sim_bridge.lockstep import LockstepSim
@@ -122,8 +124,8 @@ class Soak:
             self.worst_s = max(self.worst_s, took)
         self._memory(now)
         for event in out.events:
-            if event.text.startswith("failsafe: ") and not event.text.startswith("failsafe cleared"):
-                action = event.text.rsplit(": ", 1)[-1]
+            if event.kind == EventKind.FAILSAFE:
+                action = next(r for r in FAILSAFE_RULES if r.name == event.subject).action.label
                 self.failsafes[action] = self.failsafes.get(action, 0) + 1
         tel = out.telemetry
         if self.flying and not tel.armed:

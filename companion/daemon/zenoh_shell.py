@@ -37,6 +37,7 @@ from companion import commands as cmds
 from companion import safety
 from companion import vehicle as vm
 from companion.links import zenoh_contract as zc
+from companion.messages import EventKind
 from companion.mission import MissionRejected, load_and_validate
 
 SOFTWARE = "morphquad 0.1.0"
@@ -305,12 +306,12 @@ class ZenohShell:
         if current == before:
             return
         if before:
-            texts = [e.text for e in outputs.events]
+            kinds = {e.kind for e in outputs.events}  # what the core says happened, never its wording
             if current:
                 result = "interrupted"
-            elif any(x == "landed" for x in texts) and t.mode == "disarmed":
+            elif EventKind.LANDED in kinds and t.mode == "disarmed":
                 result = "landed"
-            elif any(x.endswith("' complete") for x in texts):
+            elif EventKind.MISSION_COMPLETE in kinds:
                 result = "completed"
             else:
                 result = "aborted"
