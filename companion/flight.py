@@ -15,8 +15,8 @@ The core converts both ways with the model's r_CoG(α), so folding does not move
 from __future__ import annotations
 
 import functools
-from collections import deque
 import math
+from collections import deque
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -26,7 +26,7 @@ from companion.control.controller import Controller, make_controller
 from companion.control.gains import ControlGains
 from companion.control.types import ControlOutput, Setpoint, VehicleState
 from companion.estimation import Estimate, Estimator, EstimatorConfig
-from companion.messages import ActuatorCommand, Event, EventKind, ImuSample, LinkStatus, MocapPose, Vec3
+from companion.messages import ActuatorCommand, Event, EventKind, ImuSample, LinkStatus, MocapPose, Mode, Vec3
 from companion.mission.envelope import Envelope, validate
 from companion.mission.executor import ExecutorLimits, MissionCommand, MissionExecutor
 from companion.commands import (ACCEPTED, Abort, Arm, Command, CommandResult, Disarm, Gripper, Hold, Kill, Land,
@@ -38,12 +38,8 @@ from companion.reference import BRAKE_FRACTION, ReferenceGenerator, ReferenceLim
 from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, SafetyConfig, arming_checks)
 
 DISARMED, IDLE, TAKEOFF, MISSION, HOLD, LAND, OFFBOARD, DESCEND = (
-    "disarmed", "idle", "takeoff", "mission", "hold", "land", "offboard", "descend")
-# disarmed: motors off; idle: armed on the ground, rotors at idle; takeoff / land: climbing to
-# / descending from a commanded height; mission: flying a mission; hold: holding a position
-# (also a paused mission); offboard: following an offboard program's setpoints; descend: the
-# blind descent of a failsafe (no position reference: level, thrust below hover).
-MODES = (DISARMED, IDLE, TAKEOFF, MISSION, HOLD, LAND, OFFBOARD, DESCEND)
+    Mode.DISARMED, Mode.IDLE, Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.OFFBOARD, Mode.DESCEND)
+MODES = tuple(Mode)
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,6 +8,7 @@ lockstep. World frame z up; body frame x forward, y left, z up (DESIGN.md §4).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (w, x, y, z), body → world
@@ -45,6 +46,27 @@ class ActuatorCommand:
 
 
 SEVERITIES = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")  # MAV_SEVERITY order
+
+
+class Mode(StrEnum):
+    """The flight modes. Members are their wire names (a `Mode` equals its string: "hold" on
+    MAVLink's custom mode table, the Zenoh telemetry and the flight log stays "hold"), so code
+    names a mode by `Mode.HOLD`, never by a string it could mistype.
+
+    disarmed: motors off; idle: armed on the ground, rotors at idle; takeoff / land: climbing to
+    / descending from a commanded height; mission: flying a mission; hold: holding a position
+    (also a paused mission); offboard: following an offboard program's setpoints; descend: the
+    blind descent of a failsafe (no position reference: level, thrust below hover).
+    """
+
+    DISARMED = "disarmed"
+    IDLE = "idle"
+    TAKEOFF = "takeoff"
+    MISSION = "mission"
+    HOLD = "hold"
+    LAND = "land"
+    OFFBOARD = "offboard"
+    DESCEND = "descend"
 
 
 class EventKind:

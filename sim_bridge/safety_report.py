@@ -40,7 +40,7 @@ from typing import Callable
 from companion import vehicle as vm
 from companion.commands import Arm, Land, OffboardSetpoint, SetFold, SetOffboard, StartMission, Takeoff
 from companion.flight import FlightConfig, FlightCore, FlightInputs, FlightOutputs
-from companion.messages import ActuatorCommand, EventKind
+from companion.messages import ActuatorCommand, EventKind, Mode
 from companion.mission.schema import Goto, Hover, Mission
 from companion.safety import FAILSAFE_RULES, Action, SafetyConfig, geofence_excess_m
 from sim_bridge import faults as fl
@@ -245,12 +245,12 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
                     state["phase"] = "pre-roll"
             elif core.command(now, Arm()).accepted and core.command(now, Takeoff(HOVER_W_M[2])).accepted:
                 state["phase"] = "takeoff"
-        elif phase == "takeoff" and tel.mode == "hold":
+        elif phase == "takeoff" and tel.mode == Mode.HOLD:
             state.update(phase="settle", ready=now + SETTLE_S)
         elif phase == "settle" and now >= state["ready"] - 1e-9:
             state["phase"] = "setup"
             _start_setup(now)
-        elif phase == "pre-roll" and tel.mode == "hold":
+        elif phase == "pre-roll" and tel.mode == Mode.HOLD:
             state["phase"] = "setup"
             _start_setup(now)
         if not math.isnan(rec.inject_s) and now >= rec.inject_s - 1e-9:
@@ -294,9 +294,9 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
         action = Action[tel.failsafe.upper()] if tel.failsafe else Action.NONE
         rec.reached = max(rec.reached, action)
         # The pilot lands once a hold or a warning has been flown a while (or the mission is done).
-        if not state["land_sent"] and tel.mode in ("hold", "offboard", "idle"):
+        if not state["land_sent"] and tel.mode in (Mode.HOLD, Mode.OFFBOARD, Mode.IDLE):
             since = rec.detect_s if not math.isnan(rec.detect_s) else rec.inject_s + 5.0
-            if now >= since + PILOT_LAND_S and (case.setup != "mission" or tel.mode == "hold"):
+            if now >= since + PILOT_LAND_S and (case.setup != "mission" or tel.mode == Mode.HOLD):
                 core.command(now, Land())
                 state["land_sent"] = True
         if not tel.armed and state["landed_at"] == math.inf and plant.on_ground:

@@ -20,9 +20,8 @@ import numpy as np
 from companion import vehicle as vm
 from companion.control.gains import ControlGains
 from companion.commands import Arm, StartMission
-from companion.messages import LinkStatus
 from companion.flight import FlightConfig, FlightCore, FlightInputs
-from companion.messages import ActuatorCommand, EventKind
+from companion.messages import ActuatorCommand, EventKind, LinkStatus, Mode
 from companion.mission import Mission, load_mission
 from companion.mission.schema import Goto, Hover, Takeoff
 from companion.safety import Action
@@ -124,7 +123,7 @@ class FlightWatch:
         action = _ACTIONS.get(telemetry.failsafe, Action.NONE)
         if action > self.worst:
             self.worst, self.worst_reasons, self.worst_at_s = action, telemetry.failsafe_reasons, telemetry.time_s
-        if telemetry.mode == "disarmed" and self._mode in _AIRBORNE and self.disarmed_in_air_s is None \
+        if telemetry.mode == Mode.DISARMED and self._mode in _AIRBORNE and self.disarmed_in_air_s is None \
                 and not any(event.kind in _TOUCHDOWNS for event in events):
             self.disarmed_in_air_s = telemetry.time_s  # not a touchdown the core detected: terminate or kill
         self._mode = telemetry.mode

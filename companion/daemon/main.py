@@ -37,7 +37,7 @@ from companion.flight import FlightCore, FlightInputs
 from companion.links import arduino as wire
 from companion.links.board_clock import BoardClock
 from companion.links.mavlink_mocap import MocapDecoder
-from companion.messages import ImuSample, LinkStatus
+from companion.messages import ImuSample, LinkStatus, Mode
 from companion.mission import MissionRejected, load_and_validate, read_mission_file
 
 
@@ -265,7 +265,7 @@ class Daemon:
             self.board_clock.restart()
             if self._serial_last_s > -math.inf:  # we had heard from it: it restarted under us
                 self._board_restarts += 1
-                self.core.notify("critical" if self.core.mode != "disarmed" else "warning",
+                self.core.notify("critical" if self.core.mode != Mode.DISARMED else "warning",
                                  f"the Arduino restarted (BOOT, protocol {msg.detail}): its motors stopped; "
                                  f"IMU time re-synchronised")
             return
@@ -311,7 +311,7 @@ class Daemon:
             return True
         latched = self._mocap_latched
         if latched is not None and sender != latched:
-            if self.core.mode != "disarmed" or arrival_s - self._mocap_latched_s < MOCAP_RELATCH_S:
+            if self.core.mode != Mode.DISARMED or arrival_s - self._mocap_latched_s < MOCAP_RELATCH_S:
                 return False
             latched = None
         if latched is None:
@@ -397,7 +397,7 @@ class Daemon:
             self.log(f"{self.restart_reason}: not resuming the mission; the vehicle stays disarmed")
             self.mission_started = True  # never try again in this run
             return
-        if self.core.mode == "disarmed" and telemetry.estimate.converged:
+        if self.core.mode == Mode.DISARMED and telemetry.estimate.converged:
             reasons = self.core.arming_report(now)
             if reasons:  # not ready yet (the link or the estimate is still settling): try again next tick
                 if reasons != self._arm_wait:
@@ -406,7 +406,7 @@ class Daemon:
                 return
             if not self.core.command(now, Arm()).accepted:
                 return
-        if self.core.mode == "idle":
+        if self.core.mode == Mode.IDLE:
             result = self.core.command(now, StartMission(self.mission, "autostart"))
             for reason in result.reasons:
                 self.log(f"mission refused: {reason}")
@@ -637,7 +637,7 @@ class Daemon:
     def shutdown(self) -> None:
         """Disarm, stop the motors, close the logs (SIGTERM, SIGINT, or the end of the run)."""
         self.notifier.stopping()
-        if self.core.mode != "disarmed":
+        if self.core.mode != Mode.DISARMED:
             self.core.command(self.last_tick_s, Kill())
             self.log("disarmed: daemon stopping")
         stop = self.downlink.encode(wire.ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False))

@@ -37,7 +37,7 @@ from companion import commands as cmds
 from companion import safety
 from companion import vehicle as vm
 from companion.links import zenoh_contract as zc
-from companion.messages import EventKind
+from companion.messages import EventKind, Mode
 from companion.mission import MissionRejected, load_and_validate
 
 SOFTWARE = "morphquad 0.1.0"
@@ -309,7 +309,7 @@ class ZenohShell:
             kinds = {e.kind for e in outputs.events}  # what the core says happened, never its wording
             if current:
                 result = "interrupted"
-            elif EventKind.LANDED in kinds and t.mode == "disarmed":
+            elif EventKind.LANDED in kinds and t.mode == Mode.DISARMED:
                 result = "landed"
             elif EventKind.MISSION_COMPLETE in kinds:
                 result = "completed"
@@ -383,7 +383,7 @@ class ZenohShell:
     def _start(self, now: float, mission, mission_id: str, arm: bool, checked_against=None) -> cmds.CommandResult:
         """Start a mission, arming first when asked and disarmed; a refusal leaves the vehicle as it was."""
         armed_here = False
-        if arm and self.core.mode == "disarmed":
+        if arm and self.core.mode == Mode.DISARMED:
             result = self.core.command(now, cmds.Arm())
             if not result.accepted:
                 return result

@@ -57,7 +57,7 @@ from companion.links.geodesy import GeodesyError, GeoOrigin, check_origin, geode
     to_deg_e7
 from companion.links.mavlink_mission import (MissionItem, MissionTransfer, Plan, PlanRejected, Site, command_name,
                                              items_from_mission, mission_from_items, step_of_error)
-from companion.messages import SEVERITIES, Event
+from companion.messages import Event, Mode, SEVERITIES
 from companion.mission.schema import DEFAULT_ACCEL_M_S2, DEFAULT_SPEED_M_S, Goto, Mission
 from companion.params import INT32, GroundParams, ParamError, ParamRegistry
 from companion.quaternion import quat_rotate
@@ -354,7 +354,7 @@ class MavlinkGcs:
         """MISSION_CURRENT / MISSION_ITEM_REACHED from the core's mission step (telemetry.step_index)."""
         self.reached = ()
         self.current_changed = False
-        flying = t.mode == "mission" and t.mission_id != REPOSITION_ID and t.step_index >= 0
+        flying = t.mode == Mode.MISSION and t.mission_id != REPOSITION_ID and t.step_index >= 0
         if flying:
             plan = self._plan_of(vehicle.mission, t.mission_id)
             if plan is not None and plan is not self.active:
@@ -383,7 +383,7 @@ class MavlinkGcs:
             return
         if not self._was_flying:
             return
-        if t.mode == "hold" and vehicle.mission is not None:  # paused: Resume (or AUTO.MISSION) continues
+        if t.mode == Mode.HOLD and vehicle.mission is not None:  # paused: Resume (or AUTO.MISSION) continues
             self._set_state(mavlink.MISSION_STATE_PAUSED, self.current_seq)
         elif self._last_step == len(owners) - 1 and t.failsafe in ("none", "warn") and (t.mission_finished
                                                                                        or t.landed):
@@ -830,7 +830,7 @@ class GcsLink:
         if not 0 <= seq < total:
             self._emit(self._mission_current())
             return self._refuse(f"set mission current: no item {seq} (the plan has {total})")
-        flying = vehicle.mode == "mission" and gcs.active is not None
+        flying = vehicle.mode == Mode.MISSION and gcs.active is not None
         if flying and gcs.active is not gcs.plan and not (gcs.plan is None and gcs.mission is vehicle.mission):
             self._emit(self._mission_current())
             return self._refuse("set mission current refused: the mission flying did not come over MAVLink "
@@ -843,7 +843,7 @@ class GcsLink:
         elif gcs.mission_state in (mavlink.MISSION_STATE_COMPLETE, mavlink.MISSION_STATE_NOT_STARTED,
                                    mavlink.MISSION_STATE_PAUSED):
             gcs.mission_state, gcs.current_seq = mavlink.MISSION_STATE_NOT_STARTED, seq
-            gcs.active = None if vehicle.mode != "hold" else gcs.active
+            gcs.active = None if vehicle.mode != Mode.HOLD else gcs.active
         for link in gcs.links:
             link._emit(link._mission_current())
         return result
@@ -854,7 +854,7 @@ class GcsLink:
         gcs = self.gcs
         if vehicle is None:
             return mavlink.MAV_MISSION_ERROR
-        if vehicle.mode == "mission" and gcs.active is not None:
+        if vehicle.mode == Mode.MISSION and gcs.active is not None:
             self.statustext("warning", "mission upload refused: a mission is flying (hold or land first)")
             return mavlink.MAV_MISSION_DENIED
         try:
@@ -883,7 +883,7 @@ class GcsLink:
     def _plan_cleared(self, partner: tuple[int, int]) -> int:
         now, vehicle = self._ctx
         gcs = self.gcs
-        if vehicle is not None and vehicle.mode == "mission" and gcs.active is not None:
+        if vehicle is not None and vehicle.mode == Mode.MISSION and gcs.active is not None:
             self.statustext("warning", "mission clear refused: a mission is flying (hold or land first)")
             return mavlink.MAV_MISSION_DENIED
         gcs.plan, gcs.mission, gcs.start_seq, gcs.active = None, None, 0, None
@@ -892,7 +892,7 @@ class GcsLink:
 
     def _mission_current(self) -> mavlink.MAVLink_message:
         gcs = self.gcs
-        mode = 1 if self._last_mode == "mission" else 2 if self._last_mode else 0  # 1: in mission mode, 2: not
+        mode = 1 if self._last_mode == Mode.MISSION else 2 if self._last_mode else 0  # 1: in mission mode, 2: not
         return mavlink.MAVLink_mission_current_message(min(gcs.current_seq, _UINT16_MAX), gcs.total_items(),
                                                        gcs.mission_state, mode)
 
@@ -902,7 +902,7 @@ class GcsLink:
         if gcs.origin is None:
             return self._refuse("reposition refused: no geodetic origin ([mavlink] geodetic_origin or "
                                 "SET_GPS_GLOBAL_ORIGIN)")
-        if vehicle.mode not in ("hold", "mission") or (vehicle.mode == "mission"
+        if vehicle.mode not in (Mode.HOLD, Mode.MISSION) or (vehicle.mode == Mode.MISSION
                                                         and self._last_mission_id != REPOSITION_ID):
             return self._refuse(f"reposition refused: the vehicle is in {vehicle.mode} (reposition from hold)")
         telemetry = getattr(self, "_last_telemetry", None)
@@ -928,7 +928,7 @@ class GcsLink:
         errors = vehicle.check_mission(mission)
         if errors:
             return self._refuse("reposition refused: " + "; ".join(e.message for e in errors))
-        if vehicle.mode == "mission":
+        if vehicle.mode == Mode.MISSION:
             vehicle.command(now, cmds.Hold())
         return self._result(vehicle.command(now, cmds.StartMission(mission, REPOSITION_ID)))
 
@@ -939,7 +939,7 @@ class GcsLink:
         if problems:
             self.stats.rejected_values += 1
             self.statustext("warning", "set origin refused: " + "; ".join(problems))
-        elif vehicle.mode != "disarmed":
+        elif vehicle.mode != Mode.DISARMED:
             self.statustext("warning", "set origin refused: armed (the origin moves only on the ground)")
         else:
             self.gcs.set_origin(GeoOrigin(lat, lon, alt))
@@ -977,7 +977,7 @@ class GcsLink:
         main, sub = int(p[1]), int(p[2])
         run = lambda cmd: self._result(vehicle.command(now, cmd))  # noqa: E731
         if main == PX4_MAIN_AUTO and sub == PX4_SUB_LOITER:
-            if vehicle.mode in ("hold", "disarmed", "idle"):
+            if vehicle.mode in (Mode.HOLD, Mode.DISARMED, Mode.IDLE):
                 return mavlink.MAV_RESULT_ACCEPTED  # on the ground the vehicle is in Hold already
             return run(cmds.Hold())
         if main == PX4_MAIN_AUTO and sub == PX4_SUB_LAND:
@@ -985,15 +985,15 @@ class GcsLink:
         if main == PX4_MAIN_AUTO and sub == PX4_SUB_TAKEOFF:
             return run(cmds.Takeoff(self._takeoff_altitude(math.nan)))
         if main == PX4_MAIN_AUTO and sub == PX4_SUB_MISSION:
-            if vehicle.mode == "mission":
+            if vehicle.mode == Mode.MISSION:
                 return mavlink.MAV_RESULT_ACCEPTED
-            resumed = vehicle.command(now, cmds.Resume()) if vehicle.mode == "hold" and vehicle.mission is not None \
+            resumed = vehicle.command(now, cmds.Resume()) if vehicle.mode == Mode.HOLD and vehicle.mission is not None \
                 else None
             if resumed is not None and resumed.accepted:
                 return mavlink.MAV_RESULT_ACCEPTED
             return self._mission_start(now, vehicle)
         if main == PX4_MAIN_AUTO and sub == PX4_SUB_READY:
-            ok = vehicle.mode in ("disarmed", "idle")
+            ok = vehicle.mode in (Mode.DISARMED, Mode.IDLE)
             return mavlink.MAV_RESULT_ACCEPTED if ok else self._refuse("set mode Ready: only on the ground")
         if main == PX4_MAIN_OFFBOARD:
             return run(cmds.SetOffboard(True))
@@ -1016,7 +1016,7 @@ class GcsLink:
             return self._refuse("shutdown and bootloader are not supported; reboot is (param1 = 1)")
         if p[0] != 1.0 and p[1] != 1.0:
             return mavlink.MAV_RESULT_ACCEPTED  # nothing asked
-        if vehicle.mode != "disarmed":
+        if vehicle.mode != Mode.DISARMED:
             return self._refuse("reboot refused: armed (disarm first)")
         self.gcs.reboot_requested = True
         self.statustext("notice", "rebooting the flight core")
@@ -1231,7 +1231,7 @@ class GcsLink:
     def heartbeat(self, telemetry: Any) -> mavlink.MAVLink_message:
         self._last_telemetry = telemetry
         mode = telemetry.mode
-        repositioning = mode == "mission" and telemetry.mission_id == REPOSITION_ID
+        repositioning = mode == Mode.MISSION and telemetry.mission_id == REPOSITION_ID
         main, sub = (PX4_MAIN_AUTO, PX4_SUB_LOITER) if repositioning else MODE_TO_PX4.get(mode, (PX4_MAIN_AUTO,
                                                                                                  PX4_SUB_LOITER))
         # base_mode says what is true (deploy/MAVLINK.md): GUIDED whenever armed (the vehicle has no
@@ -1240,9 +1240,9 @@ class GcsLink:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if telemetry.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-            if mode not in ("disarmed", "idle"):
+            if mode not in (Mode.DISARMED, Mode.IDLE):
                 base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if mode == "mission" and not repositioning:
+            if mode == Mode.MISSION and not repositioning:
                 base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
         failsafe = telemetry.failsafe
         if failsafe == "terminate":
@@ -1308,9 +1308,9 @@ class GcsLink:
             return c.MAVLink_battery_status_message(0, c.MAV_BATTERY_FUNCTION_ALL, c.MAV_BATTERY_TYPE_LIPO, 0x7FFF,
                                                     cells, -1, -1, -1, remaining, 0, state, [0, 0, 0, 0], 0, 0)
         if mid == c.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            if t.mode == "takeoff":
+            if t.mode == Mode.TAKEOFF:
                 landed = c.MAV_LANDED_STATE_TAKEOFF
-            elif t.mode in ("land", "descend") and not t.landed:
+            elif t.mode in (Mode.LAND, Mode.DESCEND) and not t.landed:
                 landed = c.MAV_LANDED_STATE_LANDING
             elif t.landed:
                 landed = c.MAV_LANDED_STATE_ON_GROUND
