@@ -27,7 +27,8 @@ browser:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get update -q && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q chromium; }
 
-# The fuzzers run at 40 % of their depth here (tests/fuzzing.py); make fuzz runs them in full.
+# The fuzzers run at 40 % of their depth here (tests/fuzzing.py), with a fixed seed (tests/conftest.py);
+# make fuzz runs them in full, drawing new inputs each run.
 FUZZ_SCALE ?= 0.4
 
 # Static checks (pyproject.toml [tool.ruff]): seconds, so make test runs them first.
@@ -39,7 +40,7 @@ test: $(STAMP) browser firmware lint
 	$(BIN)/python -m pytest -m realtime $(PYTEST_ARGS)
 
 fuzz: $(STAMP)
-	MQ_FUZZ_SCALE=1 $(BIN)/python -m pytest -n $(JOBS) tests/test_arduino_link.py tests/test_fuzz_inputs.py \
+	HYPOTHESIS_PROFILE=dev MQ_FUZZ_SCALE=1 $(BIN)/python -m pytest -n $(JOBS) tests/test_arduino_link.py tests/test_fuzz_inputs.py \
 	  tests/test_mavlink_gcs.py tests/test_mavlink_mocap.py tests/test_mission_schema.py tests/test_zenoh_contract.py $(PYTEST_ARGS)
 
 # The hostile and mistaken inputs (part of make test too): floods, long missions, spoofed poses, a
