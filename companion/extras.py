@@ -6,6 +6,9 @@ are the extras ``ground`` and ``sim``. A command that needs one says so, instead
 
 from __future__ import annotations
 
+import sys
+from typing import Any, Callable
+
 #: The top-level modules of the extras, and the extra that brings each.
 EXTRA_OF_MODULE = {"viser": "ground", "matplotlib": "sim"}
 
@@ -19,3 +22,16 @@ def missing_extra(exc: ModuleNotFoundError, what: str) -> str | None:
         return None
     return (f"{what}: needs {name}, which this install lacks: it comes with the '{extra}' extra "
             f"(pip install 'morphquad[{extra}]'; a vehicle installs without it)")
+
+
+def run_command(program: str, command: str, handler: Callable[[Any], int], args: Any) -> int:
+    """A CLI's `handler(args)`; a module of an extra that is not installed is exit status 2 and
+    one line saying which extra to install, not a traceback (any other missing module raises)."""
+    try:
+        return handler(args)
+    except ModuleNotFoundError as exc:
+        message = missing_extra(exc, f"{program} {command}")
+        if message is None:
+            raise
+        print(message, file=sys.stderr)
+        return 2

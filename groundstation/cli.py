@@ -26,7 +26,7 @@ import sys
 import threading
 from pathlib import Path
 
-from companion.extras import missing_extra
+from companion.extras import run_command
 from companion.mission import MissionRejected, load_mission, read_mission_file
 
 #: Missions shipped with a source checkout (the panel's default chooser folder).
@@ -234,14 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     commands = {"validate": cmd_validate, "vehicles": cmd_vehicles, "run": cmd_run, "panel": cmd_panel, "replay": cmd_replay,
                 "router": cmd_router}
-    try:
-        return commands[args.command](args)
-    except ModuleNotFoundError as exc:
-        message = missing_extra(exc, f"mq-gcs {args.command}")
-        if message is None:
-            raise
-        print(message, file=sys.stderr)
-        return 2
+    return run_command("mq-gcs", args.command, commands[args.command], args)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ import numpy as np
 
 from companion import vehicle as vm
 from companion.config_file import ConfigError
-from companion.extras import missing_extra
+from companion.extras import run_command
 
 #: The shipped parameter file, next to the packages in a source checkout.
 SHIPPED_PARAMS = Path(__file__).resolve().parents[1] / "deploy" / "vehicle.toml"
@@ -469,14 +469,7 @@ def main(argv: list[str] | None = None) -> int:
     commands = {"model": cmd_model, "demo": cmd_demo, "scenario": cmd_scenario, "sitl": cmd_sitl, "plot": cmd_plot,
                 "safety-report": cmd_safety_report, "stack": cmd_stack, "margins": cmd_margins,
                 "robustness": cmd_robustness}
-    try:
-        return commands[args.command](args)
-    except ModuleNotFoundError as exc:
-        message = missing_extra(exc, f"mq-sim {args.command}")
-        if message is None:
-            raise
-        print(message, file=sys.stderr)
-        return 2
+    return run_command("mq-sim", args.command, commands[args.command], args)
 
 
 if __name__ == "__main__":
