@@ -36,7 +36,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check companion groundstation sim_bridge tests
 
 test: $(STAMP) browser firmware lint
-	MQ_FUZZ_SCALE=$(FUZZ_SCALE) $(BIN)/python -m pytest -m "not realtime" -n $(JOBS) $(PYTEST_ARGS)
+	MQ_FUZZ_SCALE=$(FUZZ_SCALE) $(BIN)/python -m pytest -m "not realtime" -n $(JOBS) --dist loadgroup $(PYTEST_ARGS)
 	$(BIN)/python -m pytest -m realtime $(PYTEST_ARGS)
 
 fuzz: $(STAMP)

@@ -255,6 +255,7 @@ def suite_flights(request) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("step-suite")  # one worker flies the suite once (make test: --dist loadgroup), not each worker
 @pytest.mark.parametrize("case", step_suite(), ids=lambda c: c.name)
 def test_step_lands_where_commanded_within_the_limits(case, suite_flights):
     m = suite_flights[case.name]["metrics"]
