@@ -31,6 +31,8 @@ from companion.daemon.config import load_daemon_config
 from companion.daemon.sdnotify import Notifier
 from companion.vehicle import load_vehicle_params
 
+pytestmark = pytest.mark.xdist_group("deploy")  # its tests share one module fixture: one worker builds it (make test: --dist loadgroup)
+
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy"
 LAB = DEPLOY / "config" / "lab.toml"

@@ -33,6 +33,8 @@ from sim_bridge.plant import Plant
 from sim_bridge.worldfile import parse_world
 from tests.helpers import free_udp_port
 
+pytestmark = pytest.mark.xdist_group("faults")  # its tests share one module fixture: one worker builds it (make test: --dist loadgroup)
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 TICK = sr.TICK_S

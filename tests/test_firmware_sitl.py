@@ -18,6 +18,8 @@ from sim_bridge.scenarios import run_scenario
 from tests.helpers import free_udp_port
 from tests.test_sitl import BIN, ROOT, WORLD, circle_metrics, daemon_config, run_dirs, start_daemon
 
+pytestmark = pytest.mark.xdist_group("firmware-sitl")  # its tests share one module fixture: one worker builds it (make test: --dist loadgroup)
+
 CIRCLE_BOUNDS = {"max_track_err_m": 0.050, "rms_track_err_m": 0.020}  # tests/test_scenarios.py's circle-morph bounds
 
 

@@ -15,6 +15,8 @@ from companion.control.gains import load_gains
 from sim_bridge import margins as mg
 from sim_bridge.cli import SHIPPED_GAINS, main
 
+pytestmark = pytest.mark.xdist_group("margins")  # its tests share one module fixture: one worker builds it (make test: --dist loadgroup)
+
 PARAMS = vm.VehicleParams()
 
 

@@ -43,7 +43,7 @@ from mavsdk.plugins import mission_raw as raw_types  # noqa: E402
 from mavsdk.plugins.offboard import PositionNedYaw  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, LandedState  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mavlink-tools-sitl")]  # one flight, then tests of its logs: one worker, in order
 PLANS = ROOT / "deploy" / "missions" / "qgc"
 LAT0, LON0, ALT0 = 47.397742, 8.545594, 488.0  # deploy/config/sitl.toml's origin
 
