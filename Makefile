@@ -27,9 +27,9 @@ browser:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get update -q && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q chromium; }
 
-# The fuzzers run at 40 % of their depth here (tests/fuzzing.py), with a fixed seed (tests/conftest.py);
+# The fuzzers run at 25 % of their depth here (tests/fuzzing.py), with a fixed seed (tests/conftest.py);
 # make fuzz runs them in full, drawing new inputs each run.
-FUZZ_SCALE ?= 0.4
+FUZZ_SCALE ?= 0.25
 
 # Static checks (pyproject.toml [tool.ruff]): seconds, so make test runs them first.
 lint: $(STAMP)

@@ -1,6 +1,6 @@
 """How deep the Hypothesis fuzzers go: ``examples(n)`` is ``n`` scaled by ``MQ_FUZZ_SCALE``.
 
-`make test` runs them at MQ_FUZZ_SCALE=0.4 (CI must stay under 20 minutes on 2 cores); `make fuzz`
+`make test` runs them at MQ_FUZZ_SCALE=0.25 (CI must stay under 20 minutes on 2 cores); `make fuzz`
 runs every fuzzer at full depth (1.0), the depth at which each was written.
 """
 

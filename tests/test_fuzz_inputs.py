@@ -32,6 +32,8 @@ from sim_bridge.faults import FAULT_KINDS, FAULT_TYPES, parse_faults
 from sim_bridge.worldfile import WorldFile, parse_world
 from tests.fuzzing import examples
 
+pytestmark = pytest.mark.xdist_group("fuzz-inputs")  # the count check reads what the fuzz test counted in this process
+
 ROOT = Path(__file__).resolve().parents[1]
 FUZZ = settings(max_examples=examples(10_000), deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
