@@ -194,8 +194,7 @@ class FirmwareSitl(Sitl):
         finally:
             self.wall_s = time.monotonic() - wall0
             print(self.summary(), flush=True)
-            if self.world_summary():
-                print(self.world_summary(), flush=True)
+            self.say_world_summary()
             self.close()
 
     def summary(self) -> str:

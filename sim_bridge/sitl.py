@@ -266,8 +266,7 @@ class Sitl:
         try:
             self._fly()
         finally:
-            if self.world_summary():
-                print(self.world_summary(), flush=True)
+            self.say_world_summary()
             self.close()
 
     def _fly(self) -> None:
@@ -384,6 +383,11 @@ class Sitl:
             held = plant.payload
             parts.append(f"holding {held.name}" if held else "holding nothing")
         return "world: " + "; ".join(parts) if parts else ""
+
+    def say_world_summary(self) -> None:
+        summary = self.world_summary()
+        if summary:
+            print(summary, flush=True)
 
     def close(self) -> None:
         if self._truth:

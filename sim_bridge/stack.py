@@ -82,8 +82,7 @@ class Stack:
         if not line.startswith("serial: "):
             raise RuntimeError(f"the simulator did not start: {line.strip() or 'no output'}")
         pty = line.split(": ", 1)[1].strip()
-        self._echo_threads.append(threading.Thread(target=self._echo, args=("sim", sim.stdout), daemon=True))
-        self._echo_threads[-1].start()
+        self._echo_in_background("sim", sim.stdout)
         self.say(f"simulator up ({self.world.name}), its Arduino on {pty}")
         self._spawn("daemon", [_program("mq-companion"), "--config", str(self.config), "--serial-port", pty,
                                "--mocap-port", str(port)])
@@ -100,9 +99,13 @@ class Stack:
             if "panel at " in line:
                 url = line.split("panel at ", 1)[1].split()[0]
                 break
-        self._echo_threads.append(threading.Thread(target=self._echo, args=("panel", panel.stdout), daemon=True))
-        self._echo_threads[-1].start()
+        self._echo_in_background("panel", panel.stdout)
         return url
+
+    def _echo_in_background(self, name: str, stream) -> None:
+        thread = threading.Thread(target=self._echo, args=(name, stream), daemon=True)
+        thread.start()
+        self._echo_threads.append(thread)
 
     def _echo(self, name: str, stream) -> None:
         for line in stream:

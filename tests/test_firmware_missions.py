@@ -7,9 +7,6 @@ Each flight is judged by its experiment's bounds (tests/test_scenarios.py) on th
 (its truth log, and what it says the world saw: the grasp and the release, the contacts). The
 missions start in the air as they do from the ground station: `mq-gcs run` takes off to 1 m first,
 so grasp descends onto its box rather than starting on it, and its times are the mission's.
-
-Also here: a hang of the firmware in flight (a test build), which the AVR watchdog resets; the
-daemon sees the BOOT message and lands, as the failsafe table says.
 """
 
 from __future__ import annotations
@@ -26,9 +23,6 @@ from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.firmware import ELF
 from sim_bridge.worldfile import load_world
 from tests.helpers import DEPLOY, Sim, daemon_config, free_port, mq_gcs, start_daemon, stop_daemon, zenoh_peer
-
-HANG_FLIGHT_S = 9.0  # the Makefile's HANG_FLIGHT_MS: that build's loop() stops this long after power-on
-
 
 class Flight:
     """One run: the simulator's output, the daemon's stderr and log, the truth, `mq-gcs run`'s output."""
