@@ -169,6 +169,10 @@ OFFBOARD_LEAD_M = 0.5  # a velocity setpoint's target point runs at most this fa
 FLYABLE_TRACKING_ALLOWANCE_M = 0.05  # the flyable volume's extra inset from the geofence rule's boundary
 FOLD_FEEDBACK_WINDOW_S = 0.2  # the servo feedback's latency window (10 Hz reports + transport)
 FOLD_FEEDBACK_TOL_RAD = math.radians(3.0)
+# The payload monitor follows m̂ through a first-order filter of this time constant: the estimate
+# overshoots a grasp and swings within its dead zone (K_p2,z / g), and a drop from the peak of the
+# raw estimate raised a false "payload lost" on a slow-motored airframe (campaign grasp:7, seed 0).
+PAYLOAD_FILTER_S = 1.0
 
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
                       Action.DESCEND: "critical", Action.TERMINATE: "emergency"}
@@ -230,6 +234,8 @@ class FlightCore:
         self._touchdown_since: float | None = None
         self._payload_peak_kg = 0.0
         self._payload_base_kg: float | None = None  # m̂ when the gripper closed on something (None: carrying nothing)
+        self._payload_mean_kg: float | None = None  # m̂ through PAYLOAD_FILTER_S while carrying
+        self._payload_t = math.nan
         self._finite = True
         self._executor_index = -1
         self._step_offset = 0
@@ -478,6 +484,7 @@ class FlightCore:
             self._fold_target, self._fold_target_rate = target, rate
             if isinstance(cmd, Gripper):  # closing on an object: track the payload from the estimate now
                 self._payload_base_kg, self._payload_peak_kg = (self._mass_estimate if cmd.close else None), 0.0
+                self._payload_mean_kg = None
             self._event("info", f"folding to {math.degrees(target):.0f}°" if not isinstance(cmd, Gripper)
                         else ("closing the gripper" if cmd.close else "opening the gripper"))
             return ACCEPTED
@@ -659,7 +666,7 @@ class FlightCore:
         self._mission, self._mission_id, self._paused_step = None, "", -1
         self._touchdown_since = None
         self._payload_peak_kg = 0.0
-        self._payload_base_kg = None
+        self._payload_base_kg = self._payload_mean_kg = None
         if self._pending_gains is not None:
             self.gains, self._pending_gains = self._pending_gains, None
             self.controller = make_controller(self.config.controller, self.params, self.gains)
@@ -741,7 +748,8 @@ class FlightCore:
             math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), tilt, est.position_w_m, config.geofence_min_w_m,
             config.geofence_max_w_m, links.battery_v, links.ground_link_age_s, links.ground_link_seen,
             mode == OFFBOARD, now - self._offboard_s, fold_error, payload,
-            max(0.0, self._payload_peak_kg - mass_now) if payload else 0.0, self._saturated_since is not None,
+            max(0.0, self._payload_peak_kg - self._payload_mean_kg) if payload and self._payload_mean_kg is not None else 0.0,
+            self._saturated_since is not None,
             self._finite, mode in (MISSION, TAKEOFF, LAND, DESCEND), self._settings_problems, v,
             mode != DISARMED and links.board_restarts > self._board_restarts_at_arm, self.estimator.inconsistent_share)
 
@@ -937,7 +945,8 @@ class FlightCore:
         step (or a gripper command), with the mass estimate at that moment as the baseline; folding
         the arms to fly through a gap closes the pads on nothing and starts no tracking (a morph to
         70° once raised "payload lost" from the estimate's ordinary swing). The carried mass is the
-        peak of the estimate above the baseline, counted from the end of the grasp step (during it
+        peak of the estimate (through PAYLOAD_FILTER_S) above the baseline, and the drop is from that
+        peak to the filtered estimate now, counted from the end of the grasp step (during it
         the vehicle sits on the object and the estimate swings with the contact) and only on ticks
         where the adaptation runs (`ControlOutput.adapting`: a transient is no payload and no drop).
         """
@@ -947,14 +956,21 @@ class FlightCore:
         else:
             self._saturated_since = None
         mass = self._mass_estimate = control.mass_estimate_kg
+        dt, self._payload_t = now - self._payload_t, now
         if self._fold_cmd < self.params.frame.fold_max_rad - math.radians(1.0):  # the gripper is open
-            self._payload_base_kg, self._payload_peak_kg = None, 0.0
+            self._payload_base_kg, self._payload_peak_kg, self._payload_mean_kg = None, 0.0, None
         elif grasping:
             if self._payload_base_kg is None:
                 self._payload_base_kg = mass
-            self._payload_peak_kg = 0.0
+            self._payload_peak_kg, self._payload_mean_kg = 0.0, None
         elif self._payload_base_kg is not None and control.adapting:
-            self._payload_peak_kg = max(self._payload_peak_kg, mass)
+            mean = self._payload_mean_kg
+            if mean is None:
+                mean = mass
+            elif dt > 0.0:
+                mean += (mass - mean) * min(1.0, dt / PAYLOAD_FILTER_S)
+            self._payload_mean_kg = mean
+            self._payload_peak_kg = max(self._payload_peak_kg, mean)
 
     def _limit_yaw(self, dt: float, setpoint: Setpoint) -> Setpoint:
         """The heading reference turns toward the setpoint's at `max_yaw_rate_rad_s` at most: a

@@ -43,7 +43,7 @@ class Action(enum.IntEnum):
 class SafetyConfig:
     """Every threshold of the arming checks and failsafes (SI units). Defaults are argued in deploy/SAFETY.md."""
 
-    mocap_timeout_s: float = 0.2  # 20 missed frames at 100 Hz
+    mocap_timeout_s: float = 0.3  # 30 missed frames at 100 Hz: two back-to-back dropouts are not a loss (the IMU coasts a hover 0.5 s)
     mocap_jump_poses: int = 5  # consecutive poses rejected by the estimator's gate (EstimatorConfig.gate_m)
     # The share of poses the estimator rejects as inconsistent with the IMU prediction (averaged
     # over 0.25 s) that means a second source or a corrupted stream: spoofed poses mixed in.

@@ -17,8 +17,12 @@ issue 11):
 - wind: 0–3 m/s from a random horizontal direction, gusts of 0–30 % of it (σ).
 
 The experiments' airframe is their world file's (deploy/worlds/*.toml); a draw scales and offsets
-it. The step suite's is the nominal one. Success of an experiment: no failsafe above warn, no
-disarm in the air, and the bounds of tests/test_scenarios.py (`BOUNDS`); of a step: its own score.
+it. The step suite's is the nominal one. Success (issue 11's definition) of an experiment: it
+finishes with no contact, no failsafe above warn and no disarm in the air (so no terminate), and
+does what it is for (grasped and released; through the gap); of a step: its own score
+(sim_bridge/steps.py). Apart from success, every experiment's flight is scored against the bounds
+that tests/test_scenarios.py holds it to at nominal (`BOUNDS`): `within_bounds` and the error
+distributions say how far a perturbed airframe strays from them.
 """
 
 from __future__ import annotations
@@ -181,23 +185,27 @@ def plant_config(d: Draw, base: PlantConfig | None = None) -> PlantConfig:
                                esc=EscConfig(d.esc_refresh_hz, d.pulse_step_us), loop=loop)
 
 
-def scenario_verdict(name: str, metrics: dict, watch) -> list[str]:
-    """Why an experiment's flight failed ([] when it succeeded)."""
+def scenario_verdict(name: str, metrics: dict, watch) -> tuple[list[str], list[str]]:
+    """(why the flight failed, the nominal bounds it missed): both [] for a flight that succeeded
+    within every bound."""
     reasons = []
     if watch is not None and watch.worst > Action.WARN:
         reasons.append(f"failsafe {watch.failsafe} at {watch.worst_at_s:.2f} s ({'; '.join(watch.worst_reasons)})")
     if watch is not None and watch.disarmed_in_air_s is not None:
         reasons.append(f"disarmed in the air at {watch.disarmed_in_air_s:.2f} s")
+    if metrics.get("contacts"):
+        reasons.append(f"{metrics['contacts']} contacts")
     for flag in FLAGS.get(name, ()):
         if not metrics.get(flag):
             reasons.append(f"not {flag}")
+    missed = []
     for key, kind, bound in BOUNDS[name]:
         value = metrics.get(key)
         bad = value is None or (isinstance(value, float) and math.isnan(value)) or \
             (value > bound if kind == "max" else value < bound)
         if bad:
-            reasons.append(f"{key} {value if value is None else round(value, 4)} ({'≤' if kind == 'max' else '≥'} {bound})")
-    return reasons
+            missed.append(f"{key} {value if value is None else round(value, 4)} ({'≤' if kind == 'max' else '≥'} {bound})")
+    return reasons, missed
 
 
 def _clean(value):
@@ -226,8 +234,10 @@ def fly(d: Draw, controller: str = "asmc", gains: ControlGains | None = None) ->
             result = run_scenario(d.case, controller, d.plant_seed, gains=gains,
                                   plant_config=plant_config(d, PlantConfig(mismatch=world.mismatch)))
             metrics, sim_s = dict(result.metrics), result.sim_s
-            reasons = scenario_verdict(d.case, metrics, result.watch)
+            reasons, missed = scenario_verdict(d.case, metrics, result.watch)
             metrics.update(result.watch.summary())
+            metrics["within_bounds"] = not reasons and not missed
+            metrics["bounds_missed"] = "; ".join(missed)
     except Exception as exc:  # a flight that cannot finish is a failed draw, not a failed campaign
         metrics, reasons, sim_s = {}, [f"{type(exc).__name__}: {exc}"], math.nan
     return _clean({"case": d.case, "k": d.k, "label": d.label, "step_case": d.step_case, "success": not reasons,
@@ -343,6 +353,8 @@ def summarise(records: list[dict]) -> dict:
     for case in sorted(dict.fromkeys(r["case"] for r in records), key=CASES.index):
         rows = [r for r in records if r["case"] == case]
         ok = sum(r["success"] for r in rows)
+        # experiments: within their nominal bounds (BOUNDS); steps: within the speed and overshoot limits
+        within = sum(bool(r["metrics"].get("within_limits" if case == "steps" else "within_bounds")) for r in rows)
         walls = [r["wall_s"] for r in rows]
         cpus = [r.get("cpu_s", math.nan) for r in rows]
         errors = {}
@@ -356,7 +368,7 @@ def summarise(records: list[dict]) -> dict:
                 errors[key] = {"p50": float(np.percentile(values, 50, method="nearest")),
                                "p95": float(np.percentile(values, tail, method="nearest")),
                                "max": float(values.min() if key in LOW_IS_BAD else values.max())}
-        out[case] = {"flights": len(rows), "success": ok, "success_rate": ok / len(rows),
+        out[case] = {"flights": len(rows), "success": ok, "success_rate": ok / len(rows), "within": within,
                      "wall_s_mean": float(np.mean(walls)), "wall_s_max": float(np.max(walls)),
                      "cpu_s_mean": float(np.mean(cpus)), "cpu_s_max": float(np.max(cpus)), "errors": errors}
     return out
@@ -370,12 +382,15 @@ def _fmt(value: float) -> str:
 
 def markdown(summary: dict, records: list[dict], title: str, seed: int) -> str:
     lines = [f"# {title}", "", f"Seed {seed}; {len(records)} flights. Replay a draw: `mq-sim robustness --seed {seed} "
-             "--replay CASE:K`.", "", "| case | flights | success | rate | CPU s/flight (max) | errors p50 / p95 (max; for a clearance: p50 / the "
-             "value 95 % of flights kept (min)) |",
-             "|---|---|---|---|---|---|"]
+             "--replay CASE:K`.", "", "Success: no contact, no failsafe above warn, no disarm in the air, the experiment done. "
+             "Within bounds: also within the bounds the experiment is held to at nominal (a step: within its speed and "
+             "overshoot limits).", "",
+             "| case | flights | success | rate | within bounds | CPU s/flight (max) | errors p50 / p95 (max; for a clearance: "
+             "p50 / the value 95 % of flights kept (min)) |",
+             "|---|---|---|---|---|---|---|"]
     for case, s in summary.items():
         errs = "; ".join(f"{k} {_fmt(v['p50'])} / {_fmt(v['p95'])} ({_fmt(v['max'])})" for k, v in s["errors"].items())
-        lines.append(f"| {case} | {s['flights']} | {s['success']} | {s['success_rate'] * 100:.0f} % | "
+        lines.append(f"| {case} | {s['flights']} | {s['success']} | {s['success_rate'] * 100:.0f} % | {s['within']} | "
                      f"{s['cpu_s_mean']:.2f} ({s['cpu_s_max']:.2f}) | {errs} |")
     failed = [r for r in records if not r["success"]]
     lines += ["", f"## Failed draws ({len(failed)})", ""]

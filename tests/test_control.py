@@ -443,32 +443,32 @@ def test_adaptation_does_not_learn_outside_its_band_nor_on_late_ticks():
     assert law.adapting and law.mass_estimate_kg > PARAMS.mass_kg
 
 
-def test_the_rotor_drag_estimate_learns_a_lag_along_the_reference_and_stays_projected():
-    """d̂̇ = −γ_d v_dᵀ s1: a vehicle that lags behind a reference moving at 0.75 m/s (what rotor drag
-    does on the circle) raises d̂; one that runs ahead lowers it, never below 0 nor above drag_max."""
+def test_the_rotor_drag_estimate_learns_the_force_that_holds_a_speed_and_stays_projected():
+    """d̂̇ = −γ_d f̂_dᵀ v / (v0² + |v|²), the observer told the modelled drag −d̂ v: a vehicle that
+    needs a horizontal force F to hold 0.75 m/s has drag F / v, and d̂ learns it; one that holds
+    its speed with no force has none; a drag beyond drag_max leaves d̂ at drag_max."""
     base = ControlGains()
-    gains = dataclasses.replace(base.asmc, drag_adaptation_rate=50.0)
-    for lag_m, grows in ((0.02, True), (-0.02, False)):
-        law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg, use_observer=False)
-        start = law.drag_estimate_kg_s
+    gains = dataclasses.replace(base.asmc, drag_adaptation_rate=2.0)
+    speed, thrust = 0.75, 8.0
+    for true_drag, expected in ((0.6, 0.6), (0.0, 0.0), (3.0, gains.drag_max_kg_s)):
+        law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg)
+        pitch = math.asin(true_drag * speed / thrust)  # T z_b has the horizontal part F = D v
         drags = []
-        for k in range(2000):
+        for k in range(4000):
             t = k * 0.0025
-            sp = Setpoint((0.75 * t, 0.0, 1.0), (0.75, 0.0, 0.0))
-            state = VehicleState((0.75 * t - lag_m, 0.0, 1.0), (0.75, 0.0, 0.0), euler_to_quat(0.0, 0.0, 0.0),
-                                 (0.0, 0.0, 0.0))
-            force, _, _, _ = law.update(0.0025 if k else 0.0, state, sp, inertia_diag(0.0))
-            law.applied(8.0, (0.0, 0.0, 0.0), False)
+            sp = Setpoint((speed * t, 0.0, 1.0), (speed, 0.0, 0.0))
+            state = VehicleState((speed * t, 0.0, 1.0), (speed, 0.0, 0.0), euler_to_quat(0.0, pitch, 0.0), (0.0, 0.0, 0.0))
+            law.update(0.0025 if k else 0.0, state, sp, inertia_diag(0.0))
+            law.applied(thrust, (0.0, 0.0, 0.0), False)
             drags.append(law.drag_estimate_kg_s)
-        assert (drags[-1] > start) == grows
-        assert drags[-1] == pytest.approx(gains.drag_max_kg_s if grows else 0.0)  # projected onto [0, drag_max]
-        assert all(0.0 <= d <= gains.drag_max_kg_s for d in drags)
-        # the feed-forward is d̂ v_d on top of eq. 20: a level vehicle with no error gets exactly it
-        law2 = AdaptiveSlidingModeController(dataclasses.replace(gains, drag_adaptation_rate=0.0), base.observer,
-                                             PARAMS.mass_kg, use_observer=False)
-        f0 = law2.update(0.0, VehicleState((0.0, 0.0, 1.0), (0.5, 0.0, 0.0), euler_to_quat(0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
-                         Setpoint((0.0, 0.0, 1.0), (0.5, 0.0, 0.0)), inertia_diag(0.0))[0]
-        assert f0[0] == pytest.approx(gains.drag_initial_kg_s * 0.5)
+        assert drags[-1] == pytest.approx(expected, abs=0.02 * max(expected, 1.0))
+        assert all(0.0 <= d <= gains.drag_max_kg_s for d in drags)  # projected onto [0, drag_max]
+    # the feed-forward is d̂ v_d on top of eq. 20: a level vehicle with no error gets exactly it
+    law2 = AdaptiveSlidingModeController(dataclasses.replace(gains, drag_adaptation_rate=0.0), base.observer,
+                                         PARAMS.mass_kg, use_observer=False)
+    f0 = law2.update(0.0, VehicleState((0.0, 0.0, 1.0), (0.5, 0.0, 0.0), euler_to_quat(0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                     Setpoint((0.0, 0.0, 1.0), (0.5, 0.0, 0.0)), inertia_diag(0.0))[0]
+    assert f0[0] == pytest.approx(gains.drag_initial_kg_s * 0.5)
 
 
 def test_force_never_points_down_and_keeps_vertical_priority():
@@ -476,7 +476,7 @@ def test_force_never_points_down_and_keeps_vertical_priority():
     keeps thrust_min_ratio of the weight upward and a level enough attitude instead."""
     base = ControlGains()
     law = AdaptiveSlidingModeController(base.asmc, base.observer, PARAMS.mass_kg, thrust_full_n=30.0)
-    for position, velocity in (((0.0, 0.0, 0.5), (0.0, 0.0, 0.0)), ((0.0, 0.0, 2.0), (0.0, 0.0, 3.0)),
+    for position, velocity in (((0.0, 0.0, 0.5), (0.0, 0.0, 0.5)), ((0.0, 0.0, 2.0), (0.0, 0.0, 3.0)),
                                ((3.0, -2.0, 0.0), (2.0, 0.0, 0.0)), ((0.0, 0.0, -3.0), (0.0, 0.0, -3.0))):
         law.reset()
         state = VehicleState(position, velocity, euler_to_quat(0.0, 0.0, 0.0), (0.0, 0.0, 0.0))

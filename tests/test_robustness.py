@@ -266,19 +266,24 @@ def test_step_lands_where_commanded_within_the_limits(case, suite_flights):
 
 @pytest.mark.slow
 def test_a_campaign_sample_over_the_four_experiments_ends_every_draw_safely():
-    """Issue 11 asks this sample to succeed on every draw (every bound of tests/test_scenarios.py, no
-    failsafe above warn). Today it does not (the closing note and the README give the rate: a few
-    draws exceed a bound, a few land on the saturation failsafe); that goal stays open. What every
-    draw must already do, and what this checks: finish, never terminate, never stop its motors in
-    the air, never touch down hard. Before the thrust-priority mixer, 14 of 80 draws flew away."""
+    """Issue 11 asks this sample to succeed on every draw: no contact, no failsafe above warn, no
+    terminate, the experiment done. Today 78 of 80 do (seed 0: traverse-gap:0 touches the gap's
+    edge in 2.7 m/s of wind, hover-morph:17, 1.9× slower motors on 50 Hz ESCs, lands on the
+    saturation failsafe); that goal stays open (README, Robustness campaign). What every draw must
+    already do, and what this checks: finish, never terminate, never stop its motors in the air.
+    Before the thrust-priority mixer, 14 of 80 draws flew away. A flight within its experiment's
+    nominal bounds is also a success, never the other way round."""
     records = rb.run_many(rb.campaign_draws(SCENARIOS, SAMPLE_DRAWS, SAMPLE_SEED), jobs=2)
     assert len(records) == SAMPLE_DRAWS * len(SCENARIOS)
     unsafe = [f"{r['label']}: {r['failure']}" for r in records
               if "did not finish" in r["failure"] or r["metrics"].get("failsafe") == "terminate"
               or r["metrics"].get("disarmed_in_air_s") is not None]
     assert not unsafe, "\n".join(unsafe)
+    assert all(r["success"] == (r["failure"] == "") for r in records)
+    assert all(r["success"] for r in records if r["metrics"].get("within_bounds"))
     succeeded = sum(r["success"] for r in records)
-    print(f"campaign sample: {succeeded}/{len(records)} draws within every bound")
+    within = sum(bool(r["metrics"].get("within_bounds")) for r in records)
+    print(f"campaign sample: {succeeded}/{len(records)} draws succeed, {within} within every nominal bound")
 
 
 @pytest.mark.slow

@@ -76,7 +76,7 @@ def run(machine: FailsafeMachine, start: float, duration: float, dt: float = 0.0
 
 
 RULE_CASES = [
-    ("mocap_lost", {"mocap_age_s": 0.3}),
+    ("mocap_lost", {"mocap_age_s": CONFIG.mocap_timeout_s + 0.1}),
     ("mocap_jump", {"mocap_jumps": 5}),
     ("mocap_inconsistent", {"mocap_inconsistent_share": 0.5}),
     ("imu_lost", {"imu_age_s": 0.06}),

@@ -56,6 +56,7 @@ from companion.vehicle import GRAVITY_M_S2
 
 _TWO_PI = 2.0 * math.pi
 _PI = math.pi
+_DRAG_V0_2 = 0.3 ** 2  # (m/s)²: below about 0.3 m/s the drag law slows down (there is little drag to see)
 
 
 class AdaptiveSlidingModeController:
@@ -64,7 +65,7 @@ class AdaptiveSlidingModeController:
     __slots__ = ("gains", "_mass_nominal", "_observer", "_lambda1", "_lambda2", "_kp1", "_kp2", "_kz1", "_kz2",
                  "_gamma2_on", "_mass", "_rho", "_b", "_prev_saturated", "_w_rate", "_w_accel",
                  "_ref_prev", "_ref_rate", "_ref_accel", "_primed", "_zb", "_zero", "_thrust_full", "_tan_tilt",
-                 "force_limited", "adapting", "_drag")
+                 "force_limited", "adapting", "_drag", "_v_h")
 
     def __init__(self, gains: AsmcGains, observer_gains: ObserverGains, mass_nominal_kg: float,
                  use_observer: bool = True, thrust_full_n: float = math.inf) -> None:
@@ -95,6 +96,7 @@ class AdaptiveSlidingModeController:
         self._primed = False
         self._zb = (0.0, 0.0, 1.0)
         self._drag = self.gains.drag_initial_kg_s  # d̂: the rotor-drag coefficient the feed-forward uses
+        self._v_h = (0.0, 0.0)  # the measured horizontal velocity of the last tick (the drag model's input)
         self.force_limited = False  # the last tick's force (eq. 20) had to be limited (`_limit_force`)
         self.adapting = False  # eqs. 23–24 ran on the last tick
         if self._observer is not None:
@@ -157,12 +159,17 @@ class AdaptiveSlidingModeController:
         return fx, fy, fz, limited
 
     def applied(self, thrust_n: float, torque_b_nm: Vec3, saturated: bool) -> None:
-        """What the mixer realised this tick: f_c = T z_b and τ_c for the observer (eqs. 9–10)."""
+        """What the mixer realised this tick: f_c = T z_b and τ_c for the observer (eqs. 9–10).
+
+        The observer is also told the modelled rotor drag −d̂ v_h as a known force, so that f̂_d
+        is what the model leaves out (wind, CoG, lag) and d̂ learns from f̂_d (`update`)."""
         self._prev_saturated = saturated
         obs = self._observer
         if obs is not None:
             zx, zy, zz = self._zb
-            obs.set_applied((thrust_n * zx, thrust_n * zy, thrust_n * zz), torque_b_nm)
+            d = self._drag
+            vx, vy = self._v_h
+            obs.set_applied((thrust_n * zx - d * vx, thrust_n * zy - d * vy, thrust_n * zz), torque_b_nm)
 
     def update(self, dt: float, state: VehicleState, setpoint: Setpoint,
                inertia_model_kgm2: Vec3) -> tuple[Vec3, Vec3, Vec3, float]:
@@ -263,8 +270,11 @@ class AdaptiveSlidingModeController:
                  and not limited and not clipped and -band <= s1x <= band and -band <= s1y <= band
                  and -band <= s1z <= band)
         self.adapting = adapt
-        if adapt and g.drag_adaptation_rate > 0.0:  # d̂̇ = −γ_d v_dᵀ s1 (horizontal), projected on [0, drag_max]
-            drag -= g.drag_adaptation_rate * (vdx * s1x + vdy * s1y) * dt
+        self._v_h = (vx, vy)
+        if adapt and g.drag_adaptation_rate > 0.0 and self._observer is not None:
+            # d̂̇ = −γ_d f̂_dᵀ v / (v0² + |v|²) (horizontal, normalised), projected on [0, drag_max]:
+            # what the observer still sees along the velocity is drag the model has not got.
+            drag -= g.drag_adaptation_rate * (fdx * vx + fdy * vy) / (_DRAG_V0_2 + vx * vx + vy * vy) * dt
             self._drag = 0.0 if drag < 0.0 else (g.drag_max_kg_s if drag > g.drag_max_kg_s else drag)
         if adapt and g.gamma1_inv > 0.0:  # eq. 23, projected
             m -= g.gamma1_inv * (grx * d1x + gry * d1y + grz * d1z) * dt

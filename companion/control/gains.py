@@ -33,8 +33,8 @@ class AsmcGains:
     """Cascade adaptive sliding-mode controller, eqs. 13–24 (paper table, SI reading)."""
 
     k_p1: Vec3 = (3.0, 3.0, 6.0)  # K_p1 (eq. 20), N per m/s of Δ1
-    k_p2: Vec3 = (0.1, 0.1, 0.45)  # K_p2 (eq. 20), N, switching gain on sat(s1/σ1)
-    lambda1: Vec3 = (4.0, 4.0, 4.5)  # Λ1 (eq. 14), 1/s
+    k_p2: Vec3 = (0.04, 0.04, 0.25)  # K_p2 (eq. 20), N, switching gain on sat(s1/σ1)
+    lambda1: Vec3 = (1.75, 1.75, 3.0)  # Λ1 (eq. 14), 1/s
     sigma1: float = 0.03  # σ1 (eq. 18), m/s, boundary layer of s1
     k_zeta1: Vec3 = (0.15, 0.15, 0.1)  # K_ζ1 (eq. 21), N m per rad/s of Δ2
     k_zeta2: Vec3 = (0.0003, 0.0003, 0.0025)  # K_ζ2 (eq. 21), N m, switching gain on sat(s2/σ2)
@@ -53,7 +53,7 @@ class AsmcGains:
     adaptation_band_m_s: float = 0.3  # m̂ and b̂ adapt only while every |s1| is within this (the model's band)
     adaptation_max_dt_s: float = 0.006  # ... and only on ticks no later than this after the last (2.4 periods at 400 Hz)
     drag_initial_kg_s: float = 0.3  # d̂ at start: rotor drag 4 k_d ω_hover of the nominal airframe (k_d 6e-5 per rotor)
-    drag_adaptation_rate: float = 4.0  # γ_d: rate of d̂̇ = −γ_d v_dᵀ s1 (0: fixed feed-forward)
+    drag_adaptation_rate: float = 1.0  # γ_d, 1/s: d̂̇ = −γ_d f̂_dᵀ v / (v0² + |v|²) (0: fixed feed-forward)
     drag_max_kg_s: float = 1.5  # projection of d̂ onto [0, this]: five times the nominal
     thrust_min_ratio: float = 0.3  # the force's vertical part ≥ this × m̂ g: never a force that points down
     thrust_max_ratio: float = 0.9  # |f| ≤ this × the rotors' full thrust (the rest is kept for attitude)
@@ -68,7 +68,7 @@ class AsmcGains:
 class ObserverGains:
     """Momentum-based disturbance observer, eqs. 9–12 (paper table)."""
 
-    k_f: Vec3 = (0.5, 0.5, 0.0)  # K_f (eq. 9), 1/s: bandwidth of f̂_d per world axis (z off: m̂ adapts)
+    k_f: Vec3 = (4.0, 4.0, 0.0)  # K_f (eq. 9), 1/s: bandwidth of f̂_d per world axis (z off: m̂ adapts)
     k_t: Vec3 = (0.5, 0.5, 2.0)  # K_t (eq. 10), 1/s: bandwidth of τ̂_d per body axis
     force_limit_n: float = 4.0  # |f̂_d| clamp per axis (≈ half the weight)
     torque_limit_nm: float = 0.5  # |τ̂_d| clamp per axis (≈ a quarter of full roll authority)
