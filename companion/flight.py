@@ -737,7 +737,6 @@ class FlightCore:
         innovation = est.last_innovation_m if math.isfinite(est.last_innovation_m) else 0.0
         payload = self._payload_peak_kg - self._payload_base_kg if self._payload_base_kg is not None else 0.0
         payload = payload if payload > 0.03 else 0.0
-        mass_now = self._mass_estimate
         mode = self.mode
         config = self.config
         # Positional, in Health's field order: this runs at SAFETY_RATE_HZ.
