@@ -436,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
     margins.add_argument("--fold-deg", type=float, nargs="+", default=[0.0, 35.0, 70.0], metavar="A",
                          help="fold angles (default 0 35 70)")
     margins.add_argument("--esc-hz", type=float, nargs="+", default=[400.0], metavar="HZ",
-                         help="ESC refresh rates (default 400; the shipped board refreshes at 50)")
+                         help="ESC refresh rates (default 400, what the shipped sketch drives; 50 is an ESC on the Servo library)")
     margins.add_argument("--loops", nargs="+", default=["roll", "pitch", "yaw", "x", "y", "z"],
                          choices=("roll", "pitch", "yaw", "x", "y", "z"), metavar="LOOP",
                          help="loops to measure: roll pitch yaw x y z (default all)")
