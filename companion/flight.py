@@ -73,7 +73,7 @@ class FlightInputs:
     links: LinkStatus = LinkStatus()
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Telemetry:
     """One tick's view of the flight core, for logs, plots, MAVLink and Zenoh."""
 
@@ -739,18 +739,24 @@ class FlightCore:
         payload = payload if payload > 0.03 else 0.0
         mode = self.mode
         config = self.config
-        # Positional, in Health's field order: this runs at SAFETY_RATE_HZ.
         return Health(
-            now, mode != DISARMED, mode not in (DISARMED, IDLE), mode,
-            now - self._last_pose_s, self.estimator.jumps_in_a_row, now - self._last_imu_s, links.serial_age_s,
-            links.arduino_watchdog_tripped, est.converged, innovation, est.last_attitude_innovation_rad,
-            math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), tilt, est.position_w_m, config.geofence_min_w_m,
-            config.geofence_max_w_m, links.battery_v, links.ground_link_age_s, links.ground_link_seen,
-            mode == OFFBOARD, now - self._offboard_s, fold_error, payload,
-            max(0.0, self._payload_peak_kg - self._payload_mean_kg) if payload and self._payload_mean_kg is not None else 0.0,
-            self._saturated_since is not None,
-            self._finite, mode in (MISSION, TAKEOFF, LAND, DESCEND), self._settings_problems, v,
-            mode != DISARMED and links.board_restarts > self._board_restarts_at_arm, self.estimator.inconsistent_share)
+            time_s=now, armed=mode != DISARMED, in_air=mode not in (DISARMED, IDLE), mode=mode,
+            mocap_age_s=now - self._last_pose_s, mocap_jumps=self.estimator.jumps_in_a_row,
+            imu_age_s=now - self._last_imu_s, serial_age_s=links.serial_age_s,
+            watchdog_tripped=links.arduino_watchdog_tripped, estimator_converged=est.converged,
+            position_error_m=innovation, attitude_error_rad=est.last_attitude_innovation_rad,
+            speed_m_s=math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), tilt_rad=tilt,
+            position_w_m=est.position_w_m, geofence_min_w_m=config.geofence_min_w_m,
+            geofence_max_w_m=config.geofence_max_w_m, battery_v=links.battery_v,
+            ground_link_age_s=links.ground_link_age_s, ground_link_seen=links.ground_link_seen,
+            offboard=mode == OFFBOARD, offboard_age_s=now - self._offboard_s, fold_error_rad=fold_error,
+            payload_kg=payload,
+            mass_drop_kg=(max(0.0, self._payload_peak_kg - self._payload_mean_kg)
+                          if payload and self._payload_mean_kg is not None else 0.0),
+            saturated=self._saturated_since is not None, finite=self._finite,
+            autonomous=mode in (MISSION, TAKEOFF, LAND, DESCEND), settings_problems=self._settings_problems,
+            velocity_w_m_s=v, board_restarted=mode != DISARMED and links.board_restarts > self._board_restarts_at_arm,
+            mocap_inconsistent_share=self.estimator.inconsistent_share)
 
     def _react(self, now: float, state: FailsafeState, est: Estimate) -> None:
         """Fly the failsafe action that was just raised (never a lower one than is being flown)."""
@@ -928,12 +934,17 @@ class FlightCore:
         else:
             step_index, step_kind, phase, finished = -1, self.mode, self.mode, False
         telemetry = Telemetry(
-            now, self.mode, armed, est, setpoint.position_w_m, setpoint.velocity_w_m_s, self._fold, self._fold_cmd,
-            step_index, step_kind, phase, finished, control, now - self._last_pose_s, now - self._last_imu_s,
-            self.mode in (DISARMED, IDLE), fs.action.label, fs.active, links.battery_v,
-            _battery_remaining(links.battery_v), links.serial_age_s, links.ground_link_age_s,
-            mission.name if mission is not None else "", self._mission_id if mission is not None else "",
-            len(mission.steps) if mission is not None else 0, rotors, fs.names, target)
+            time_s=now, mode=self.mode, armed=armed, estimate=est, setpoint_w_m=setpoint.position_w_m,
+            setpoint_velocity_w_m_s=setpoint.velocity_w_m_s, fold_rad=self._fold, fold_command_rad=self._fold_cmd,
+            step_index=step_index, step_kind=step_kind, phase=phase, mission_finished=finished, control=control,
+            mocap_age_s=now - self._last_pose_s, imu_age_s=now - self._last_imu_s,
+            landed=self.mode in (DISARMED, IDLE), failsafe=fs.action.label, failsafe_reasons=fs.active,
+            battery_v=links.battery_v, battery_remaining=_battery_remaining(links.battery_v),
+            serial_age_s=links.serial_age_s, ground_link_age_s=links.ground_link_age_s,
+            mission_name=mission.name if mission is not None else "",
+            mission_id=self._mission_id if mission is not None else "",
+            step_count=len(mission.steps) if mission is not None else 0, rotor_speed_rad_s=rotors,
+            failsafe_rules=fs.names, target_w_m=target)
         events, self._events = tuple(self._events), []
         return FlightOutputs(actuators, telemetry, events)
 

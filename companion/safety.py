@@ -76,7 +76,7 @@ class SafetyConfig:
     land_speed_m_s: float = 0.4  # failsafe land rate
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Health:
     """Everything the checks and failsafes look at, for one tick (built by the flight core)."""
 
