@@ -51,8 +51,9 @@ attack: $(STAMP) browser
 	  tests/test_board_clock.py tests/test_ground.py $(PYTEST_ARGS)
 	$(BIN)/python -m pytest tests/test_flight_commands.py -k "spoofed or 1e9" $(PYTEST_ARGS)
 
+# Units and in-process closed loops, in about a minute: no real parts (tests/conftest.py), nothing slow.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS)
+	MQ_FUZZ_SCALE=0.25 $(BIN)/python -m pytest -m "not slow and not realtime and not integration" -n $(JOBS) $(PYTEST_ARGS)
 
 # The simulated vehicle in real time, the companion daemon and the panel (http://127.0.0.1:8080);
 # Ctrl-C stops all three. Fly the four experiments from the panel's mission chooser.
