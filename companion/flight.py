@@ -756,7 +756,9 @@ class FlightCore:
             saturated=self._saturated_since is not None, finite=self._finite,
             autonomous=mode in (MISSION, TAKEOFF, LAND, DESCEND), settings_problems=self._settings_problems,
             velocity_w_m_s=v, board_restarted=mode != DISARMED and links.board_restarts > self._board_restarts_at_arm,
-            mocap_inconsistent_share=self.estimator.inconsistent_share)
+            mocap_inconsistent_share=self.estimator.inconsistent_share,
+            # m̂ rests anywhere within K_p2,z / g of the mass it sees: the payload monitor's resolution
+            payload_resolution_kg=self.gains.asmc.k_p2[2] / vm.GRAVITY_M_S2 if config.controller.startswith("asmc") else 0.0)
 
     def _react(self, now: float, state: FailsafeState, est: Estimate) -> None:
         """Fly the failsafe action that was just raised (never a lower one than is being flown)."""

@@ -112,6 +112,9 @@ class Health:
     velocity_w_m_s: Vec3 = (0.0, 0.0, 0.0)
     board_restarted: bool = False  # the Arduino restarted (BOOT) since the vehicle armed
     mocap_inconsistent_share: float = 0.0  # share of the poses rejected as inconsistent (0.25 s average)
+    # How far the mass estimate may rest from the truth without any change of mass: the adaptive
+    # law's dead zone K_p2,z / g (companion/control/asmc.py); a smaller fall is no evidence.
+    payload_resolution_kg: float = 0.0
 
 
 # --------------------------------------------------------------------------- arming checks
@@ -357,7 +360,7 @@ def _fold(h: Health, c: SafetyConfig) -> str | None:
 
 
 def _payload(h: Health, c: SafetyConfig) -> str | None:
-    if h.payload_kg > 0.0 and h.mass_drop_kg > c.payload_drop_fraction * h.payload_kg:
+    if h.payload_kg > 0.0 and h.mass_drop_kg > max(c.payload_drop_fraction * h.payload_kg, h.payload_resolution_kg):
         return f"payload lost: mass estimate fell {h.mass_drop_kg * 1000:.0f} g (carrying {h.payload_kg * 1000:.0f} g)"
     return None
 
@@ -422,7 +425,8 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
     FailsafeRule("fold_servo", Action.HOLD, lambda c: c.fold_delay_s, _fold,
                  "servo feedback more than fold_error_rad from the command", "fold_delay_s", _CLEARS),
     FailsafeRule("payload_lost", Action.HOLD, lambda c: c.payload_delay_s, _payload,
-                 "mass estimate fell by payload_drop_fraction of the carried mass", "payload_delay_s", _CLEARS),
+                 "mass estimate fell by payload_drop_fraction of the carried mass, and by more than the estimate's"
+                 " resolution (the adaptive law's dead zone K_p2,z / g)", "payload_delay_s", _CLEARS),
     FailsafeRule("saturation", Action.LAND, lambda c: c.saturation_delay_s, _saturated,
                  "the mixer saturated continuously", "saturation_delay_s", _CLEARS),
 )

@@ -118,6 +118,20 @@ def test_each_failsafe_raises_its_action_after_its_delay_and_clears(rule_name, c
     assert calm[-1][1].action == Action.NONE
 
 
+def test_a_payload_fall_within_the_estimates_resolution_is_no_loss():
+    """Campaign grasp:32 (seed 0): 40 g carried, the estimate fell 18 g within the adaptive law's 25 g
+    dead zone, and "payload lost" held the vehicle with the box still in the gripper."""
+    resolution = 0.025
+    for drop, raised in ((0.018, False), (0.024, False), (0.030, True)):
+        state = run(FailsafeMachine(), 0.0, CONFIG.payload_delay_s + 0.1, payload_kg=0.040, mass_drop_kg=drop,
+                    payload_resolution_kg=resolution)[-1][1]
+        assert (state.action == Action.HOLD) == raised, (drop, state)
+    # a large payload keeps the fractional threshold: 35 % of 200 g is 70 g, above the resolution
+    state = run(FailsafeMachine(), 0.0, CONFIG.payload_delay_s + 0.1, payload_kg=0.2, mass_drop_kg=0.06,
+                payload_resolution_kg=resolution)[-1][1]
+    assert state.action == Action.NONE
+
+
 def test_battery_critical_lands_and_outranks_battery_low():
     machine = FailsafeMachine()
     state = run(machine, 0.0, CONFIG.battery_delay_s + 0.01, battery_v=10.2)[-1][1]
