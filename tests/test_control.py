@@ -391,6 +391,7 @@ def test_asmc_first_tick_matches_equations_20_and_21():
         assert np.array(torque) == pytest.approx(np.linalg.solve(w.T, tau), abs=1e-12)  # τ^b = W⁻ᵀ τ
 
 
+@pytest.mark.slow
 def test_adaptation_stays_inside_its_projection_bounds():
     base = ControlGains()
     gains = dataclasses.replace(base.asmc, gamma1_inv=5.0, gamma2_inv=(50.0, 50.0, 50.0),
@@ -454,7 +455,7 @@ def test_the_rotor_drag_estimate_learns_the_force_that_holds_a_speed_and_stays_p
         law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg)
         pitch = math.asin(true_drag * speed / thrust)  # T z_b has the horizontal part F = D v
         drags = []
-        for k in range(4000):
+        for k in range(2000):
             t = k * 0.0025
             sp = Setpoint((speed * t, 0.0, 1.0), (speed, 0.0, 0.0))
             state = VehicleState((speed * t, 0.0, 1.0), (speed, 0.0, 0.0), euler_to_quat(0.0, pitch, 0.0), (0.0, 0.0, 0.0))

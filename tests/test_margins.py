@@ -80,6 +80,7 @@ def shipped():
     return trims, results
 
 
+@pytest.mark.slow  # the module fixture measures 18 loops (20 s)
 def test_every_loop_at_every_fold_is_measured_and_printed(shipped):
     _, results = shipped
     table = mg.format_table(tuple(results.values()))
@@ -98,6 +99,7 @@ def test_every_loop_at_every_fold_is_measured_and_printed(shipped):
             assert results[fold, a].margins.phase_margin_deg == pytest.approx(results[fold, b].margins.phase_margin_deg, abs=1.0)
 
 
+@pytest.mark.slow  # the module fixture measures 18 loops (20 s)
 def test_a_delay_at_the_break_point_lowers_the_delay_margin_by_that_delay(shipped):
     trims, results = shipped
     before = results[0.0, "roll"].margins
@@ -106,6 +108,7 @@ def test_a_delay_at_the_break_point_lowers_the_delay_margin_by_that_delay(shippe
     assert before.delay_margin_ms - after.delay_margin_ms == pytest.approx(10.0, abs=1.0)
 
 
+@pytest.mark.slow  # the module fixture measures 18 loops (20 s)
 def test_the_measurement_is_inside_the_boundary_layer(shipped):
     # Four times the excitation gives the same loop: the controller is linear where it is measured.
     trims, results = shipped
@@ -113,6 +116,7 @@ def test_the_measurement_is_inside_the_boundary_layer(shipped):
     np.testing.assert_allclose(louder.loop_transfer, results[70.0, "z"].loop_transfer, rtol=0.02)
 
 
+@pytest.mark.slow  # the module fixture measures 18 loops (20 s)
 def test_the_predicted_delay_margin_is_where_the_closed_loop_goes_unstable(shipped):
     trims, results = shipped
     predicted = results[0.0, "roll"].margins.delay_margin_ms
@@ -121,21 +125,18 @@ def test_the_predicted_delay_margin_is_where_the_closed_loop_goes_unstable(shipp
     assert mg.is_unstable(trims[0.0], "roll", (predicted + tolerance) / 1000.0)
 
 
-# Issue 11's goal is GM ≥ 6 dB, PM ≥ 45°, DM ≥ 20 ms on every loop at every fold. The shipped gains
-# meet the gain and delay margins everywhere and every goal on yaw; the phase margin of roll, pitch,
-# x, y and z is still short of 45° (README, "Loop margins": the gains that reach it cost the circle
-# 8 → 22 mm rms), so that part of the goal is checked on the loops that meet it, and stays open.
-PHASE_GOAL_LOOPS = ("yaw",)
+# Issue 11's goal is GM ≥ 6 dB, PM ≥ 45°, DM ≥ 20 ms on every loop at every fold, at the 400 Hz ESC
+# refresh the shipped sketch drives (README, "Loop margins"; before the softer position loop of
+# 2026-12-18 roll and pitch had 30° and x, y, z 40°).
 
 
-def test_shipped_gains_keep_the_gain_and_delay_margin_goals_on_every_loop(shipped):
-    """GM ≥ 6 dB and DM ≥ 20 ms on every loop at every fold (ESC refresh 400 Hz); every goal on yaw."""
+@pytest.mark.slow  # the module fixture measures 18 loops (20 s)
+def test_shipped_gains_meet_every_margin_goal_on_every_loop_at_every_fold(shipped):
+    """GM ≥ 6 dB, PM ≥ 45° and DM ≥ 20 ms on roll, pitch, yaw, x, y, z at 0°, 35° and 70° (ESC 400 Hz)."""
     _, results = shipped
     misses = [f"{fold:g}° {loop}: GM {r.margins.gain_margin_db:.1f} dB, PM {r.margins.phase_margin_deg:.1f}°, "
               f"DM {r.margins.delay_margin_ms:.1f} ms"
-              for (fold, loop), r in results.items()
-              if not (r.margins.gain_margin_db >= mg.GOAL_GAIN_MARGIN_DB and r.margins.delay_margin_ms >= mg.GOAL_DELAY_MARGIN_MS)
-              or (loop in PHASE_GOAL_LOOPS and not r.margins.meets_goals())]
+              for (fold, loop), r in results.items() if not r.margins.meets_goals()]
     assert not misses, "loops below the goals:\n" + "\n".join(misses)
 
 

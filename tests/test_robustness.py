@@ -207,6 +207,7 @@ def test_draws_stay_within_the_issues_ranges_and_cover_them():
     assert any(len(d.stalls) == 2 for d in draws) and any(not d.stalls for d in draws)
 
 
+@pytest.mark.slow
 def test_a_draw_flies_the_same_flight_bit_for_bit():
     d = rb.draw("steps", 5, 2)
     a = run_step(d.step_case, seed=d.plant_seed, plant_config=rb.plant_config(d))
@@ -307,6 +308,7 @@ def test_robustness_refuses_bad_arguments_with_what_and_the_limit(argv, message,
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_robustness_writes_its_table_json_and_figure_and_replays_a_draw(tmp_path, capsys):
     main(["robustness", "--cases", "steps", "--n", "2", "--seed", "3", "--out", str(tmp_path)])
     data = json.loads((tmp_path / "robustness.json").read_text())

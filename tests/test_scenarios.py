@@ -18,7 +18,7 @@ from companion.mission import MissionRejected, load_and_validate
 from sim_bridge.scenarios import load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-SEEDS = (0, 1, 2)
+SEEDS = (0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow))  # make test-fast: seed 0
 _cache: dict = {}
 
 
@@ -57,6 +57,7 @@ def test_grasp_carries_the_box_and_learns_its_mass(seed):
     assert m["mass_estimate_err"] <= 0.05
 
 
+@pytest.mark.slow
 def test_grasp_without_adaptation_would_be_nine_percent_off():
     _, world = load_scenario("grasp")
     true_total = vm.VehicleParams().mass_kg + world.payload[0].mass_kg
@@ -86,6 +87,7 @@ def test_traverse_gap_with_folding_forbidden_is_rejected_with_the_widths():
     assert str(path) in text
 
 
+@pytest.mark.slow
 def test_scenario_cli_json_and_plot(tmp_path):
     figure = tmp_path / "hover.png"
     out = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "scenario", "hover-morph", "--controller", "asmc",
@@ -105,6 +107,7 @@ def test_unknown_scenario_and_controller_are_refused():
         run_scenario("hover-morph", "lqr")
 
 
+@pytest.mark.slow
 def test_same_seed_flies_the_same_scenario():
     a = run_scenario("traverse-gap", "asmc", 5)
     b = run_scenario("traverse-gap", "asmc", 5)
