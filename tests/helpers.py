@@ -41,6 +41,58 @@ def hardware_priority() -> None:
         pass
 
 
+BROWSER_NICE = -10
+BROWSER_PROCESSES = ("chrom", "headless", "node")  # Chromium's processes and Playwright's driver
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids
+
+
+def ahead_of_load(nice: int = BROWSER_NICE) -> dict[int, int]:
+    """This test process's threads (the panel's server) and the browser's processes it started
+    (Chromium and Playwright's driver) at `nice`, when root (as CI is): the operator's browser runs on the operator's laptop, not beside
+    the vehicle's load. Beside two CPU hogs on 2 cores, Chromium's software WebGL drew no frame for
+    60 s and Playwright's click timed out (issue 13). Returns the previous values, for `restore`."""
+    before: dict[int, int] = {}
+    me = os.getpid()
+    todo, seen = [me], set()
+    while todo:
+        pid = todo.pop()
+        if pid in seen:
+            continue
+        seen.add(pid)
+        todo += _children(pid)
+        try:
+            name = Path(f"/proc/{pid}/comm").read_text().strip()
+        except OSError:
+            continue
+        if pid != me and not name.startswith(BROWSER_PROCESSES):  # the daemons keep the unit's priorities
+            continue
+        for task in Path(f"/proc/{pid}/task").glob("*"):
+            tid = int(task.name)
+            try:
+                before[tid] = os.getpriority(os.PRIO_PROCESS, tid)
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+            except OSError:  # not root, or gone
+                before.pop(tid, None)
+    return before
+
+
+def restore(before: dict[int, int]) -> None:
+    for tid, nice in before.items():
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except OSError:
+            pass
+
+
 def daemon_config(tmp: Path, name: str, clock: str = "sensor", vehicle_id: str = "sim1", zenoh: str = "") -> Path:
     """deploy/config/sitl.toml with absolute paths, logs in ``tmp``, and ``zenoh`` as its [zenoh] keys."""
     text = (DEPLOY / "config" / "sitl.toml").read_text()

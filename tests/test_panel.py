@@ -16,7 +16,7 @@ import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.worldfile import load_world
-from tests.helpers import BIN, DEPLOY, ROOT, Sim, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
+from tests.helpers import ahead_of_load, restore, BIN, DEPLOY, ROOT, Sim, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
@@ -70,6 +70,7 @@ def test_the_panel_flies_traverse_gap_from_the_mission_chooser(stack):
     assert fleet.wait_for(lambda: fleet.latest("sim1").estimate_converged, 60.0)
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        priorities = ahead_of_load()
         try:
             page = browser.new_page(viewport={"width": 1100, "height": 720})
             page.goto(stack["url"])
@@ -106,6 +107,7 @@ def test_the_panel_flies_traverse_gap_from_the_mission_chooser(stack):
             page.screenshot(path=str(ARTIFACTS / "traverse-gap-page.png"))
         finally:
             browser.close()
+            restore(priorities)
     assert done
     assert armed and still_armed and killed  # cancel changed nothing; the confirmed kill stopped the motors
     results = [e.result for e in fleet.events("sim1") if e.result and e.result != "started"]

@@ -34,7 +34,7 @@ import pandas as pd
 import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
-from tests.helpers import (DEPLOY, ROOT, Sim, daemon_config, free_port, hardware_priority, start_daemon, stop_daemon,
+from tests.helpers import (DEPLOY, ahead_of_load, restore, ROOT, Sim, daemon_config, free_port, hardware_priority, start_daemon, stop_daemon,
                            zenoh_peer)
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
@@ -83,10 +83,12 @@ def stack(tmp_path_factory):
     panel = Panel(fleet, DEPLOY / "missions", port=free_port()).start()
     pw = playwright.sync_playwright().start()
     browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+    priorities = ahead_of_load()
     try:
         yield SimpleNamespace(tmp=tmp, sim=sim, relay=relay, daemon=daemon, fleet=fleet, panel=panel, browser=browser)
     finally:
         browser.close()
+        restore(priorities)
         pw.stop()
         panel.stop()
         fleet.close()

@@ -31,7 +31,7 @@ import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
 from groundstation.panel_access import COOKIE, make_policy
-from tests.helpers import BIN, DEPLOY, ROOT, BarePty, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
+from tests.helpers import ahead_of_load, restore, BIN, DEPLOY, ROOT, BarePty, daemon_config, free_port, start_daemon, stop_daemon, zenoh_peer
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright (make test installs it)")
 websockets_sync = pytest.importorskip("websockets.sync.client")
@@ -115,6 +115,7 @@ def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("panel-security")
     links, daemons, endpoints = [ReadPty(), ReadPty()], [], []
     fleet = panel = pw = browser = None
+    priorities: dict[int, int] = {}
     lines: list[str] = []
     try:
         for vid, link in zip(("sim1", "sim2"), links):
@@ -127,12 +128,14 @@ def stack(tmp_path_factory):
                       log=lines.append).start()
         pw = playwright.sync_playwright().start()
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        priorities = ahead_of_load()
         base = f"http://127.0.0.1:{panel.port}"
         yield SimpleNamespace(fleet=fleet, panel=panel, browser=browser, base=base, ws=f"ws://127.0.0.1:{panel.port}/",
                               lines=lines, daemons=daemons)
     finally:
         if browser is not None:
             browser.close()
+        restore(priorities)
         if pw is not None:
             pw.stop()
         if panel is not None:
