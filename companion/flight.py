@@ -483,8 +483,7 @@ class FlightCore:
                 return self._refuse("fold", f"the vehicle is in {mode}: hold first")
             self._fold_target, self._fold_target_rate = target, rate
             if isinstance(cmd, Gripper):  # closing on an object: track the payload from the estimate now
-                self._payload_base_kg, self._payload_peak_kg = (self._mass_estimate if cmd.close else None), 0.0
-                self._payload_mean_kg = None
+                self._track_payload_from(self._mass_estimate if cmd.close else None)
             self._event("info", f"folding to {math.degrees(target):.0f}°" if not isinstance(cmd, Gripper)
                         else ("closing the gripper" if cmd.close else "opening the gripper"))
             return ACCEPTED
@@ -665,8 +664,7 @@ class FlightCore:
             self._event("warning", f"mission '{self._mission.name}' ended: {text}", EventKind.MISSION_ENDED, self._mission.name)
         self._mission, self._mission_id, self._paused_step = None, "", -1
         self._touchdown_since = None
-        self._payload_peak_kg = 0.0
-        self._payload_base_kg = self._payload_mean_kg = None
+        self._track_payload_from(None)
         if self._pending_gains is not None:
             self.gains, self._pending_gains = self._pending_gains, None
             self.controller = make_controller(self.config.controller, self.params, self.gains)
@@ -757,8 +755,7 @@ class FlightCore:
             autonomous=mode in (MISSION, TAKEOFF, LAND, DESCEND), settings_problems=self._settings_problems,
             velocity_w_m_s=v, board_restarted=mode != DISARMED and links.board_restarts > self._board_restarts_at_arm,
             mocap_inconsistent_share=self.estimator.inconsistent_share,
-            # m̂ rests anywhere within K_p2,z / g of the mass it sees: the payload monitor's resolution
-            payload_resolution_kg=self.gains.asmc.k_p2[2] / vm.GRAVITY_M_S2 if config.controller.startswith("asmc") else 0.0)
+            payload_resolution_kg=self.controller.law.mass_resolution_kg)
 
     def _react(self, now: float, state: FailsafeState, est: Estimate) -> None:
         """Fly the failsafe action that was just raised (never a lower one than is being flown)."""
@@ -970,11 +967,9 @@ class FlightCore:
         mass = self._mass_estimate = control.mass_estimate_kg
         dt, self._payload_t = now - self._payload_t, now
         if self._fold_cmd < self.params.frame.fold_max_rad - math.radians(1.0):  # the gripper is open
-            self._payload_base_kg, self._payload_peak_kg, self._payload_mean_kg = None, 0.0, None
+            self._track_payload_from(None)
         elif grasping:
-            if self._payload_base_kg is None:
-                self._payload_base_kg = mass
-            self._payload_peak_kg, self._payload_mean_kg = 0.0, None
+            self._track_payload_from(mass if self._payload_base_kg is None else self._payload_base_kg)
         elif self._payload_base_kg is not None and control.adapting:
             mean = self._payload_mean_kg
             if mean is None:
@@ -983,6 +978,10 @@ class FlightCore:
                 mean += (mass - mean) * min(1.0, dt / PAYLOAD_FILTER_S)
             self._payload_mean_kg = mean
             self._payload_peak_kg = max(self._payload_peak_kg, mean)
+
+    def _track_payload_from(self, base_kg: float | None) -> None:
+        """Start tracking a payload with m̂ = `base_kg` as its baseline (None: carrying nothing)."""
+        self._payload_base_kg, self._payload_peak_kg, self._payload_mean_kg = base_kg, 0.0, None
 
     def _limit_yaw(self, dt: float, setpoint: Setpoint) -> Setpoint:
         """The heading reference turns toward the setpoint's at `max_yaw_rate_rad_s` at most: a

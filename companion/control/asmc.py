@@ -108,6 +108,12 @@ class AdaptiveSlidingModeController:
         return self._mass
 
     @property
+    def mass_resolution_kg(self) -> float:
+        """K_p2,z / g: inside the boundary layer eq. 23 adapts on Δ1 = 0 and stops, and the switching
+        term carries up to K_p2,z of force error, so m̂ may rest anywhere within this of the mass it sees."""
+        return self._kp2[2] / GRAVITY_M_S2
+
+    @property
     def drag_estimate_kg_s(self) -> float:
         """d̂: the horizontal rotor-drag coefficient (N per m/s) the feed-forward uses."""
         return self._drag

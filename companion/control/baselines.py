@@ -58,6 +58,11 @@ class CascadePid:
         return self._mass
 
     @property
+    def mass_resolution_kg(self) -> float:
+        """0: the mass is the nominal one, never estimated."""
+        return 0.0
+
+    @property
     def adapting(self) -> bool:
         """Never: the cascade learns no model."""
         return False

@@ -39,6 +39,7 @@ class ControlLaw(Protocol):
     """What `Controller` needs from a law (ASMC or PID)."""
 
     mass_estimate_kg: float
+    mass_resolution_kg: float  # how far the estimate may rest from the mass it sees with no change of mass
     inertia_estimate_kgm2: Vec3
     disturbance_estimate: tuple[Vec3, Vec3]
     adapting: bool  # the estimates adapted on the last tick
