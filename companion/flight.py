@@ -18,10 +18,13 @@ import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields, replace
+from typing import Any, Callable
 
 import numpy as np
 
 from companion import vehicle as vm
+from companion.command_table import NOOP, RUN, kind_of, subject_of
+from companion.command_table import TABLE as COMMANDS
 from companion.control.controller import Controller, make_controller
 from companion.control.gains import ControlGains
 from companion.control.types import ControlOutput, Setpoint, VehicleState
@@ -386,127 +389,125 @@ class FlightCore:
             return self._refuse(type(cmd).__name__, f"internal error: {exc!r}")
 
     def _command(self, now: float, cmd: Command) -> CommandResult:
-        mode = self.mode
-        in_air = mode not in (DISARMED, IDLE)
-        if isinstance(cmd, OffboardSetpoint):
-            return self._offboard_setpoint(now, cmd)
-        if isinstance(cmd, Kill):
-            if mode != DISARMED:
-                self._disarm("critical", "killed: motors stopped by command")
+        """One command through the mode × command table (companion/command_table.py)."""
+        rule = COMMANDS.get(kind_of(cmd))
+        if rule is None:
+            return refused(f"unknown command {type(cmd).__name__}")
+        cell = rule.cell(self.mode)
+        if cell == NOOP:
             return ACCEPTED
-        if isinstance(cmd, Arm):
-            if mode != DISARMED:
-                return refused("already armed")
-            reasons = self.arming_report(now)
-            if reasons:
-                return self._refuse("arming", *reasons)
-            self.mode = IDLE
-            self._board_restarts_at_arm = self._links.board_restarts
-            self.controller.reset()
-            self._hold_w_m = self.estimator.estimate().position_w_m
-            self._yaw_sp = self._yaw_now()
-            self._event("info", "armed", EventKind.ARMED)
-            return ACCEPTED
-        if isinstance(cmd, Disarm):
-            if mode == DISARMED:
-                return ACCEPTED
-            if in_air:
-                return self._refuse("disarming", "in flight: land first, or kill")
-            self._disarm("info", "disarmed")
-            return ACCEPTED
-        if isinstance(cmd, StartMission):
-            return self._start_mission(now, cmd.mission, cmd.mission_id, cmd.checked_against is self.envelope)
-        if isinstance(cmd, Takeoff):
-            if mode == DISARMED:
-                return self._refuse("takeoff", "disarmed: arm first")
-            if mode != IDLE:
-                return self._refuse("takeoff", "already flying")
+        what = subject_of(cmd, rule)
+        if cell != RUN:
+            return self._refuse(what, cell)
+        if rule.flies:
             blocked = self._flying_blocked()
             if blocked:
-                return self._refuse("takeoff", *blocked)
-            mission = Mission("takeoff", (StepTakeoff(cmd.altitude_m, speed_m_s=0.5),))
-            errors = self.check_mission(mission)
-            if errors:
-                return self._refuse("takeoff", *(e.message for e in errors))
-            self._run(now, mission, TAKEOFF)
-            self._event("info", f"taking off to {cmd.altitude_m:.2f} m")
+                return self._refuse(what, *blocked)
+        handler: Callable[[float, Any], CommandResult] = getattr(self, rule.handler)
+        return handler(now, cmd)
+
+    # The table's handlers: each runs only in a mode where its row says RUN (and, for a row that
+    # flies, with no failsafe at hold or above active).
+
+    def _kill(self, now: float, cmd: Kill) -> CommandResult:
+        self._disarm("critical", "killed: motors stopped by command")
+        return ACCEPTED
+
+    def _arm(self, now: float, cmd: Arm) -> CommandResult:
+        reasons = self.arming_report(now)
+        if reasons:
+            return self._refuse("arming", *reasons)
+        self.mode = IDLE
+        self._board_restarts_at_arm = self._links.board_restarts
+        self.controller.reset()
+        self._hold_w_m = self.estimator.estimate().position_w_m
+        self._yaw_sp = self._yaw_now()
+        self._event("info", "armed", EventKind.ARMED)
+        return ACCEPTED
+
+    def _disarm_command(self, now: float, cmd: Disarm) -> CommandResult:
+        self._disarm("info", "disarmed")
+        return ACCEPTED
+
+    def _takeoff(self, now: float, cmd: Takeoff) -> CommandResult:
+        mission = Mission("takeoff", (StepTakeoff(cmd.altitude_m, speed_m_s=0.5),))
+        errors = self.check_mission(mission)
+        if errors:
+            return self._refuse("takeoff", *(e.message for e in errors))
+        self._run(now, mission, TAKEOFF)
+        self._event("info", f"taking off to {cmd.altitude_m:.2f} m")
+        return ACCEPTED
+
+    def _start_mission(self, now: float, cmd: StartMission) -> CommandResult:
+        mission = cmd.mission
+        errors = [] if cmd.checked_against is self.envelope else self.check_mission(mission)
+        if errors:
+            return self._refuse(f"mission '{mission.name}'", *(str(e) for e in errors))
+        self._run(now, mission, MISSION)
+        self._mission, self._mission_id, self._paused_step = mission, cmd.mission_id, -1
+        self._event("info", f"mission '{mission.name}' started", EventKind.MISSION_STARTED, mission.name)
+        return ACCEPTED
+
+    def _hold_command(self, now: float, cmd: Hold) -> CommandResult:
+        self._hold(now, "holding")
+        return ACCEPTED
+
+    def _resume(self, now: float, cmd: Resume) -> CommandResult:
+        if self._mission is None or self._paused_step < 0:
+            return self._refuse("resume", "no paused mission")
+        rest = tuple(replace(step, at_s=None) for step in self._mission.steps[self._paused_step:])
+        mission = replace(self._mission, steps=rest)
+        self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self._fold_cmd)
+        self._step_offset = self._paused_step
+        self.mode = MISSION
+        self._last_step = -1
+        self._event("info", f"mission '{self._mission.name}' resumed at step {self._paused_step + 1}")
+        self._paused_step = -1
+        return ACCEPTED
+
+    def _land_command(self, now: float, cmd: Land) -> CommandResult:
+        self._mission, self._mission_id, self._paused_step = None, "", -1
+        self._land(now)
+        return ACCEPTED
+
+    def _abort(self, now: float, cmd: Abort) -> CommandResult:
+        if self.mode == IDLE:
+            self._disarm("info", "aborted on the ground: disarmed")
             return ACCEPTED
-        if isinstance(cmd, (Land, Abort)):
-            if not in_air:
-                if isinstance(cmd, Abort) and mode == IDLE:
-                    self._disarm("info", "aborted on the ground: disarmed")
-                    return ACCEPTED
-                return self._refuse("land", "on the ground")
-            if mode == DESCEND:
-                return self._refuse("land", "descending blind: no position to land with")
-            if mode == LAND:
-                return ACCEPTED
-            if isinstance(cmd, Abort) and self._mission is not None:
-                self._event("warning", f"mission '{self._mission.name}' aborted", EventKind.MISSION_ENDED, self._mission.name)
-            self._mission, self._mission_id, self._paused_step = None, "", -1
-            self._land(now)
-            return ACCEPTED
-        if isinstance(cmd, Hold):
-            if not in_air:
-                return self._refuse("hold", "on the ground")
-            if mode == DESCEND:
-                return self._refuse("hold", "descending blind: no position to hold")
-            self._hold(now, "holding")
-            return ACCEPTED
-        if isinstance(cmd, Resume):
-            if mode != HOLD or self._mission is None or self._paused_step < 0:
-                return self._refuse("resume", "no paused mission")
-            blocked = self._flying_blocked()
-            if blocked:
-                return self._refuse("resume", *blocked)
-            rest = tuple(replace(step, at_s=None) for step in self._mission.steps[self._paused_step:])
-            mission = replace(self._mission, steps=rest)
-            self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self._fold_cmd)
-            self._step_offset = self._paused_step
-            self.mode = MISSION
-            self._last_step = -1
-            self._event("info", f"mission '{self._mission.name}' resumed at step {self._paused_step + 1}")
-            self._paused_step = -1
-            return ACCEPTED
-        if isinstance(cmd, (SetFold, Gripper)):
-            frame = self.params.frame
-            if isinstance(cmd, Gripper):
-                target, rate = (frame.fold_max_rad if cmd.close else frame.fold_min_rad), None
-            else:
-                target, rate = cmd.fold_rad, cmd.rate_rad_s
-                if not (math.isfinite(target) and frame.fold_min_rad - 1e-9 <= target <= frame.fold_max_rad + 1e-9):
-                    return self._refuse("fold", f"fold angle must be within {math.degrees(frame.fold_min_rad):.0f}–"
-                                                f"{math.degrees(frame.fold_max_rad):.0f}°")
-                if rate is not None and not (math.isfinite(rate) and rate > 0.0):
-                    return self._refuse("fold", "fold rate must be positive")
-            if mode in (MISSION, TAKEOFF, LAND, DESCEND):
-                return self._refuse("fold", f"the vehicle is in {mode}: hold first")
-            self._fold_target, self._fold_target_rate = target, rate
-            if isinstance(cmd, Gripper):  # closing on an object: track the payload from the estimate now
-                self._track_payload_from(self._mass_estimate if cmd.close else None)
-            self._event("info", f"folding to {math.degrees(target):.0f}°" if not isinstance(cmd, Gripper)
-                        else ("closing the gripper" if cmd.close else "opening the gripper"))
-            return ACCEPTED
-        if isinstance(cmd, SetOffboard):
-            if not cmd.enabled:
-                if mode == OFFBOARD:
-                    self._hold(now, "offboard ended: holding")
-                return ACCEPTED
-            if mode == DISARMED:
-                return self._refuse("offboard", "disarmed: arm first")
-            if mode in (LAND, DESCEND):
-                return self._refuse("offboard", f"the vehicle is in {mode}")
-            blocked = self._flying_blocked()
-            if blocked:
-                return self._refuse("offboard", *blocked)
-            if self._offboard_sp is None or now - self._offboard_s > self.config.safety.offboard_timeout_s:
-                return self._refuse("offboard", "send setpoints first (none in the last "
-                                                f"{self.config.safety.offboard_timeout_s:g} s)")
-            self._executor, self._mission, self._paused_step = None, None, -1
-            self.mode = OFFBOARD
-            self._event("info", "offboard control")
-            return ACCEPTED
-        return refused(f"unknown command {type(cmd).__name__}")
+        if self._mission is not None:
+            self._event("warning", f"mission '{self._mission.name}' aborted", EventKind.MISSION_ENDED, self._mission.name)
+        return self._land_command(now, Land())
+
+    def _fold_command(self, now: float, cmd: SetFold | Gripper) -> CommandResult:
+        frame = self.params.frame
+        if isinstance(cmd, Gripper):
+            target, rate = (frame.fold_max_rad if cmd.close else frame.fold_min_rad), None
+        else:
+            target, rate = cmd.fold_rad, cmd.rate_rad_s
+            if not (math.isfinite(target) and frame.fold_min_rad - 1e-9 <= target <= frame.fold_max_rad + 1e-9):
+                return self._refuse("fold", f"fold angle must be within {math.degrees(frame.fold_min_rad):.0f}–"
+                                            f"{math.degrees(frame.fold_max_rad):.0f}°")
+            if rate is not None and not (math.isfinite(rate) and rate > 0.0):
+                return self._refuse("fold", "fold rate must be positive")
+        self._fold_target, self._fold_target_rate = target, rate
+        if isinstance(cmd, Gripper):  # closing on an object: track the payload from the estimate now
+            self._track_payload_from(self._mass_estimate if cmd.close else None)
+        self._event("info", f"folding to {math.degrees(target):.0f}°" if not isinstance(cmd, Gripper)
+                    else ("closing the gripper" if cmd.close else "opening the gripper"))
+        return ACCEPTED
+
+    def _offboard_on(self, now: float, cmd: SetOffboard) -> CommandResult:
+        timeout = self.config.safety.offboard_timeout_s
+        if self._offboard_sp is None or now - self._offboard_s > timeout:
+            return self._refuse("offboard", f"send setpoints first (none in the last {timeout:g} s)")
+        self._executor, self._mission, self._paused_step = None, None, -1
+        self.mode = OFFBOARD
+        self._event("info", "offboard control")
+        return ACCEPTED
+
+    def _offboard_off(self, now: float, cmd: SetOffboard) -> CommandResult:
+        self._hold(now, "offboard ended: holding")
+        return ACCEPTED
 
     def _offboard_setpoint(self, now: float, cmd: OffboardSetpoint) -> CommandResult:
         """Take an offboard target. A target outside the flyable volume is clipped to it (the client
@@ -616,22 +617,6 @@ class FlightCore:
             self._event("info", "offboard velocity inside the flyable volume again")
         self._offboard_point = target
         return Setpoint(target, (held[0], held[1], held[2]), yaw_rad=sp.yaw_rad)
-
-    def _start_mission(self, now: float, mission: Mission, mission_id: str, checked: bool = False) -> CommandResult:
-        errors = [] if checked else self.check_mission(mission)
-        if errors:
-            return self._refuse(f"mission '{mission.name}'", *(str(e) for e in errors))
-        if self.mode == DISARMED:
-            return self._refuse(f"mission '{mission.name}'", "disarmed: arm first")
-        if self.mode not in (IDLE, HOLD):
-            return self._refuse(f"mission '{mission.name}'", f"the vehicle is in {self.mode}: hold first")
-        blocked = self._flying_blocked()
-        if blocked:
-            return self._refuse(f"mission '{mission.name}'", *blocked)
-        self._run(now, mission, MISSION)
-        self._mission, self._mission_id, self._paused_step = mission, mission_id, -1
-        self._event("info", f"mission '{mission.name}' started", EventKind.MISSION_STARTED, mission.name)
-        return ACCEPTED
 
     def _run(self, now: float, mission: Mission, mode: str) -> None:
         self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self._fold_cmd)

@@ -472,8 +472,10 @@ def write_document(path: str | Path, table: str) -> None:
     else:
         text = text.rstrip("\n") + "\n\n## Measured outcome of every fault\n\n" + block + "\n"
     # and the tables generated from the code itself (tests/test_safety.py compares them)
+    from companion.command_table import markdown as commands_markdown
     from companion.safety import arming_markdown, rules_markdown
-    for marker, generated in (("rules", rules_markdown()), ("arming", arming_markdown())):
+    for marker, generated in (("rules", rules_markdown()), ("arming", arming_markdown()),
+                              ("commands", commands_markdown())):
         begin, end = f"<!-- {marker}:begin -->\n", f"\n<!-- {marker}:end -->"
         if begin in text and end in text:
             head, rest = text.split(begin, 1)

@@ -3,6 +3,7 @@ each is accepted or refused with its reasons, and a refused command changes noth
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -35,10 +36,11 @@ class Pilot:
         self.records: list = []  # the Events themselves: kind and subject for code
         self.telemetry = []
         self.script = None
+        self.blind = False  # True: the motion capture is cut (no poses reach the core)
         self.sim = LockstepSim(self.plant, self._fly)
 
     def _fly(self, now, observation):
-        out = self.core.step(now, FlightInputs(observation.mocap, observation.imu, LINKS))
+        out = self.core.step(now, FlightInputs(() if self.blind else observation.mocap, observation.imu, LINKS))
         self.events.extend(e.text for e in out.events)
         self.records.extend(out.events)
         self.telemetry.append(out.telemetry)
@@ -432,3 +434,72 @@ def test_spoofed_poses_mixed_with_the_real_ones_are_detected_and_the_vehicle_des
     drift = float(np.max(np.linalg.norm(traj.position_w_m[:, :2] - np.array(hover[:2]), axis=1)))
     assert drift < 0.3, drift  # it descended where it was: no fly-away
     assert traj.touchdowns and traj.touchdowns[0][1] < 1.0, traj.touchdowns  # a soft landing, not a fall
+
+
+def _modes_flown() -> dict:
+    """A flight core in each mode, reached by flying as a pilot does (copied with its airframe, so
+    each command is tried on its own): disarmed, idle, takeoff, hold, mission, land, offboard, and
+    descend (the motion capture cut in hold)."""
+    pilot = Pilot()
+    pilot.converge()
+    snapshots = {"disarmed": copy.deepcopy(pilot)}
+    assert pilot.command(Arm()).accepted
+    snapshots["idle"] = copy.deepcopy(pilot)
+    assert pilot.command(Takeoff(1.0)).accepted
+    pilot.fly(0.5)
+    snapshots["takeoff"] = copy.deepcopy(pilot)
+    pilot.fly(6.0, until=lambda: pilot.core.mode == "hold")
+    snapshots["hold"] = hold = copy.deepcopy(pilot)
+    mission = Mission("out-and-back", (Goto((0.5, 0.0, 1.0)), Goto((0.0, 0.0, 1.0))))
+    assert pilot.command(StartMission(mission)).accepted
+    pilot.fly(0.3)
+    snapshots["mission"] = copy.deepcopy(pilot)
+    assert pilot.command(Land()).accepted
+    pilot.fly(0.3)
+    snapshots["land"] = pilot
+    pilot = copy.deepcopy(hold)
+    pilot.fly(0.1, lambda now, t: pilot.core.command(now, OffboardSetpoint(now, (0.0, 0.0, 1.0))))
+    assert pilot.command(SetOffboard(True)).accepted
+    snapshots["offboard"] = pilot
+    pilot = copy.deepcopy(hold)
+    pilot.blind = True
+    pilot.fly(1.0, until=lambda: pilot.core.mode == "descend")
+    snapshots["descend"] = pilot
+    cores = {mode: p.core for mode, p in snapshots.items()}
+    assert {mode: core.mode for mode, core in cores.items()} == {mode: mode for mode in cores}
+    return cores
+
+
+def test_every_command_in_every_mode_does_what_the_table_says():
+    """The mode × command table (companion/command_table.py, deploy/SAFETY.md) is what the core does:
+    a refusal there is this refusal here and changes no mode; an accepted no-op changes nothing."""
+    from companion.command_table import NOOP, RUN, TABLE, kind_of
+    cores = _modes_flown()
+    mission = Mission("short", (TakeoffStep(1.0), Hover(1.0)))
+    commands = (Kill(), Arm(), Disarm(), Takeoff(1.0), StartMission(mission), Hold(), Resume(), Land(), Abort(),
+                SetFold(math.radians(30.0)), Gripper(True), SetOffboard(True), SetOffboard(False),
+                OffboardSetpoint(0.0, (0.0, 0.0, 1.0)))
+    assert sorted(kind_of(c) for c in commands) == sorted(TABLE), "every row of the table is tried"
+    handler_refusals = {("Resume", "hold"): "no paused mission"}
+    tried = 0
+    for mode, flown in cores.items():
+        for cmd in commands:
+            core = copy.deepcopy(flown)
+            now = core._now
+            if isinstance(cmd, SetOffboard) and cmd.enabled:
+                core.command(now, OffboardSetpoint(now, (0.0, 0.0, 1.0)))
+            cell = TABLE[kind_of(cmd)].cell(core.mode)
+            result = core.command(now, dataclasses.replace(cmd, time_s=now) if isinstance(cmd, OffboardSetpoint) else cmd)
+            tried += 1
+            if cell == NOOP:
+                assert result.accepted and core.mode == mode, (mode, cmd, result)
+            elif cell == RUN:
+                expected = handler_refusals.get((kind_of(cmd), mode))
+                if expected is None:
+                    assert result.accepted, (mode, cmd, result)
+                else:
+                    assert not result.accepted and expected in result.reason, (mode, cmd, result)
+            else:
+                assert not result.accepted and cell in result.reasons, (mode, cmd, result)
+                assert core.mode == mode, (mode, cmd)
+    assert tried == len(cores) * len(commands)

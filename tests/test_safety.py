@@ -189,7 +189,9 @@ def test_every_rule_is_documented_in_the_generated_table():
 def test_safety_md_carries_the_tables_the_code_generates():
     from pathlib import Path
     text = (Path(__file__).resolve().parents[1] / "deploy" / "SAFETY.md").read_text(encoding="utf-8")
-    for marker, table in (("rules", safety.rules_markdown()), ("arming", safety.arming_markdown())):
+    from companion.command_table import markdown as commands_markdown
+    for marker, table in (("rules", safety.rules_markdown()), ("arming", safety.arming_markdown()),
+                          ("commands", commands_markdown())):
         inside = text.split(f"<!-- {marker}:begin -->\n", 1)[1].split(f"\n<!-- {marker}:end -->", 1)[0]
         assert inside == table, f"deploy/SAFETY.md's {marker} table is stale: regenerate it (mq-sim safety-report)"
     for field in dataclasses.fields(SafetyConfig):

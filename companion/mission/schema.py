@@ -96,6 +96,9 @@ class SourceMap:
     file: str = "<mission>"
     refs: Mapping[str, SourceRef] = field(default_factory=lambda: MappingProxyType({}))
 
+    def __deepcopy__(self, memo: dict[int, object]) -> "SourceMap":
+        return self  # immutable all the way down (a read-only mapping of frozen refs); copy.deepcopy cannot copy a mappingproxy
+
     def ref(self, path: str) -> SourceRef:
         """Return the source of ``path``, falling back to its nearest recorded parent."""
         tail = ""
