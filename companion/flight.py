@@ -14,9 +14,7 @@ The core converts both ways with the model's r_CoG(α), so folding does not move
 
 from __future__ import annotations
 
-import functools
 import math
-from collections import deque
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Callable
 
@@ -25,10 +23,12 @@ import numpy as np
 from companion import vehicle as vm
 from companion.command_table import NOOP, RUN, kind_of, subject_of
 from companion.command_table import TABLE as COMMANDS
+from companion.cog_frame import CogFrame
 from companion.control.controller import Controller, make_controller
 from companion.control.gains import ControlGains
-from companion.control.types import ControlOutput, Setpoint, VehicleState
+from companion.control.types import ControlOutput, Setpoint
 from companion.estimation import Estimate, Estimator, EstimatorConfig
+from companion.fold_profile import FoldProfile
 from companion.messages import ActuatorCommand, Event, EventKind, ImuSample, LinkStatus, MocapPose, Mode, Vec3
 from companion.mission.envelope import Envelope, validate
 from companion.mission.executor import ExecutorLimits, MissionCommand, MissionExecutor
@@ -37,6 +37,7 @@ from companion.commands import (ACCEPTED, Abort, Arm, Command, CommandResult, Di
 from companion.mission.schema import Land as StepLand
 from companion.mission.schema import Mission, MissionError
 from companion.mission.schema import Takeoff as StepTakeoff
+from companion.payload_monitor import PayloadMonitor
 from companion.reference import BRAKE_FRACTION, ReferenceGenerator, ReferenceLimits, stopping_speed_m_s
 from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, SafetyConfig, arming_checks)
 
@@ -61,7 +62,7 @@ class FlightConfig:
     default_fold_rate_rad_s: float = math.radians(140.0)  # a morph without a rate: the whole fold in ~0.7 s
     fold_accel_rad_s2: float = math.radians(700.0)  # the fold command's acceleration limit
     max_yaw_rate_rad_s: float = math.radians(60.0)  # a heading step (a gap's normal) is turned into a ramp
-    regulated_point_above_cog_m: float = 0.02  # see FlightCore._cog_c_z
+    regulated_point_above_cog_m: float = 0.02  # see companion/cog_frame.py
     grasp_gap_m: float = 0.0175  # between the body's bottom and an object's top when the gripper closes
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
@@ -117,14 +118,6 @@ class FlightOutputs:
     events: tuple[Event, ...]
 
 
-@functools.lru_cache(maxsize=8)
-def _cog_heights(params: vm.VehicleParams) -> tuple[float, ...]:
-    """Height of the CoG in {F_c} (eq. 2) on a 1° fold grid."""
-    frame = params.frame
-    return tuple(float(vm.mass_properties(params, float(a)).cog_c_m[2])
-                 for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71))
-
-
 @dataclass(frozen=True, slots=True)
 class Settings:
     """Everything a parameter can change (companion/params.py): gains, flight and safety limits, the model."""
@@ -170,12 +163,6 @@ SAFETY_PERIOD_S = 0.01
 TOUCHDOWN_CONFIRM_S = 0.1  # on the floor this long: motors off (deploy/SAFETY.md)
 OFFBOARD_LEAD_M = 0.5  # a velocity setpoint's target point runs at most this far ahead of the reference
 FLYABLE_TRACKING_ALLOWANCE_M = 0.05  # the flyable volume's extra inset from the geofence rule's boundary
-FOLD_FEEDBACK_WINDOW_S = 0.2  # the servo feedback's latency window (10 Hz reports + transport)
-FOLD_FEEDBACK_TOL_RAD = math.radians(3.0)
-# The payload monitor follows m̂ through a first-order filter of this time constant: the estimate
-# overshoots a grasp and swings within its dead zone (K_p2,z / g), and a drop from the peak of the
-# raw estimate raised a false "payload lost" on a slow-motored airframe (campaign grasp:7, seed 0).
-PAYLOAD_FILTER_S = 1.0
 
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
                       Action.DESCEND: "critical", Action.TERMINATE: "emergency"}
@@ -206,16 +193,9 @@ class FlightCore:
         self._pending_gains: ControlGains | None = None
         self._hold_w_m: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_sp = 0.0
-        self._fold = frame.fold_min_rad
-        self._fold_cmd = frame.fold_min_rad
-        self._fold_target = frame.fold_min_rad
-        self._fold_target_rate: float | None = None
-        self._fold_cmd_rate = 0.0
-        self._fold_cmd_accel = 0.0
-        self._cog_fold = math.nan
+        self.fold = FoldProfile(frame.fold_min_rad)
         self._last_pose_s = -math.inf
         self._last_imu_s = -math.inf
-        self._cog_terms = (0.0, 0.0, 0.0)
         self._last_now: float | None = None
         self._now = 0.0
         self._events: list[Event] = []
@@ -232,13 +212,9 @@ class FlightCore:
         self._failsafe = FailsafeState(Action.NONE, (), (), ())
         self._next_safety_s = -math.inf
         self._yaw_cmd = 0.0
-        self._fold_history: deque[tuple[float, float]] = deque()
         self._descend_z = 0.0
         self._touchdown_since: float | None = None
-        self._payload_peak_kg = 0.0
-        self._payload_base_kg: float | None = None  # m̂ when the gripper closed on something (None: carrying nothing)
-        self._payload_mean_kg: float | None = None  # m̂ through PAYLOAD_FILTER_S while carrying
-        self._payload_t = math.nan
+        self.payload = PayloadMonitor()
         self._finite = True
         self._executor_index = -1
         self._step_offset = 0
@@ -256,8 +232,7 @@ class FlightCore:
         limits = ReferenceLimits(config.max_speed_m_s, config.max_vertical_speed_m_s, config.max_accel_m_s2,
                                  config.max_jerk_m_s3)
         self.reference.limits = limits  # keeps its state: a limit set in flight applies from the next tick
-        self._fold_grid = np.linspace(frame.fold_min_rad, frame.fold_max_rad, 71)
-        self._cog_z = _cog_heights(params)
+        self.cog_frame = CogFrame(params, config.regulated_point_above_cog_m)
         self._slew = vm.fold_rate_max_rad_s(params)
         # Missions must keep the geofence failsafe's margin from the walls and the ceiling (the
         # floor is no wall): the flyable volume is the fence less `safety.geofence_margin_m` and a
@@ -457,7 +432,7 @@ class FlightCore:
             return self._refuse("resume", "no paused mission")
         rest = tuple(replace(step, at_s=None) for step in self._mission.steps[self._paused_step:])
         mission = replace(self._mission, steps=rest)
-        self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self._fold_cmd)
+        self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self.fold.command_rad)
         self._step_offset = self._paused_step
         self.mode = MISSION
         self._last_step = -1
@@ -489,9 +464,9 @@ class FlightCore:
                                             f"{math.degrees(frame.fold_max_rad):.0f}°")
             if rate is not None and not (math.isfinite(rate) and rate > 0.0):
                 return self._refuse("fold", "fold rate must be positive")
-        self._fold_target, self._fold_target_rate = target, rate
+        self.fold.aim(target, rate)
         if isinstance(cmd, Gripper):  # closing on an object: track the payload from the estimate now
-            self._track_payload_from(self._mass_estimate if cmd.close else None)
+            self.payload.start(self._mass_estimate if cmd.close else None)
         self._event("info", f"folding to {math.degrees(target):.0f}°" if not isinstance(cmd, Gripper)
                     else ("closing the gripper" if cmd.close else "opening the gripper"))
         return ACCEPTED
@@ -619,7 +594,7 @@ class FlightCore:
         return Setpoint(target, (held[0], held[1], held[2]), yaw_rad=sp.yaw_rad)
 
     def _run(self, now: float, mission: Mission, mode: str) -> None:
-        self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self._fold_cmd)
+        self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self.fold.command_rad)
         self._step_offset = 0
         self.mode = mode
         self._last_step = -1
@@ -649,7 +624,7 @@ class FlightCore:
             self._event("warning", f"mission '{self._mission.name}' ended: {text}", EventKind.MISSION_ENDED, self._mission.name)
         self._mission, self._mission_id, self._paused_step = None, "", -1
         self._touchdown_since = None
-        self._track_payload_from(None)
+        self.payload.start(None)
         if self._pending_gains is not None:
             self.gains, self._pending_gains = self._pending_gains, None
             self.controller = make_controller(self.config.controller, self.params, self.gains)
@@ -662,51 +637,6 @@ class FlightCore:
         w, x, y, z = self.estimator.estimate().attitude_wxyz
         return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
-    def _cog_c_z(self, fold: float) -> float:
-        """Height in {F_c} of the point the controller regulates: the model's CoG (eq. 2) raised by
-        `FlightConfig.regulated_point_above_cog_m`.
-
-        Regulating a point a distance d below the true CoG makes the position dynamics
-        non-minimum-phase (ẍ = g θ − d θ̈: a zero at √(g/d), 44 rad/s for d = 5 mm), and with this
-        attitude loop a CoG model 5 mm too low already diverged in hover. A point a little above
-        the modelled CoG keeps a CoG-height error of that size on the safe side.
-        """
-        grid = self._fold_grid
-        x = (fold - grid[0]) / (grid[-1] - grid[0]) * (len(grid) - 1)
-        x = min(max(x, 0.0), len(grid) - 1.0)
-        i = min(int(x), len(grid) - 2)
-        f = x - i
-        return self._cog_z[i] + f * (self._cog_z[i + 1] - self._cog_z[i]) + self.config.regulated_point_above_cog_m
-
-    def _advance_fold(self, dt: float, target: float, rate: float | None) -> None:
-        """Move the fold command smoothly toward `target`, and model the servo to estimate the fold.
-
-        Folding moves the body 2–3 cm relative to the CoG (eq. 2). To keep the body still the
-        CoG has to move the other way, so the fold command is a smooth profile (limited rate and
-        acceleration, `default_fold_rate_rad_s` when the mission gives no rate) whose velocity
-        and acceleration are fed forward to the position loop (`_to_cog`).
-        """
-        if dt <= 0.0:
-            return
-        v_max = min(self.config.default_fold_rate_rad_s if rate is None else rate, self._slew)
-        a_max = self.config.fold_accel_rad_s2
-        gap = target - self._fold_cmd
-        v = self._fold_cmd_rate
-        if abs(gap) < 1e-6 and abs(v) < a_max * dt:
-            self._fold_cmd, v, accel = target, 0.0, -v / dt
-        else:
-            # Time-optimal approach: the fastest rate from which the target can still be met.
-            v_want = math.copysign(min(v_max, math.sqrt(2.0 * a_max * abs(gap))), gap)
-            accel = max(-a_max, min(a_max, (v_want - v) / dt))
-            v += accel * dt
-            step = v * dt
-            if abs(step) > abs(gap) and step * gap > 0.0:
-                step, v = gap, 0.0
-            self._fold_cmd += step
-        self._fold_cmd_rate, self._fold_cmd_accel = v, accel
-        slew = self._slew * dt
-        self._fold += max(-slew, min(slew, self._fold_cmd - self._fold))
-
     def health(self, now: float) -> Health:
         """What the arming checks and failsafes see now (companion/safety.py Health)."""
         est = self.estimator.estimate()
@@ -716,10 +646,8 @@ class FlightCore:
         v = est.velocity_w_m_s
         fold_error = math.nan
         if links.servo_feedback_rad is not None and math.isfinite(links.servo_feedback_rad):
-            fold_error = vm.fold_from_servo(self.params, links.servo_feedback_rad) - self._fold
+            fold_error = vm.fold_from_servo(self.params, links.servo_feedback_rad) - self.fold.fold_rad
         innovation = est.last_innovation_m if math.isfinite(est.last_innovation_m) else 0.0
-        payload = self._payload_peak_kg - self._payload_base_kg if self._payload_base_kg is not None else 0.0
-        payload = payload if payload > 0.03 else 0.0
         mode = self.mode
         config = self.config
         return Health(
@@ -733,9 +661,7 @@ class FlightCore:
             geofence_max_w_m=config.geofence_max_w_m, battery_v=links.battery_v,
             ground_link_age_s=links.ground_link_age_s, ground_link_seen=links.ground_link_seen,
             offboard=mode == OFFBOARD, offboard_age_s=now - self._offboard_s, fold_error_rad=fold_error,
-            payload_kg=payload,
-            mass_drop_kg=(max(0.0, self._payload_peak_kg - self._payload_mean_kg)
-                          if payload and self._payload_mean_kg is not None else 0.0),
+            payload_kg=self.payload.payload_kg(), mass_drop_kg=self.payload.drop_kg(),
             saturated=self._saturated_since is not None, finite=self._finite,
             autonomous=mode in (MISSION, TAKEOFF, LAND, DESCEND), settings_problems=self._settings_problems,
             velocity_w_m_s=v, board_restarted=mode != DISARMED and links.board_restarts > self._board_restarts_at_arm,
@@ -820,17 +746,15 @@ class FlightCore:
                 self._react(now, fs, est)
 
         command: MissionCommand | None = None
-        fold_target, fold_rate = self._fold_target, self._fold_target_rate
         mode = self.mode
         if mode in (MISSION, TAKEOFF, LAND) and self._executor is not None:
             executor = self._executor
-            command = executor.update(now, p, v, self._fold)
+            command = executor.update(now, p, v, self.fold.fold_rad)
             setpoint = command.setpoint
             self._yaw_sp = setpoint.yaw_rad
             self._executor_index = command.step_index
             if mode == MISSION:
-                fold_target, fold_rate = command.fold_rad, command.fold_rate_rad_s
-                self._fold_target, self._fold_target_rate = fold_target, fold_rate
+                self.fold.aim(command.fold_rad, command.fold_rate_rad_s)
                 if command.step_index != self._last_step and not command.finished and command.step_kind != "waiting":
                     self._last_step = command.step_index
                     total = len(self._mission.steps) if self._mission is not None else len(executor.mission.steps)
@@ -871,18 +795,16 @@ class FlightCore:
             setpoint = self._limit_yaw(dt, self.reference.update(dt, setpoint))
         feedback = self._links.servo_feedback_rad
         if feedback is not None and math.isfinite(feedback):
-            self._bound_fold_by_feedback(now, vm.fold_from_servo(self.params, feedback))
+            self.fold.bound_by_feedback(now, vm.fold_from_servo(self.params, feedback))
         if feedback is not None and "fold_servo" in fs.names:
             # The servo does not follow: believe its feedback, so the mixer and the CoG use the real
             # geometry, and stop pushing it (it may be jammed on something).
-            fold_now = vm.fold_from_servo(self.params, feedback)
-            self._fold = self._fold_cmd = fold_target = self._fold_target = fold_now
-            self._fold_cmd_rate = self._fold_cmd_accel = 0.0
-            fold_rate = None
-        moving_before = abs(self._fold_cmd - fold_target) > 1e-6
-        self._advance_fold(dt, fold_target, fold_rate)
-        if moving_before and abs(self._fold_cmd - fold_target) <= 1e-6:
-            self._event("info", f"fold at {math.degrees(fold_target):.0f}°")
+            self.fold.stop_at(vm.fold_from_servo(self.params, feedback))
+        fold = self.fold
+        moving_before = fold.moving
+        fold.advance(dt, self.config.default_fold_rate_rad_s, self.config.fold_accel_rad_s2, self._slew)
+        if moving_before and not fold.moving:
+            self._event("info", f"fold at {math.degrees(fold.target_rad):.0f}°")
 
         control = None
         if self.mode in (DISARMED, IDLE):
@@ -891,8 +813,9 @@ class FlightCore:
             armed = self.mode == IDLE
             self._saturated_since = None
         else:
-            state, cog_setpoint = self._to_cog(est, setpoint)
-            control = self.controller.update(now, state, cog_setpoint, self._fold)
+            state, cog_setpoint = self.cog_frame.to_cog(est, setpoint, fold.fold_rad, fold.command_rate_rad_s,
+                                                        fold.command_accel_rad_s2)
+            control = self.controller.update(now, state, cog_setpoint, fold.fold_rad)
             rotors = control.rotor_speed_rad_s
             armed = True
             self._track_flight(now, control, est, command is not None and command.step_kind == "grasp")
@@ -907,7 +830,7 @@ class FlightCore:
         self._finite_out = math.isfinite(rotors[0] + rotors[1] + rotors[2] + rotors[3])
         if not self._finite_out:  # never send a NaN down the wire; the failsafe terminates next tick
             rotors = (0.0, 0.0, 0.0, 0.0)
-        actuators = ActuatorCommand(rotors, vm.servo_from_fold(self.params, self._fold_cmd), armed)
+        actuators = ActuatorCommand(rotors, vm.servo_from_fold(self.params, fold.command_rad), armed)
         links = self._links
         mission = self._mission
         if command is not None and mode == MISSION:
@@ -919,7 +842,7 @@ class FlightCore:
             step_index, step_kind, phase, finished = -1, self.mode, self.mode, False
         telemetry = Telemetry(
             time_s=now, mode=self.mode, armed=armed, estimate=est, setpoint_w_m=setpoint.position_w_m,
-            setpoint_velocity_w_m_s=setpoint.velocity_w_m_s, fold_rad=self._fold, fold_command_rad=self._fold_cmd,
+            setpoint_velocity_w_m_s=setpoint.velocity_w_m_s, fold_rad=fold.fold_rad, fold_command_rad=fold.command_rad,
             step_index=step_index, step_kind=step_kind, phase=phase, mission_finished=finished, control=control,
             mocap_age_s=now - self._last_pose_s, imu_age_s=now - self._last_imu_s,
             landed=self.mode in (DISARMED, IDLE), failsafe=fs.action.label, failsafe_reasons=fs.active,
@@ -933,40 +856,15 @@ class FlightCore:
         return FlightOutputs(actuators, telemetry, events)
 
     def _track_flight(self, now: float, control: ControlOutput, est: Estimate, grasping: bool) -> None:
-        """Saturation time and the payload's mass (for the failsafes).
-
-        A payload is tracked only once the gripper has closed on something: from a mission's grasp
-        step (or a gripper command), with the mass estimate at that moment as the baseline; folding
-        the arms to fly through a gap closes the pads on nothing and starts no tracking (a morph to
-        70° once raised "payload lost" from the estimate's ordinary swing). The carried mass is the
-        peak of the estimate (through PAYLOAD_FILTER_S) above the baseline, and the drop is from that
-        peak to the filtered estimate now, counted from the end of the grasp step (during it
-        the vehicle sits on the object and the estimate swings with the contact) and only on ticks
-        where the adaptation runs (`ControlOutput.adapting`: a transient is no payload and no drop).
-        """
+        """Saturation time and the payload's mass (for the failsafes; companion/payload_monitor.py)."""
         if control.saturated:
             if self._saturated_since is None:
                 self._saturated_since = now
         else:
             self._saturated_since = None
         mass = self._mass_estimate = control.mass_estimate_kg
-        dt, self._payload_t = now - self._payload_t, now
-        if self._fold_cmd < self.params.frame.fold_max_rad - math.radians(1.0):  # the gripper is open
-            self._track_payload_from(None)
-        elif grasping:
-            self._track_payload_from(mass if self._payload_base_kg is None else self._payload_base_kg)
-        elif self._payload_base_kg is not None and control.adapting:
-            mean = self._payload_mean_kg
-            if mean is None:
-                mean = mass
-            elif dt > 0.0:
-                mean += (mass - mean) * min(1.0, dt / PAYLOAD_FILTER_S)
-            self._payload_mean_kg = mean
-            self._payload_peak_kg = max(self._payload_peak_kg, mean)
-
-    def _track_payload_from(self, base_kg: float | None) -> None:
-        """Start tracking a payload with m̂ = `base_kg` as its baseline (None: carrying nothing)."""
-        self._payload_base_kg, self._payload_peak_kg, self._payload_mean_kg = base_kg, 0.0, None
+        gripper_closed = self.fold.command_rad >= self.params.frame.fold_max_rad - math.radians(1.0)
+        self.payload.update(now, mass, gripper_closed=gripper_closed, grasping=grasping, adapting=control.adapting)
 
     def _limit_yaw(self, dt: float, setpoint: Setpoint) -> Setpoint:
         """The heading reference turns toward the setpoint's at `max_yaw_rate_rad_s` at most: a
@@ -979,25 +877,6 @@ class FlightCore:
         self._yaw_cmd = math.remainder(self._yaw_cmd + math.copysign(step, error), math.tau)
         return replace(setpoint, yaw_rad=self._yaw_cmd,
                        yaw_rate_rad_s=math.copysign(self.config.max_yaw_rate_rad_s, error))
-
-    def _bound_fold_by_feedback(self, now: float, measured: float) -> None:
-        """Keep the servo model within reach of the servo's own feedback.
-
-        The board reports the servo angle at 10 Hz, so the feedback lags the model by up to
-        ~0.15 s while the arms move. The model may lead it by what it moved in that window
-        (+ FOLD_FEEDBACK_TOL_RAD), never more: a servo that stalls or slips cannot leave the
-        mixer and the CoG conversion on a geometry the airframe does not have (a 40° error
-        made the position loop oscillate through the CoG lever arm).
-        """
-        history = self._fold_history
-        if not history or now - history[-1][0] >= 0.02:
-            history.append((now, self._fold))
-            while history and now - history[0][0] > FOLD_FEEDBACK_WINDOW_S:
-                history.popleft()
-        lo = min(f for _, f in history)
-        hi = max(f for _, f in history)
-        tol = FOLD_FEEDBACK_TOL_RAD + (hi - lo)
-        self._fold = min(max(self._fold, measured - tol), measured + tol)
 
     def _land_detect(self, now: float, control: ControlOutput, est: Estimate, setpoint: Setpoint) -> bool:
         """Touchdown, PX4-style: commanded down but no longer descending, or the thrust well below the
@@ -1014,40 +893,3 @@ class FlightCore:
             return now - self._touchdown_since >= TOUCHDOWN_CONFIRM_S
         self._touchdown_since = None
         return False
-
-    def _to_cog(self, est: Estimate, setpoint: Setpoint) -> tuple[VehicleState, Setpoint]:
-        """The centre-frame estimate and reference, brought to the CoG the controller regulates.
-
-        p_CoG = p_c + R r_CoG(α) and ṗ_CoG = ṗ_c + R (ω × r_CoG + ṙ_CoG): while the arms fold the
-        CoG moves in {F_c} at ṙ_CoG = r'(α) α̇. The reference moves the same way, with its
-        velocity and acceleration fed forward, ċ = c'(α) α̇ and c̈ = c''(α) α̇² + c'(α) α̈
-        (derivatives of the tabulated eq. 2), so that folding does not move the body.
-        """
-        q = est.attitude_wxyz
-        fold = self._fold
-        if fold != self._cog_fold:  # most ticks the arms are still: reuse
-            h = 1e-3
-            cz = self._cog_c_z(fold)
-            c_lo, c_hi = self._cog_c_z(fold - h), self._cog_c_z(fold + h)
-            self._cog_fold = fold
-            self._cog_terms = (cz, (c_hi - c_lo) / (2.0 * h), (c_hi - 2.0 * cz + c_lo) / (h * h))
-        cz, d1, d2 = self._cog_terms
-        rate, accel = self._fold_cmd_rate, self._fold_cmd_accel
-        qw, qx, qy, qz = q
-        # Columns of R(q): R (0, 0, c_z) = c_z r₃; R (ω × (0, 0, c_z) + ṙ) = c_z (ω_y r₁ − ω_x r₂) + ṙ_z r₃
-        r1 = (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz), 2.0 * (qx * qz - qw * qy))
-        r2 = (2.0 * (qx * qy - qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qw * qx))
-        r3 = (2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
-        ox, oy, oz = cz * r3[0], cz * r3[1], cz * r3[2]
-        wx, wy, _ = est.rate_b_rad_s
-        a, b, c = cz * wy, -cz * wx, d1 * rate
-        vx = a * r1[0] + b * r2[0] + c * r3[0]
-        vy = a * r1[1] + b * r2[1] + c * r3[1]
-        vz = a * r1[2] + b * r2[2] + c * r3[2]
-        p, v = est.position_w_m, est.velocity_w_m_s
-        state = VehicleState((p[0] + ox, p[1] + oy, p[2] + oz), (v[0] + vx, v[1] + vy, v[2] + vz), q, est.rate_b_rad_s)
-        sp, sv, sa = setpoint.position_w_m, setpoint.velocity_w_m_s, setpoint.accel_w_m_s2
-        cog_setpoint = Setpoint((sp[0], sp[1], sp[2] + cz), (sv[0], sv[1], sv[2] + d1 * rate),
-                                (sa[0], sa[1], sa[2] + d2 * rate * rate + d1 * accel),
-                                setpoint.yaw_rad, setpoint.yaw_rate_rad_s)
-        return state, cog_setpoint

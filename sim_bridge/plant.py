@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion import vehicle as vm
+from companion.fold_table import FoldTable
 from companion.messages import ActuatorCommand
 from companion.quaternion import quat_rotate, quat_to_matrix
 from companion.vehicle import VehicleParams
@@ -67,13 +68,6 @@ class PlantTruth:
     on_ground: bool
 
 
-@dataclass(frozen=True, slots=True)
-class _MassTable:
-    """Per fold-grid point: CoG (3), inertia (9, row major), rotor hubs in {F_c} (12), in one row."""
-
-    rows: list[list[float]]
-
-
 def _inv3(m: list[float]) -> list[float]:
     a, b, c, d, e, f, g, h, i = m
     co00, co01, co02 = e * i - f * h, f * g - d * i, d * h - e * g
@@ -85,11 +79,12 @@ def _inv3(m: list[float]) -> list[float]:
 
 
 @functools.lru_cache(maxsize=16)
-def _mass_table(params: VehicleParams, mismatch: Mismatch) -> _MassTable:
-    """CoG, inertia and rotor hubs on the fold grid (eqs. 2–5), with the airframe's mismatch.
+def _mass_table(params: VehicleParams, mismatch: Mismatch) -> FoldTable:
+    """CoG (3), inertia (9, row major) and rotor hubs in {F_c} (12) in one row per node of the fold
+    grid (eqs. 2–5), with the airframe's mismatch.
 
     Cached: the same airframe in the next run (a test suite flies hundreds) costs nothing.
-    The rows are read-only lists; a plant never writes into them.
+    A plant reads it with `at` (no shared cache), and never writes into it.
     """
     cog, inertia, rotors = [], [], []
     for a in np.linspace(params.frame.fold_min_rad, params.frame.fold_max_rad, _FOLD_GRID):
@@ -97,7 +92,8 @@ def _mass_table(params: VehicleParams, mismatch: Mismatch) -> _MassTable:
         cog.append([float(x) for x in props.cog_c_m + np.asarray(mismatch.cog_offset_c_m)])
         inertia.append([float(x) for x in (props.inertia_kgm2 * mismatch.mass_scale * mismatch.inertia_scale).ravel()])
         rotors.append([float(x) for x in vm.rotor_positions_c_m(params, float(a)).ravel()])
-    return _MassTable([c + j + r for c, j, r in zip(cog, inertia, rotors)])
+    frame = params.frame
+    return FoldTable(frame.fold_min_rad, frame.fold_max_rad, [c + j + r for c, j, r in zip(cog, inertia, rotors)])
 
 
 @functools.lru_cache(maxsize=16)
@@ -204,19 +200,10 @@ class Plant:
 
     # --- mass properties ----------------------------------------------------------------
 
-    def _table_lookup(self, rows: list[list[float]], fold: float) -> list[float]:
-        frame = self.params.frame
-        x = (fold - frame.fold_min_rad) / (frame.fold_max_rad - frame.fold_min_rad) * (_FOLD_GRID - 1)
-        x = min(max(x, 0.0), _FOLD_GRID - 1.0)
-        i = min(int(x), _FOLD_GRID - 2)
-        f = x - i
-        lo, hi = rows[i], rows[i + 1]
-        return [a + (b - a) * f for a, b in zip(lo, hi)]
-
     def _update_mass_properties(self) -> None:
         """Mass, CoG, inertia and rotor lever arms at the current fold, with any payload held."""
         fold = self._fold
-        row = self._table_lookup(self._table.rows, fold)  # one interpolation for all 24 numbers
+        row = self._table.at(fold)  # one interpolation for all 24 numbers
         cog, inertia, hubs = row[0:3], row[3:12], row[12:24]
         mass = self._vehicle_mass
         if self._payload is not None:

@@ -26,6 +26,7 @@ from companion.control.baselines import CascadePid
 from companion.control.gains import ControlGains
 from companion.control.mixer import Mixer
 from companion.control.types import ControlOutput, Setpoint, VehicleState
+from companion.fold_table import FoldTable, grid_nodes
 from companion.messages import Vec3
 from companion.vehicle import VehicleParams, mass_properties
 
@@ -65,27 +66,19 @@ def _inertia_rows(params: VehicleParams, nodes: int) -> tuple[Vec3, ...]:
 class InertiaTable:
     """diag J(α) of the model (eqs. 3–5) on a 1° fold grid, linearly interpolated (error < 4e-5 relative), last angle cached."""
 
-    __slots__ = ("_fold_min", "_inv_step", "_last", "_rows", "_fold", "_value")
+    __slots__ = ("_table", "_fold", "_value")
 
     def __init__(self, params: VehicleParams, grid_deg: float = 1.0) -> None:
         frame = params.frame
-        span = frame.fold_max_rad - frame.fold_min_rad
-        nodes = max(2, int(math.ceil(math.degrees(span) / grid_deg - 1e-9)) + 1)
-        self._fold_min = frame.fold_min_rad
-        self._inv_step = (nodes - 1) / span
-        self._last = nodes - 1
-        self._rows = _inertia_rows(params, nodes)
+        rows = _inertia_rows(params, grid_nodes(frame.fold_min_rad, frame.fold_max_rad, grid_deg))
+        self._table = FoldTable(frame.fold_min_rad, frame.fold_max_rad, rows)
         self._fold = math.nan
-        self._value: Vec3 = self._rows[0]
+        self._value: Vec3 = rows[0]
 
     def __call__(self, fold_rad: float) -> Vec3:
         if fold_rad != self._fold:
-            x = (fold_rad - self._fold_min) * self._inv_step
-            x = 0.0 if x < 0.0 else (float(self._last) if x > self._last else x)
-            i = min(int(x), self._last - 1)
-            w = x - i
-            a, b = self._rows[i], self._rows[i + 1]
-            self._value = (a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]))
+            j = self._table(fold_rad)
+            self._value = (j[0], j[1], j[2])
             self._fold = fold_rad
         return self._value
 

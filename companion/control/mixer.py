@@ -4,8 +4,8 @@ The allocation is the inverse of `companion.vehicle.allocation_matrix(params, α
 fold the roll/pitch lever shrinks (≈30 % at 70°), so the same torque needs larger thrust
 differences. Inverting A(α) (eqs. 1–5 give the rotor positions about the moving CoG) costs
 ~0.2 ms, too much for a tick while folding, so A and A⁻¹ are tabulated at construction on a
-1° grid over the fold range and interpolated linearly; the result is cached for the last fold
-angle (hovering at a fixed fold costs one float comparison). At the grid angles the mixer is
+1° grid over the fold range and interpolated linearly (`companion/fold_table.py`); the result is
+cached for the last fold angle (hovering at a fixed fold costs one float comparison). At the grid angles the mixer is
 A(α)⁻¹ exactly; between them the interpolation error is below 1e-5 of the largest entry.
 
 Each rotor can give T ∈ [k_f ω_idle², k_f ω_max²]. When the wrench does not fit, it is
@@ -38,6 +38,7 @@ import numpy as np
 
 from companion.control.types import Vec4
 from companion.messages import Vec3
+from companion.fold_table import FoldTable, grid_nodes
 from companion.vehicle import VehicleParams, allocation_matrix
 
 _INF = float("inf")
@@ -119,9 +120,8 @@ def _allocation_tables(params: VehicleParams, nodes: int) -> tuple[tuple[tuple[f
 class Mixer:
     """Fold-aware inverse allocation with prioritised desaturation."""
 
-    __slots__ = ("_k_f", "thrust_min_n", "thrust_max_n", "_yaw_shift_max", "_rp_shift_max", "_fold_min", "_inv_step",
-                 "_nodes",
-                 "_inv_table", "_fwd_table", "_inv_delta", "_fwd_delta", "_fold", "_node", "_inv", "_fwd")
+    __slots__ = ("_k_f", "thrust_min_n", "thrust_max_n", "_yaw_shift_max", "_rp_shift_max", "_inverse", "_allocation",
+                 "_inv")
 
     def __init__(self, params: VehicleParams, yaw_collective_margin: float = 0.15, grid_deg: float = 1.0,
                  rp_collective_margin: float = 0.1) -> None:
@@ -129,49 +129,19 @@ class Mixer:
         self._k_f = rotor.thrust_coeff_n_s2
         self.thrust_min_n = rotor.thrust_coeff_n_s2 * rotor.omega_idle_rad_s ** 2
         self.thrust_max_n = rotor.thrust_coeff_n_s2 * rotor.omega_max_rad_s ** 2
-        span = frame.fold_max_rad - frame.fold_min_rad
-        self._nodes = max(2, int(math.ceil(math.degrees(span) / grid_deg - 1e-9)) + 1)
-        self._fold_min = frame.fold_min_rad
-        self._inv_step = (self._nodes - 1) / span
-        self._inv_table, self._fwd_table = _allocation_tables(params, self._nodes)
+        inv_rows, fwd_rows = _allocation_tables(params, grid_nodes(frame.fold_min_rad, frame.fold_max_rad, grid_deg))
+        self._inverse = FoldTable(frame.fold_min_rad, frame.fold_max_rad, inv_rows)  # A(α)⁻¹, column-major
+        self._allocation = FoldTable(frame.fold_min_rad, frame.fold_max_rad, fwd_rows)  # A(α), read when saturated
         # the largest collective shift yaw may take: `margin` of the range on the most-shifted rotor
-        widest = max(max(row[0:4]) for row in self._inv_table)
+        widest = max(max(row[0:4]) for row in inv_rows)
         self._yaw_shift_max = yaw_collective_margin * (self.thrust_max_n - self.thrust_min_n) / widest
         # the most roll/pitch may raise the collective: `margin` of the range on the most-shifted rotor
         self._rp_shift_max = rp_collective_margin * (self.thrust_max_n - self.thrust_min_n) / widest
-        # slope of every entry from one node to the next, for the interpolation
-        self._inv_delta = [tuple(b - a for a, b in zip(lo_, hi_)) for lo_, hi_ in zip(self._inv_table, self._inv_table[1:])]
-        self._fwd_delta = [tuple(b - a for a, b in zip(lo_, hi_)) for lo_, hi_ in zip(self._fwd_table, self._fwd_table[1:])]
-        self._fold = math.nan
-        self._node = (0, 0.0)
-        self._inv: tuple[float, ...] | list[float] = self._inv_table[0]
-        self._fwd: tuple[float, ...] | list[float] | None = self._fwd_table[0]
-
-    def _at_fold(self, fold_rad: float) -> None:
-        """A⁻¹ at `fold_rad`: interpolated on the grid, cached for the last angle (A on demand)."""
-        if fold_rad == self._fold:
-            return
-        x = (fold_rad - self._fold_min) * self._inv_step
-        last = self._nodes - 1
-        x = 0.0 if x < 0.0 else (float(last) if x > last else x)
-        i = min(int(x), last - 1)
-        w = x - i
-        self._inv = [a + w * d for a, d in zip(self._inv_table[i], self._inv_delta[i])] if w else self._inv_table[i]
-        self._fwd = None
-        self._node = (i, w)
-        self._fold = fold_rad
-
-    def _forward(self) -> tuple[float, ...] | list[float]:
-        """A at the cached fold angle (only needed when the mixer saturates)."""
-        if self._fwd is None:
-            i, w = self._node
-            self._fwd = [a + w * d for a, d in zip(self._fwd_table[i], self._fwd_delta[i])] if w else self._fwd_table[i]
-        return self._fwd
+        self._inv = self._inverse(frame.fold_min_rad)
 
     def allocation_inverse(self, fold_rad: float) -> np.ndarray:
         """A(α)⁻¹ as the mixer uses it (4×4; for tests and tools)."""
-        self._at_fold(fold_rad)
-        return np.array(self._inv).reshape(4, 4).T
+        return np.array(self._inverse(fold_rad)).reshape(4, 4).T
 
     def mix(self, thrust_n: float, torque_b_nm: Vec3, fold_rad: float) -> tuple[Vec4, Vec4, bool, Vec4]:
         """Rotor thrusts and speeds for a wrench: (thrusts N, speeds rad/s, saturated, applied wrench).
@@ -179,8 +149,7 @@ class Mixer:
         The applied wrench (T, τx, τy, τz) = A(α) · thrusts is what the rotors deliver after
         desaturation; the observer is fed with it (paper: "f_c, τ_c ... achieve the actual applied").
         """
-        self._at_fold(fold_rad)
-        inv = self._inv
+        inv = self._inv = self._inverse(fold_rad)
         tx, ty, tz = torque_b_nm
         lo, hi = self.thrust_min_n, self.thrust_max_n
         t0 = inv[0] * thrust_n + inv[4] * tx + inv[8] * ty + inv[12] * tz
@@ -194,7 +163,7 @@ class Mixer:
         k_f = self._k_f
         speeds = (math.sqrt(t0 / k_f), math.sqrt(t1 / k_f), math.sqrt(t2 / k_f), math.sqrt(t3 / k_f))
         if saturated:
-            a = self._forward()
+            a = self._allocation(fold_rad)
             applied = (a[0] * t0 + a[1] * t1 + a[2] * t2 + a[3] * t3,
                        a[4] * t0 + a[5] * t1 + a[6] * t2 + a[7] * t3,
                        a[8] * t0 + a[9] * t1 + a[10] * t2 + a[11] * t3,
