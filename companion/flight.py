@@ -15,7 +15,7 @@ The core converts both ways with the model's r_CoG(α), so folding does not move
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -26,8 +26,8 @@ from companion.command_table import TABLE as COMMANDS
 from companion.cog_frame import CogFrame
 from companion.control.controller import Controller, make_controller
 from companion.control.gains import ControlGains
-from companion.control.types import ControlOutput, Setpoint
-from companion.estimation import Estimate, Estimator, EstimatorConfig
+from companion.control.types import ControlOutput, Setpoint, Vec4
+from companion.estimation import Estimate, Estimator
 from companion.fold_profile import FoldProfile
 from companion.messages import ActuatorCommand, Event, EventKind, ImuSample, LinkStatus, MocapPose, Mode, Vec3
 from companion.mission.envelope import Envelope, validate
@@ -37,35 +37,17 @@ from companion.commands import (ACCEPTED, Abort, Arm, Command, CommandResult, Di
 from companion.mission.schema import Land as StepLand
 from companion.mission.schema import Mission, MissionError
 from companion.mission.schema import Takeoff as StepTakeoff
+from companion.offboard import FlyableVolume, Offboard
 from companion.payload_monitor import PayloadMonitor
-from companion.reference import BRAKE_FRACTION, ReferenceGenerator, ReferenceLimits, stopping_speed_m_s
-from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, SafetyConfig, arming_checks)
+from companion.settings import FlightConfig as FlightConfig
+from companion.settings import Settings as Settings
+from companion.settings import settings_problems as settings_problems
+from companion.reference import ReferenceGenerator, ReferenceLimits
+from companion.safety import (Action, FailsafeMachine, FailsafeState, Health, arming_checks)
 
 DISARMED, IDLE, TAKEOFF, MISSION, HOLD, LAND, OFFBOARD, DESCEND = (
     Mode.DISARMED, Mode.IDLE, Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.OFFBOARD, Mode.DESCEND)
 MODES = tuple(Mode)
-
-
-@dataclass(frozen=True, slots=True)
-class FlightConfig:
-    """The flight core's settings: controller, site and envelope."""
-
-    controller: str = "asmc"
-    geofence_min_w_m: Vec3 = (-3.0, -3.0, 0.0)
-    geofence_max_w_m: Vec3 = (3.0, 3.0, 2.5)
-    max_speed_m_s: float = 2.0
-    max_accel_m_s2: float = 3.0
-    max_vertical_speed_m_s: float = 1.0
-    max_jerk_m_s3: float = 20.0  # the reference's jerk limit (companion/reference.py); ≈ 2 rad/s of tilt rate
-    gap_margin_m: float = 0.03  # the least total clearance allowed through a gap
-    fold_allowed: bool = True
-    default_fold_rate_rad_s: float = math.radians(140.0)  # a morph without a rate: the whole fold in ~0.7 s
-    fold_accel_rad_s2: float = math.radians(700.0)  # the fold command's acceleration limit
-    max_yaw_rate_rad_s: float = math.radians(60.0)  # a heading step (a gap's normal) is turned into a ramp
-    regulated_point_above_cog_m: float = 0.02  # see companion/cog_frame.py
-    grasp_gap_m: float = 0.0175  # between the body's bottom and an object's top when the gripper closes
-    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,50 +100,11 @@ class FlightOutputs:
     events: tuple[Event, ...]
 
 
-@dataclass(frozen=True, slots=True)
-class Settings:
-    """Everything a parameter can change (companion/params.py): gains, flight and safety limits, the model."""
-
-    gains: ControlGains
-    flight: FlightConfig
-    vehicle: vm.VehicleParams
-
-
-def settings_problems(settings: Settings) -> tuple[str, ...]:
-    """Cross-field problems that make a set of settings unflyable (each one a sentence)."""
-    problems = []
-    c, s = settings.flight, settings.flight.safety
-    if not all(lo < hi for lo, hi in zip(c.geofence_min_w_m, c.geofence_max_w_m)):
-        problems.append("the geofence's minimum corner must be below its maximum on every axis")
-    if not s.battery_critical_v < s.battery_low_v < s.battery_arm_v:
-        problems.append("battery thresholds must rise: critical < low < arming")
-    values = [v for v in _numbers(settings)]
-    if not all(math.isfinite(v) for v in values):
-        problems.append("a parameter is not finite")
-    return tuple(problems)
-
-
-def _numbers(obj) -> list[float]:
-    out: list[float] = []
-    for f in fields(obj):
-        v = getattr(obj, f.name)
-        if isinstance(v, bool):
-            continue
-        if isinstance(v, (int, float)):
-            out.append(float(v))
-        elif isinstance(v, tuple):
-            out.extend(float(x) for x in v if isinstance(x, (int, float)) and not isinstance(x, bool))
-        elif hasattr(v, "__dataclass_fields__"):
-            out.extend(_numbers(v))
-    return out
-
-
 # The failsafe table is evaluated at 100 Hz (PX4's commander runs at about that rate): a
 # trigger is seen within its delay + 10 ms. A NaN is also acted on at the very tick it appears
 # (the motor command is zeroed at once and the table runs).
 SAFETY_PERIOD_S = 0.01
 TOUCHDOWN_CONFIRM_S = 0.1  # on the floor this long: motors off (deploy/SAFETY.md)
-OFFBOARD_LEAD_M = 0.5  # a velocity setpoint's target point runs at most this far ahead of the reference
 FLYABLE_TRACKING_ALLOWANCE_M = 0.05  # the flyable volume's extra inset from the geofence rule's boundary
 
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
@@ -180,35 +123,35 @@ class FlightCore:
 
     def __init__(self, params: vm.VehicleParams, gains: ControlGains | None = None,
                  config: FlightConfig = FlightConfig()) -> None:
-        self.estimator = Estimator(config.estimator)
-        self.failsafes = FailsafeMachine()
         self.reference = ReferenceGenerator(ReferenceLimits(1.0, 1.0, 1.0, 1.0))  # limits set by _build
         self._build(params, gains if gains is not None else ControlGains(), config)
-        frame = params.frame
+        self._pending_gains: ControlGains | None = None
+        self._now = 0.0
+        self._events: list[Event] = []
+        self._start_afresh()
+
+    def _start_afresh(self) -> None:
+        """The state of a core that has just started, disarmed, from its settings: a new estimator,
+        failsafe machine and reference, and nothing flown (at start, and on `reboot`)."""
+        self.estimator = Estimator(self.config.estimator)
+        self.failsafes = FailsafeMachine()
+        self.reference = ReferenceGenerator(self.reference.limits)
+        frame = self.params.frame
         self.mode = DISARMED
         self._executor: MissionExecutor | None = None
         self._mission: Mission | None = None  # the pilot's mission (flying or paused)
         self._mission_id = ""
         self._paused_step = -1  # the step a Hold paused (Resume continues from it)
-        self._pending_gains: ControlGains | None = None
         self._hold_w_m: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_sp = 0.0
         self.fold = FoldProfile(frame.fold_min_rad)
         self._last_pose_s = -math.inf
         self._last_imu_s = -math.inf
         self._last_now: float | None = None
-        self._now = 0.0
-        self._events: list[Event] = []
         self._last_step = -1
         self._links = LinkStatus()
         self._board_restarts_at_arm = 0  # the board's restart count when the vehicle armed
-        self._offboard_sp: Setpoint | None = None
-        self._offboard_s = -math.inf
-        self._offboard_clipped = False  # the client was told its target is outside the flyable volume
-        self._offboard_velocity: Vec3 | None = None  # a velocity setpoint's velocity (None: a position setpoint)
-        self._offboard_point: Vec3 = (0.0, 0.0, 0.0)  # where a velocity setpoint's target point is
-        self._offboard_bad = False  # the client was told its setpoints are not finite
-        self._offboard_fast = False  # the client was told its velocities are beyond the limits
+        self.offboard = Offboard()
         self._failsafe = FailsafeState(Action.NONE, (), (), ())
         self._next_safety_s = -math.inf
         self._yaw_cmd = 0.0
@@ -219,7 +162,7 @@ class FlightCore:
         self._executor_index = -1
         self._step_offset = 0
         self._saturated_since: float | None = None
-        self._mass_estimate = params.mass_kg
+        self._mass_estimate = self.params.mass_kg
         self._finite_out = True
 
     def _build(self, params: vm.VehicleParams, gains: ControlGains, config: FlightConfig,
@@ -242,6 +185,8 @@ class FlightCore:
         lo, hi = config.geofence_min_w_m, config.geofence_max_w_m
         self.flyable_min_w_m: Vec3 = (lo[0] + m, lo[1] + m, lo[2])
         self.flyable_max_w_m: Vec3 = (hi[0] - m, hi[1] - m, hi[2] - m)
+        self.flyable = FlyableVolume(self.flyable_min_w_m, self.flyable_max_w_m, m, config.max_speed_m_s,
+                                     config.max_vertical_speed_m_s)
         self.envelope = Envelope(
             geofence_min_w_m=self.flyable_min_w_m, geofence_max_w_m=self.flyable_max_w_m,
             max_speed_m_s=config.max_speed_m_s, max_accel_m_s2=config.max_accel_m_s2,
@@ -328,8 +273,10 @@ class FlightCore:
         state), keeping the object every shell refers to. Disarmed only."""
         if self.mode != DISARMED:
             return refused("armed: disarm first")
-        settings = self.settings
-        FlightCore.__init__(self, settings.vehicle, settings.gains, settings.flight)
+        if self._pending_gains is not None:
+            self.gains, self._pending_gains = self._pending_gains, None
+        self.controller = make_controller(self.config.controller, self.params, self.gains)
+        self._start_afresh()
         self._now = now
         self._event("notice", f"flight core restarted: {why}")
         return ACCEPTED
@@ -368,10 +315,15 @@ class FlightCore:
         rule = COMMANDS.get(kind_of(cmd))
         if rule is None:
             return refused(f"unknown command {type(cmd).__name__}")
+        what = subject_of(cmd, rule)
+        if rule.check:
+            check: Callable[[Any], tuple[str, ...]] = getattr(self, rule.check)
+            problems = check(cmd)
+            if problems:
+                return self._refuse(what, *problems)
         cell = rule.cell(self.mode)
         if cell == NOOP:
             return ACCEPTED
-        what = subject_of(cmd, rule)
         if cell != RUN:
             return self._refuse(what, cell)
         if rule.flies:
@@ -413,11 +365,14 @@ class FlightCore:
         self._event("info", f"taking off to {cmd.altitude_m:.2f} m")
         return ACCEPTED
 
+    def _mission_problems(self, cmd: StartMission) -> tuple[str, ...]:
+        """Every reason the mission does not fit here (none: it was checked against this envelope)."""
+        if cmd.checked_against is self.envelope:
+            return ()
+        return tuple(str(e) for e in self.check_mission(cmd.mission))
+
     def _start_mission(self, now: float, cmd: StartMission) -> CommandResult:
         mission = cmd.mission
-        errors = [] if cmd.checked_against is self.envelope else self.check_mission(mission)
-        if errors:
-            return self._refuse(f"mission '{mission.name}'", *(str(e) for e in errors))
         self._run(now, mission, MISSION)
         self._mission, self._mission_id, self._paused_step = mission, cmd.mission_id, -1
         self._event("info", f"mission '{mission.name}' started", EventKind.MISSION_STARTED, mission.name)
@@ -453,17 +408,21 @@ class FlightCore:
             self._event("warning", f"mission '{self._mission.name}' aborted", EventKind.MISSION_ENDED, self._mission.name)
         return self._land_command(now, Land())
 
+    def _fold_problems(self, cmd: SetFold) -> tuple[str, ...]:
+        frame = self.params.frame
+        if not (math.isfinite(cmd.fold_rad) and frame.fold_min_rad - 1e-9 <= cmd.fold_rad <= frame.fold_max_rad + 1e-9):
+            return (f"fold angle must be within {math.degrees(frame.fold_min_rad):.0f}–"
+                    f"{math.degrees(frame.fold_max_rad):.0f}°",)
+        if cmd.rate_rad_s is not None and not (math.isfinite(cmd.rate_rad_s) and cmd.rate_rad_s > 0.0):
+            return ("fold rate must be positive",)
+        return ()
+
     def _fold_command(self, now: float, cmd: SetFold | Gripper) -> CommandResult:
         frame = self.params.frame
         if isinstance(cmd, Gripper):
             target, rate = (frame.fold_max_rad if cmd.close else frame.fold_min_rad), None
         else:
             target, rate = cmd.fold_rad, cmd.rate_rad_s
-            if not (math.isfinite(target) and frame.fold_min_rad - 1e-9 <= target <= frame.fold_max_rad + 1e-9):
-                return self._refuse("fold", f"fold angle must be within {math.degrees(frame.fold_min_rad):.0f}–"
-                                            f"{math.degrees(frame.fold_max_rad):.0f}°")
-            if rate is not None and not (math.isfinite(rate) and rate > 0.0):
-                return self._refuse("fold", "fold rate must be positive")
         self.fold.aim(target, rate)
         if isinstance(cmd, Gripper):  # closing on an object: track the payload from the estimate now
             self.payload.start(self._mass_estimate if cmd.close else None)
@@ -473,7 +432,7 @@ class FlightCore:
 
     def _offboard_on(self, now: float, cmd: SetOffboard) -> CommandResult:
         timeout = self.config.safety.offboard_timeout_s
-        if self._offboard_sp is None or now - self._offboard_s > timeout:
+        if self.offboard.setpoint is None or now - self.offboard.time_s > timeout:
             return self._refuse("offboard", f"send setpoints first (none in the last {timeout:g} s)")
         self._executor, self._mission, self._paused_step = None, None, -1
         self.mode = OFFBOARD
@@ -485,115 +444,15 @@ class FlightCore:
         return ACCEPTED
 
     def _offboard_setpoint(self, now: float, cmd: OffboardSetpoint) -> CommandResult:
-        """Take an offboard target. A target outside the flyable volume is clipped to it (the client
-        is told once, until its targets are inside again); speeds beyond the vehicle's limits are
-        the reference generator's to cap; a velocity beyond max_speed_m_s (horizontal) or
-        max_vertical_speed_m_s is clipped to them (told once, the same way). Only a non-finite
-        setpoint is refused (told once too)."""
-        position = cmd.position_w_m
-        values = (position or ()) + cmd.velocity_w_m_s + ((cmd.yaw_rad,) if cmd.yaw_rad is not None else ())
-        if not all(math.isfinite(v) for v in values):
-            if not self._offboard_bad:
-                self._offboard_bad = True
-                return self._refuse("offboard setpoint", "not finite: ignored (the last good one stands)")
-            return refused("offboard setpoint not finite")
-        self._offboard_bad = False
-        yaw = self._yaw_sp if cmd.yaw_rad is None else cmd.yaw_rad
-        velocity = self._clip_velocity(cmd.velocity_w_m_s)
-        speed_note = ((f"offboard velocity ({cmd.velocity_w_m_s[0]:.3g}, {cmd.velocity_w_m_s[1]:.3g}, "
-                       f"{cmd.velocity_w_m_s[2]:.3g}) m/s beyond the limits: clipped to ({velocity[0]:.2f}, "
-                       f"{velocity[1]:.2f}, {velocity[2]:.2f})",) if velocity != cmd.velocity_w_m_s else ())
-        if position is None:  # a velocity setpoint: the target point moves with it (`_offboard_target`)
-            if self._offboard_velocity is None:
-                self._offboard_point = self.reference.position_w_m
-            self._offboard_velocity = velocity
-            self._offboard_sp = Setpoint(self._offboard_point, velocity, yaw_rad=yaw)
-            self._offboard_s = now
-            return CommandResult(True, speed_note)
-        self._offboard_velocity = None
-        inside = self._clip_flyable(position, "offboard target")
-        note = ((f"offboard target {math.dist(inside, position):.2f} m outside the flyable volume (the geofence "
-                 f"less {self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m): clipped to "
-                 f"({inside[0]:.2f}, {inside[1]:.2f}, {inside[2]:.2f})",) if inside != position else ())
-        self._offboard_sp = Setpoint(inside, velocity, yaw_rad=yaw)
-        self._offboard_s = now
-        return CommandResult(True, note + speed_note)
+        """Keep an offboard setpoint (companion/offboard.py: clipped to the flyable volume and the
+        speed limits, the client told once; only a non-finite one is refused)."""
+        return self.offboard.take(now, cmd, yaw_rad=self._yaw_sp, reference_w_m=self.reference.position_w_m,
+                                  volume=self.flyable, notify=self._notify_event)
 
-    def _clip_velocity(self, v: Vec3) -> Vec3:
-        """``v`` within max_speed_m_s (horizontal, its direction kept) and max_vertical_speed_m_s; the
-        client is told once when its velocities exceed them, and once when they are within again."""
-        c = self.config
-        horizontal = math.hypot(v[0], v[1])
-        scale = c.max_speed_m_s / horizontal if horizontal > c.max_speed_m_s else 1.0
-        vz = min(max(v[2], -c.max_vertical_speed_m_s), c.max_vertical_speed_m_s)
-        clipped: Vec3 = (v[0] * scale, v[1] * scale, vz) if scale != 1.0 or vz != v[2] else v
-        if clipped != v:
-            if not self._offboard_fast:
-                self._offboard_fast = True
-                self._event("warning", f"offboard velocity {math.hypot(horizontal, v[2]):.3g} m/s beyond the limits "
-                                       f"(horizontal {c.max_speed_m_s:g} m/s, vertical {c.max_vertical_speed_m_s:g} m/s): "
-                                       f"clipped to ({clipped[0]:.2f}, {clipped[1]:.2f}, {clipped[2]:.2f}) m/s")
-        elif self._offboard_fast:
-            self._offboard_fast = False
-            self._event("info", "offboard velocity within the limits again")
-        return clipped
+    def _notify_event(self, severity: str, text: str, kind: str, subject: str) -> None:
+        self._event(severity, text, kind, subject)
 
-    def _clip_flyable(self, p: Vec3, what: str) -> Vec3:
-        """`p` clipped into the flyable volume; the client is told once when its targets leave it, and
-        once when they are back inside."""
-        lo, hi = self.flyable_min_w_m, self.flyable_max_w_m
-        inside: Vec3 = (min(max(p[0], lo[0]), hi[0]), min(max(p[1], lo[1]), hi[1]), min(max(p[2], lo[2]), hi[2]))
-        if inside != p:
-            if not self._offboard_clipped:
-                self._offboard_clipped = True
-                self._event("warning", f"{what} {math.dist(inside, p):.2f} m outside the flyable volume (the geofence "
-                                       f"less {self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m): "
-                                       f"clipped to ({inside[0]:.2f}, {inside[1]:.2f}, {inside[2]:.2f})")
-        elif self._offboard_clipped:
-            self._offboard_clipped = False
-            self._event("info", f"{what} inside the flyable volume again")
-        return inside
-
-    def _offboard_target(self, dt: float) -> Setpoint:
-        """This tick's offboard target. For a velocity setpoint the target point advances at the
-        velocity on each axis where it may: inside the flyable volume (a wall stops it, and the
-        velocity into the wall is dropped) and no more than OFFBOARD_LEAD_M ahead of the
-        reference (so that a stop does not become a catch-up)."""
-        sp = self._offboard_sp
-        assert sp is not None
-        velocity = self._offboard_velocity
-        if velocity is None:
-            return sp
-        q, r = self._offboard_point, self.reference.position_w_m
-        lo, hi = self.flyable_min_w_m, self.flyable_max_w_m
-        point, held = list(q), [0.0, 0.0, 0.0]
-        limits = self.reference.limits
-        a_b, j_b = BRAKE_FRACTION * limits.max_accel_m_s2, BRAKE_FRACTION * limits.max_jerk_m_s3
-        for k in range(3):
-            # no faster toward a wall than the reference can still stop from before it
-            room = (hi[k] - r[k]) if velocity[k] >= 0.0 else (r[k] - lo[k])
-            v = math.copysign(min(abs(velocity[k]), stopping_speed_m_s(room, a_b, j_b)), velocity[k])
-            nxt = q[k] + v * dt
-            ahead = (nxt - r[k]) * (1.0 if velocity[k] >= 0.0 else -1.0)
-            if lo[k] <= nxt <= hi[k] and ahead <= OFFBOARD_LEAD_M:
-                point[k], held[k] = nxt, v
-            elif not lo[k] <= nxt <= hi[k]:
-                point[k] = min(max(nxt, lo[k]), hi[k])
-        target: Vec3 = (point[0], point[1], point[2])
-        walled = any(abs(held[k]) < abs(velocity[k]) - 1e-9 and
-                     ((hi[k] - r[k]) if velocity[k] >= 0.0 else (r[k] - lo[k])) < 0.5 for k in range(3))
-        if walled and not self._offboard_clipped:
-            self._offboard_clipped = True
-            self._event("warning", "offboard velocity stopped at the flyable volume (the geofence less "
-                                   f"{self.config.safety.geofence_margin_m + FLYABLE_TRACKING_ALLOWANCE_M:g} m)")
-        elif not walled and self._offboard_clipped and all(
-                (hi[k] - r[k] if velocity[k] >= 0.0 else r[k] - lo[k]) > 0.5 or velocity[k] == 0.0 for k in range(3)):
-            self._offboard_clipped = False
-            self._event("info", "offboard velocity inside the flyable volume again")
-        self._offboard_point = target
-        return Setpoint(target, (held[0], held[1], held[2]), yaw_rad=sp.yaw_rad)
-
-    def _run(self, now: float, mission: Mission, mode: str) -> None:
+    def _run(self, now: float, mission: Mission, mode: Mode) -> None:
         self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self.fold.command_rad)
         self._step_offset = 0
         self.mode = mode
@@ -660,7 +519,7 @@ class FlightCore:
             position_w_m=est.position_w_m, geofence_min_w_m=config.geofence_min_w_m,
             geofence_max_w_m=config.geofence_max_w_m, battery_v=links.battery_v,
             ground_link_age_s=links.ground_link_age_s, ground_link_seen=links.ground_link_seen,
-            offboard=mode == OFFBOARD, offboard_age_s=now - self._offboard_s, fold_error_rad=fold_error,
+            offboard=mode == OFFBOARD, offboard_age_s=now - self.offboard.time_s, fold_error_rad=fold_error,
             payload_kg=self.payload.payload_kg(), mass_drop_kg=self.payload.drop_kg(),
             saturated=self._saturated_since is not None, finite=self._finite,
             autonomous=mode in (MISSION, TAKEOFF, LAND, DESCEND), settings_problems=self._settings_problems,
@@ -703,10 +562,32 @@ class FlightCore:
             self._hold_w_m = tuple(min(max(p[k], lo[k] + m), hi[k] - m) for k in range(3))  # type: ignore[assignment]
 
     def step(self, now: float, inputs: FlightInputs) -> FlightOutputs:
+        """One tick: fuse, failsafes, the setpoint, the reference, the fold, the controller, telemetry."""
         dt = 0.0 if self._last_now is None else max(0.0, min(now - self._last_now, 0.1))
         self._last_now = now
         self._now = now
         self._links = inputs.links
+        est = self._fuse(inputs)
+        fs = self._safety(now, est)
+        mode = self.mode  # the mode this tick's setpoint was flown in
+        command, setpoint = self._setpoint(now, dt, est)
+        target = setpoint.position_w_m
+        if self.mode in (DISARMED, IDLE):
+            self._yaw_cmd = self._yaw_now()
+            self.reference.reset(est.position_w_m)
+        else:
+            # Every setpoint, whatever asked for it, reaches the controller through the reference
+            # generator: within the speed, acceleration and jerk limits (companion/reference.py).
+            setpoint = self._limit_yaw(dt, self.reference.update(dt, setpoint))
+        self._step_fold(now, dt, fs)
+        control, rotors, armed = self._control(now, est, setpoint, command)
+        actuators = ActuatorCommand(rotors, vm.servo_from_fold(self.params, self.fold.command_rad), armed)
+        telemetry = self._telemetry(now, est, fs, setpoint, target, command, mode, control, rotors, armed)
+        events, self._events = tuple(self._events), []
+        return FlightOutputs(actuators, telemetry, events)
+
+    def _fuse(self, inputs: FlightInputs) -> Estimate:
+        """The samples that arrived, in time order, into the estimate."""
         estimator = self.estimator
         if inputs.mocap:
             self._last_pose_s = max(self._last_pose_s, inputs.mocap[-1].time_s)
@@ -726,7 +607,10 @@ class FlightCore:
         est = estimator.estimate()
         p, v, q = est.position_w_m, est.velocity_w_m_s, est.attitude_wxyz
         self._finite = math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + q[0] + q[1] + q[2] + q[3]) and self._finite_out
+        return est
 
+    def _safety(self, now: float, est: Estimate) -> FailsafeState:
+        """The failsafe table at SAFETY_PERIOD_S (at once on a NaN); what it raised is flown now."""
         if now >= self._next_safety_s or not self._finite:
             self._next_safety_s = now + SAFETY_PERIOD_S - 1e-9
             fs = self._failsafe = self.failsafes.update(self.health(now), self.config.safety)
@@ -740,79 +624,87 @@ class FlightCore:
                 self._event("notice", f"failsafe cleared: {name}", EventKind.FAILSAFE_CLEARED, name)
             if "estimator_diverged" in fs.raised_names and now - self._last_pose_s <= self.config.safety.mocap_timeout_s:
                 # PX4's EKF resets a state whose innovations fail: restart from the next pose.
-                estimator.reset()
+                self.estimator.reset()
                 self._event("warning", "estimator restarted from the motion capture")
             if fs.raised:
                 self._react(now, fs, est)
+        return fs
 
-        command: MissionCommand | None = None
+    def _setpoint(self, now: float, dt: float, est: Estimate) -> tuple[MissionCommand | None, Setpoint]:
+        """This tick's setpoint in the current mode: the mission executor's, the offboard program's,
+        the blind descent's, or the hold point."""
+        p = est.position_w_m
         mode = self.mode
         if mode in (MISSION, TAKEOFF, LAND) and self._executor is not None:
-            executor = self._executor
-            command = executor.update(now, p, v, self.fold.fold_rad)
-            setpoint = command.setpoint
+            command = self._executor.update(now, p, est.velocity_w_m_s, self.fold.fold_rad)
+            self._follow_mission(mode, command)
+            return command, command.setpoint
+        if mode == OFFBOARD and self.offboard.setpoint is not None:
+            setpoint = self.offboard.target(dt, reference_w_m=self.reference.position_w_m, limits=self.reference.limits,
+                                            volume=self.flyable, notify=self._notify_event)
             self._yaw_sp = setpoint.yaw_rad
-            self._executor_index = command.step_index
-            if mode == MISSION:
-                self.fold.aim(command.fold_rad, command.fold_rate_rad_s)
-                if command.step_index != self._last_step and not command.finished and command.step_kind != "waiting":
-                    self._last_step = command.step_index
-                    total = len(self._mission.steps) if self._mission is not None else len(executor.mission.steps)
-                    self._event("info", f"step {command.step_index + self._step_offset + 1}/{total}: {command.step_kind}")
-            self._hold_w_m = setpoint.position_w_m
-            if command.landed:
-                self._disarm("info", "landed", EventKind.LANDED)
-            elif command.finished:
-                self._executor = None
-                self.mode = HOLD
-                if mode == MISSION and self._mission is not None:
-                    self._event("info", f"mission '{self._mission.name}' complete", EventKind.MISSION_COMPLETE,
-                                self._mission.name)
-                    self._mission, self._paused_step = None, -1
-                elif mode == TAKEOFF:
-                    self._event("info", "takeoff complete: holding")
-        elif mode == OFFBOARD and self._offboard_sp is not None:
-            setpoint = self._offboard_target(dt)
-            self._yaw_sp = setpoint.yaw_rad
-            self._hold_w_m = setpoint.position_w_m
         elif mode == DESCEND:
             rate = self.config.safety.descend_speed_m_s
             self._descend_z -= rate * dt
             setpoint = Setpoint((p[0], p[1], self._descend_z), (0.0, 0.0, -rate), yaw_rad=self._yaw_sp)
-            self._hold_w_m = setpoint.position_w_m
         else:
             if mode == IDLE:
                 self._yaw_sp = self._yaw_now()
-            setpoint = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
-        if self.mode in (DISARMED, IDLE):
-            self._yaw_cmd = self._yaw_now()
-            self.reference.reset(p)
-            target = setpoint.position_w_m
-        else:
-            # Every setpoint, whatever asked for it, reaches the controller through the reference
-            # generator: within the speed, acceleration and jerk limits (companion/reference.py).
-            target = setpoint.position_w_m
-            setpoint = self._limit_yaw(dt, self.reference.update(dt, setpoint))
+            return None, Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
+        self._hold_w_m = setpoint.position_w_m
+        return None, setpoint
+
+    def _follow_mission(self, mode: Mode, command: MissionCommand) -> None:
+        """The mission executor's step: its fold, its progress events, its end."""
+        self._yaw_sp = command.setpoint.yaw_rad
+        self._executor_index = command.step_index
+        if mode == MISSION:
+            self.fold.aim(command.fold_rad, command.fold_rate_rad_s)
+            if command.step_index != self._last_step and not command.finished and command.step_kind != "waiting":
+                self._last_step = command.step_index
+                assert self._executor is not None
+                total = len(self._mission.steps) if self._mission is not None else len(self._executor.mission.steps)
+                self._event("info", f"step {command.step_index + self._step_offset + 1}/{total}: {command.step_kind}")
+        self._hold_w_m = command.setpoint.position_w_m
+        if command.landed:
+            self._disarm("info", "landed", EventKind.LANDED)
+        elif command.finished:
+            self._executor = None
+            self.mode = HOLD
+            if mode == MISSION and self._mission is not None:
+                self._event("info", f"mission '{self._mission.name}' complete", EventKind.MISSION_COMPLETE,
+                            self._mission.name)
+                self._mission, self._paused_step = None, -1
+            elif mode == TAKEOFF:
+                self._event("info", "takeoff complete: holding")
+
+    def _step_fold(self, now: float, dt: float, fs: FailsafeState) -> None:
+        """The fold command and the servo model, kept within reach of the servo's feedback."""
+        fold = self.fold
         feedback = self._links.servo_feedback_rad
         if feedback is not None and math.isfinite(feedback):
-            self.fold.bound_by_feedback(now, vm.fold_from_servo(self.params, feedback))
+            fold.bound_by_feedback(now, vm.fold_from_servo(self.params, feedback))
         if feedback is not None and "fold_servo" in fs.names:
             # The servo does not follow: believe its feedback, so the mixer and the CoG use the real
             # geometry, and stop pushing it (it may be jammed on something).
-            self.fold.stop_at(vm.fold_from_servo(self.params, feedback))
-        fold = self.fold
+            fold.stop_at(vm.fold_from_servo(self.params, feedback))
         moving_before = fold.moving
         fold.advance(dt, self.config.default_fold_rate_rad_s, self.config.fold_accel_rad_s2, self._slew)
         if moving_before and not fold.moving:
             self._event("info", f"fold at {math.degrees(fold.target_rad):.0f}°")
 
+    def _control(self, now: float, est: Estimate, setpoint: Setpoint,
+                 command: MissionCommand | None) -> tuple[ControlOutput | None, Vec4, bool]:
+        """The controller and mixer in the air (idle or stopped rotors on the ground), the touchdown
+        detector, and no NaN to the wire: (control, rotor speeds, armed)."""
         control = None
         if self.mode in (DISARMED, IDLE):
             speed = 0.0 if self.mode == DISARMED else self.params.rotor.omega_idle_rad_s
-            rotors = (speed, speed, speed, speed)
+            rotors: Vec4 = (speed, speed, speed, speed)
             armed = self.mode == IDLE
             self._saturated_since = None
         else:
+            fold = self.fold
             state, cog_setpoint = self.cog_frame.to_cog(est, setpoint, fold.fold_rad, fold.command_rate_rad_s,
                                                         fold.command_accel_rad_s2)
             control = self.controller.update(now, state, cog_setpoint, fold.fold_rad)
@@ -830,7 +722,12 @@ class FlightCore:
         self._finite_out = math.isfinite(rotors[0] + rotors[1] + rotors[2] + rotors[3])
         if not self._finite_out:  # never send a NaN down the wire; the failsafe terminates next tick
             rotors = (0.0, 0.0, 0.0, 0.0)
-        actuators = ActuatorCommand(rotors, vm.servo_from_fold(self.params, fold.command_rad), armed)
+        return control, rotors, armed
+
+    def _telemetry(self, now: float, est: Estimate, fs: FailsafeState, setpoint: Setpoint, target: Vec3,
+                   command: MissionCommand | None, mode: Mode, control: ControlOutput | None, rotors: Vec4,
+                   armed: bool) -> Telemetry:
+        """This tick's Telemetry (`mode`: the mode its setpoint was flown in)."""
         links = self._links
         mission = self._mission
         if command is not None and mode == MISSION:
@@ -840,20 +737,18 @@ class FlightCore:
             step_index, step_kind, phase, finished = -1, self.mode, command.phase, command.finished
         else:
             step_index, step_kind, phase, finished = -1, self.mode, self.mode, False
-        telemetry = Telemetry(
+        return Telemetry(
             time_s=now, mode=self.mode, armed=armed, estimate=est, setpoint_w_m=setpoint.position_w_m,
-            setpoint_velocity_w_m_s=setpoint.velocity_w_m_s, fold_rad=fold.fold_rad, fold_command_rad=fold.command_rad,
-            step_index=step_index, step_kind=step_kind, phase=phase, mission_finished=finished, control=control,
-            mocap_age_s=now - self._last_pose_s, imu_age_s=now - self._last_imu_s,
-            landed=self.mode in (DISARMED, IDLE), failsafe=fs.action.label, failsafe_reasons=fs.active,
-            battery_v=links.battery_v, battery_remaining=_battery_remaining(links.battery_v),
+            setpoint_velocity_w_m_s=setpoint.velocity_w_m_s, fold_rad=self.fold.fold_rad,
+            fold_command_rad=self.fold.command_rad, step_index=step_index, step_kind=step_kind, phase=phase,
+            mission_finished=finished, control=control, mocap_age_s=now - self._last_pose_s,
+            imu_age_s=now - self._last_imu_s, landed=self.mode in (DISARMED, IDLE), failsafe=fs.action.label,
+            failsafe_reasons=fs.active, battery_v=links.battery_v, battery_remaining=_battery_remaining(links.battery_v),
             serial_age_s=links.serial_age_s, ground_link_age_s=links.ground_link_age_s,
             mission_name=mission.name if mission is not None else "",
             mission_id=self._mission_id if mission is not None else "",
             step_count=len(mission.steps) if mission is not None else 0, rotor_speed_rad_s=rotors,
             failsafe_rules=fs.names, target_w_m=target)
-        events, self._events = tuple(self._events), []
-        return FlightOutputs(actuators, telemetry, events)
 
     def _track_flight(self, now: float, control: ControlOutput, est: Estimate, grasping: bool) -> None:
         """Saturation time and the payload's mass (for the failsafes; companion/payload_monitor.py)."""
