@@ -20,7 +20,16 @@ import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, ClassVar, Mapping, Protocol, TypeVar
+
+
+class _Dataclass(Protocol):
+    """What `dataclasses.fields` accepts (typeshed's DataclassInstance, without importing _typeshed)."""
+
+    __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
+
+
+_D = TypeVar("_D", bound=_Dataclass)
 
 
 @dataclass(frozen=True, slots=True)
@@ -209,14 +218,14 @@ def _coerce(value: Any, tp: Any, doc: TomlDocument, key: str) -> Any:
         if len(value) != len(args):
             raise doc.error(key, f"expected {len(args)} values, got {len(value)}")
         return tuple(_coerce(v, a, doc, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise doc.error(key, f"expected a table, got {type(value).__name__}")
         return bind(tp, value, doc, key)
     raise TypeError(f"config_file cannot bind annotation {_type_name(tp)} at {key}")
 
 
-def bind(cls: type, table: Mapping[str, Any], doc: TomlDocument, prefix: str = "", base: Any = None) -> Any:
+def bind(cls: type[_D], table: Mapping[str, Any], doc: TomlDocument, prefix: str = "", base: _D | None = None) -> _D:
     """Build dataclass `cls` from a TOML table.
 
     Keys not in `table` keep the dataclass default (or the value in `base`, an
@@ -242,7 +251,7 @@ def bind(cls: type, table: Mapping[str, Any], doc: TomlDocument, prefix: str = "
             continue
         nested_base = getattr(base, name) if base is not None else None
         tp = hints[name]
-        if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp) and isinstance(value, dict):
             values[name] = bind(tp, value, doc, key, nested_base)
         else:
             values[name] = _coerce(value, tp, doc, key)

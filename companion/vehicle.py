@@ -213,7 +213,8 @@ class Part:
             local = box_inertia(self.mass_kg, *self.size_m)
         else:
             local = cylinder_inertia(self.mass_kg, self.size_m[0], self.size_m[2])
-        return self.rotation_c @ local @ self.rotation_c.T
+        own: np.ndarray = self.rotation_c @ local @ self.rotation_c.T
+        return own
 
 
 def _joint_b_c_m(params: VehicleParams, fold_rad: float, arm: int) -> np.ndarray:
@@ -269,7 +270,7 @@ def combine(items: list[tuple[float, np.ndarray, np.ndarray]]) -> MassProperties
     J = Σ J_k − m_k S(r_k − r_CoG)², the parallel-axis theorem in the paper's form.
     """
     mass = sum(mk for mk, _, _ in items)
-    cog = sum(mk * rk for mk, rk, _ in items) / mass
+    cog = sum((mk * rk for mk, rk, _ in items), np.zeros(3)) / mass
     inertia = np.zeros((3, 3))
     for mk, rk, jk in items:
         s = _skew(rk - cog)
@@ -298,7 +299,8 @@ def rotor_positions_c_m(params: VehicleParams, fold_rad: float) -> np.ndarray:
 
 def rotor_positions_b_m(params: VehicleParams, fold_rad: float) -> np.ndarray:
     """Propeller hubs relative to the CoG, body axes, (4, 3)."""
-    return rotor_positions_c_m(params, fold_rad) - mass_properties(params, fold_rad).cog_c_m
+    rotors: np.ndarray = rotor_positions_c_m(params, fold_rad) - mass_properties(params, fold_rad).cog_c_m
+    return rotors
 
 
 def allocation_from_positions(rotor_b_m: np.ndarray, torque_to_thrust_m: float) -> np.ndarray:
@@ -344,7 +346,8 @@ def gripper_pads_c_m(params: VehicleParams, fold_rad: float) -> np.ndarray:
 def _box_corners(centre: np.ndarray, rotation: np.ndarray, size: tuple[float, float, float]) -> np.ndarray:
     half = np.array(size) / 2.0
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    return centre + (signs * half) @ rotation.T
+    corners: np.ndarray = centre + (signs * half) @ rotation.T
+    return corners
 
 
 def frame_points_c_m(params: VehicleParams, fold_rad: float) -> np.ndarray:
