@@ -21,10 +21,14 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import TypeAlias
 
 from companion.messages import ImuSample, MocapPose, Quat, Vec3
 from companion.quaternion import quat_from_rotation_vector, quat_multiply, quat_normalize, quat_rotate
 from companion.vehicle import GRAVITY_M_S2
+
+# (time, predicted position, predicted attitude, position correction so far, attitude correction so far)
+_Snapshot: TypeAlias = tuple[float, Vec3, Quat, Vec3, Vec3]
 
 
 STARTUP_BIAS_GAIN_FACTOR = 5.0  # the gyro bias gain is this much larger for the first poses after a (re)start
@@ -96,8 +100,7 @@ class Estimator:
         self._rate = [0.0, 0.0, 0.0]
         self._rate_dt = -1.0
         self._rate_gain = 0.0
-        # (time, predicted position, predicted attitude, position correction so far, attitude correction so far)
-        self._history: deque[tuple[float, Vec3, Quat, Vec3, Vec3]] = deque()
+        self._history: deque[_Snapshot] = deque()
         self._pos_correction = (0.0, 0.0, 0.0)
         self._att_correction = (0.0, 0.0, 0.0)
         self._good_poses = 0
@@ -160,7 +163,7 @@ class Estimator:
         while h and h[0][0] < horizon:
             h.popleft()
 
-    def _state_at(self, time_s: float):
+    def _state_at(self, time_s: float) -> _Snapshot | None:
         """The history entry nearest `time_s` (the state the filter had when the pose was captured)."""
         h = self._history
         if not h or time_s < h[0][0] - 0.005:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -235,11 +236,11 @@ _TABLE: dict[str, _Def] = {
 }
 
 def _numeric(value: Any) -> bool:
-    return isinstance(value, (int, float)) or (isinstance(value, tuple) and value
+    return isinstance(value, (int, float)) or (isinstance(value, tuple) and len(value) > 0
                                                 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value))
 
 
-def _walk(obj: Any, path: tuple[str, ...]):
+def _walk(obj: Any, path: tuple[str, ...]) -> Iterator[tuple[tuple[str, ...], Any]]:
     """(path, value) of every leaf field of a dataclass instance tree."""
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)

@@ -58,7 +58,8 @@ def stopping_speed_m_s(distance_m: float, accel_m_s2: float, jerk_m_s3: float) -
     a, j = accel_m_s2, jerk_m_s3
     v_corner = a * a / j  # below this speed the stop never reaches a (a triangle of jerk)
     if distance_m <= v_corner * math.sqrt(v_corner / j):
-        return (distance_m * distance_m * j) ** (1.0 / 3.0)  # d = v^{3/2} / √j
+        speed: float = (distance_m * distance_m * j) ** (1.0 / 3.0)  # d = v^{3/2} / √j (float ** float is Any to mypy)
+        return speed
     # d = v²/(2a) + v a/(2j): the positive root of v² + (a²/j) v − 2 a d = 0
     b = a * a / j
     return 0.5 * (-b + math.sqrt(b * b + 8.0 * a * distance_m))
@@ -69,7 +70,8 @@ def _stopping_speed_slope(distance_m: float, accel_m_s2: float, jerk_m_s3: float
     a, j = accel_m_s2, jerk_m_s3
     v_corner = a * a / j
     if distance_m <= v_corner * math.sqrt(v_corner / j):
-        return (2.0 / 3.0) * (j / distance_m) ** (1.0 / 3.0)
+        slope: float = (2.0 / 3.0) * (j / distance_m) ** (1.0 / 3.0)
+        return slope
     b = a * a / j
     return 2.0 * a / math.sqrt(b * b + 8.0 * a * distance_m)
 

@@ -305,7 +305,8 @@ def _offboard_lost(h: Health, c: SafetyConfig) -> str | None:
 
 def stopping_point_w_m(p: Vec3, v: Vec3, brake_m_s2: float) -> Vec3:
     """Where the vehicle would stop braking at `brake_m_s2` from velocity `v` (per axis)."""
-    return tuple(p[k] + v[k] * abs(v[k]) / (2.0 * brake_m_s2) for k in range(3))  # type: ignore[return-value]
+    d = 2.0 * brake_m_s2
+    return (p[0] + v[0] * abs(v[0]) / d, p[1] + v[1] * abs(v[1]) / d, p[2] + v[2] * abs(v[2]) / d)
 
 
 def _geofence(h: Health, c: SafetyConfig) -> str | None:
@@ -480,10 +481,11 @@ class FailsafeMachine:
             reason = rule.trigger(h, c)
             if reason is not None:
                 self._gone[i] = None
-                if self._since[i] is None:
-                    self._since[i] = now
+                since = self._since[i]
+                if since is None:
+                    self._since[i] = since = now
                 if self._active[i] is None:
-                    if now - self._since[i] >= delays[i] - 1e-9:
+                    if now - since >= delays[i] - 1e-9:
                         self._active[i] = reason
                         raised.append((rule.action, reason))
                         raised_names.append(rule.name)
@@ -492,9 +494,10 @@ class FailsafeMachine:
             else:
                 self._since[i] = None
                 if self._active[i] is not None:
-                    if self._gone[i] is None:
-                        self._gone[i] = now
-                    if now - self._gone[i] >= c.clear_s - 1e-9:
+                    gone = self._gone[i]
+                    if gone is None:
+                        self._gone[i] = gone = now
+                    if now - gone >= c.clear_s - 1e-9:
                         cleared.append(rule.name)
                         self._active[i] = None
                         self._gone[i] = None
