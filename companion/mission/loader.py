@@ -192,7 +192,7 @@ class _Reader:
         """Record that mission path ``key`` comes from file path ``path``, written at ``node``."""
         self.refs[key] = SourceRef(path, node.start_mark.line + 1, implicit)
 
-    def construct(self, node: ScalarNode) -> Any:
+    def construct(self, node: Node) -> Any:
         """Python value of a scalar node; raises whatever the constructor raises."""
         return self._constructor.construct_object(node, deep=True)
 
@@ -203,7 +203,7 @@ class _Reader:
         if isinstance(node, SequenceNode):
             return "a list"
         try:
-            return _describe(self.construct(node))  # type: ignore[arg-type]
+            return _describe(self.construct(node))
         except Exception:  # noqa: BLE001 - only for a message
             return f"the value {_short(node.value)}"
 
@@ -302,11 +302,13 @@ class _Reader:
             return None
         read = self.positive if positive else self.number
         values = [read(item, f"{path}[{i}]") for i, item in enumerate(node.value)]
-        return None if None in values else tuple(values)  # type: ignore[arg-type]
+        numbers = [v for v in values if v is not None]
+        return tuple(numbers) if len(numbers) == len(values) else None
 
     def xyz(self, node: Node, path: str) -> tuple[float, float, float] | None:
         """A world point [x, y, z] in metres."""
-        return self.vector(node, path, 3, "[x, y, z]")  # type: ignore[return-value]
+        v = self.vector(node, path, 3, "[x, y, z]")
+        return None if v is None else (v[0], v[1], v[2])
 
     def mapping(self, node: Node, path: str, what: str) -> Pairs | None:
         """Key -> (key node, value node), reporting duplicate and non-text keys.
@@ -421,7 +423,7 @@ class _Reader:
         if pairs is not None and len(pairs) > MAX_NAMED:
             self.error(node, path, f"{len(pairs)} entries; at most {MAX_NAMED} (MAX_NAMED)")
             return {}
-        built = {}
+        built: dict[str, Any] = {}
         for name, (key_node, value) in (pairs or {}).items():
             if len(name) > MAX_NAME_CHARS:
                 self.error(key_node, f"{path}.{_short(name)}", f"a name of {len(name)} characters; at most "
@@ -449,14 +451,14 @@ class _Reader:
             return None
         self.unknown_keys(pairs, GAP_KEYS, path, f"gap {name!r}")
         f = _Fields(self, node, pairs, path, path, f"gap {name!r}")
-        values = (
-            f.get("centre_m", self.xyz, required=True),
-            f.get("width_m", self.positive, required=True),
-            f.get("height_m", self.positive, required=True),
-            _rad(f.get("normal_deg", self.number, required=True)),
-            f.get("wall_thickness_m", self.nonnegative, required=True),
-        )
-        return None if None in values else Gap(name, *values)  # type: ignore[arg-type]
+        centre = f.get("centre_m", self.xyz, required=True)
+        width = f.get("width_m", self.positive, required=True)
+        height = f.get("height_m", self.positive, required=True)
+        normal = _rad(f.get("normal_deg", self.number, required=True))
+        wall = f.get("wall_thickness_m", self.nonnegative, required=True)
+        if centre is None or width is None or height is None or normal is None or wall is None:
+            return None
+        return Gap(name, centre, width, height, normal, wall)
 
     # ---------------------------------------------------------------- steps
 
@@ -586,13 +588,14 @@ class _Reader:
                      required=True)
         direction = f.get("direction", self.direction, builtin=Direction.CCW)
         phase = _rad(f.get("start_phase_deg", self.number, builtin=0.0))
-        if None in (centre, altitude, radius, period, laps, direction, phase):
+        if (centre is None or altitude is None or radius is None or period is None or laps is None or direction is None
+                or phase is None):
             return None
-        if laps * period > MAX_DURATION_S:  # type: ignore[operator]
+        if laps * period > MAX_DURATION_S:
             self.error(f.pairs["laps"][1], f"{f.path}.laps", f"laps × period_s = {laps * period:g} s is longer "
                        f"than {MAX_DURATION_S:g} s (MAX_DURATION_S)")
             return None
-        return Circle(centre, altitude, radius, period, laps, direction, phase)  # type: ignore[arg-type]
+        return Circle(centre, altitude, radius, period, laps, direction, phase)
 
     def step_grasp(self, f: _Fields) -> Step | None:
         """grasp { object, approach_height_m?, descend_speed_m_s?, hold_s? }"""

@@ -324,7 +324,7 @@ class Land:
 
 
 Step: TypeAlias = Takeoff | Goto | Hover | Morph | Circle | Grasp | Release | TraverseGap | Land
-STEP_TYPES: tuple[type, ...] = (Takeoff, Goto, Hover, Morph, Circle, Grasp, Release, TraverseGap, Land)
+STEP_TYPES: tuple[type[Step], ...] = (Takeoff, Goto, Hover, Morph, Circle, Grasp, Release, TraverseGap, Land)
 STEP_KINDS: tuple[str, ...] = tuple(t.kind for t in STEP_TYPES)
 
 

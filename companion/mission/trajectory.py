@@ -73,7 +73,8 @@ class Line:
         else:
             s, v, acc = length, 0.0, 0.0
         u = tuple((e - b) / length for b, e in zip(self.start_w_m, self.end_w_m))
-        return (tuple(b + s * k for b, k in zip(self.start_w_m, u)),
+        b = self.start_w_m
+        return ((b[0] + s * u[0], b[1] + s * u[1], b[2] + s * u[2]),
                 (u[0] * v, u[1] * v, u[2] * v), (u[0] * acc, u[1] * acc, u[2] * acc))
 
 
