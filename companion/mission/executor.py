@@ -17,9 +17,38 @@ from companion.control.types import Setpoint
 from companion.mission.schema import (
     Circle, Direction, Goto, Grasp, Hover, Land, Mission, Morph, Release, Step, Takeoff, TraverseGap,
 )
-from companion.mission.trajectory import Arc, Hold, Line, Vec3
+from companion.mission.trajectory import Arc, Hold, Line, Sample, Vec3
 
 _FOLD_DONE_RAD = math.radians(0.5)
+_ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class _Fold:
+    """A leg that commands a fold angle and waits until it is reached, then `hold_s` more."""
+
+    target_rad: float
+    rate_rad_s: float | None
+    hold_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class _Wait:
+    """A leg that holds the reference still for `duration_s`."""
+
+    duration_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class _Touchdown:
+    """A leg that descends along `line` until the vehicle is still below `height_m` for `detect_s`."""
+
+    line: Line
+    height_m: float
+    detect_s: float
+
+
+_Leg = Line | Hold | Arc | _Fold | _Wait | _Touchdown
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,47 +96,46 @@ class _Runner:
         self.done = False
         self.landed = False
         self.index = -1
+        self.last: Sample = (start_w_m, _ZERO, _ZERO)  # the reference last returned
 
-    def reference(self, now: float, estimate_w_m: Vec3, velocity_w_m_s: Vec3, fold_rad: float):
+    def reference(self, now: float, estimate_w_m: Vec3, velocity_w_m_s: Vec3, fold_rad: float) -> Sample:
         raise NotImplementedError
 
 
 class _Path(_Runner):
     """A list of legs (trajectories, holds and fold actions) flown in order."""
 
-    def __init__(self, step, start_w_m, yaw_rad, now, legs) -> None:
+    def __init__(self, step: Step, start_w_m: Vec3, yaw_rad: float, now: float, legs: list[tuple[str, _Leg]]) -> None:
         super().__init__(step, start_w_m, yaw_rad, now)
         self.legs = legs
         self.leg = 0
         self.leg_t0 = now
-        self.last = (start_w_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
-    def reference(self, now, estimate_w_m, velocity_w_m_s, fold_rad):
+    def reference(self, now: float, estimate_w_m: Vec3, velocity_w_m_s: Vec3, fold_rad: float) -> Sample:
         while self.leg < len(self.legs):
             name, leg = self.legs[self.leg]
             self.phase = name
             t = now - self.leg_t0
-            if isinstance(leg, tuple) and leg[0] == "fold":
-                self.fold, self.fold_rate = leg[1], leg[2]
-                hold_s = leg[3]
-                reached = abs(fold_rad - leg[1]) <= _FOLD_DONE_RAD
+            if isinstance(leg, _Fold):
+                self.fold, self.fold_rate = leg.target_rad, leg.rate_rad_s
+                hold_s = leg.hold_s
+                reached = abs(fold_rad - leg.target_rad) <= _FOLD_DONE_RAD
                 if not reached:
                     self.leg_t0 = now
                     return self.last
                 if t < hold_s:
                     return self.last
-            elif isinstance(leg, tuple) and leg[0] == "wait":
-                if t < leg[1]:
+            elif isinstance(leg, _Wait):
+                if t < leg.duration_s:
                     return self.last
-            elif isinstance(leg, tuple) and leg[0] == "land":
-                target = leg[1]
-                sample = target.sample(t)
-                still = abs(velocity_w_m_s[2]) < 0.1 and estimate_w_m[2] <= leg[2]
+            elif isinstance(leg, _Touchdown):
+                sample = leg.line.sample(t)
+                still = abs(velocity_w_m_s[2]) < 0.1 and estimate_w_m[2] <= leg.height_m
                 self.last = sample
                 if still:
                     if self.landed_since is None:
                         self.landed_since = now
-                    if now - self.landed_since >= leg[3]:
+                    if now - self.landed_since >= leg.detect_s:
                         self.landed = True
                         self.leg += 1
                         self.leg_t0 = now
@@ -120,7 +148,7 @@ class _Path(_Runner):
                 self.last = sample
                 if t < leg.duration_s:
                     return sample
-                self.last = (sample[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+                self.last = (sample[0], _ZERO, _ZERO)
             self.leg += 1
             self.leg_t0 = now
         self.done = True
@@ -144,12 +172,12 @@ class MissionExecutor:
         self._index = 0
         self._blocking: _Runner | None = None
         self._parallel: list[_Runner] = []
-        self._parallel_pending: list[int] = []
+        self._parallel_pending: list[tuple[int, Morph]] = []  # (index into the steps, the step)
         self._ref_w_m = start_w_m
         self._yaw = yaw_rad
         self._fold = fold_rad
         self._fold_rate: float | None = None
-        self._last = (start_w_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self._last: Sample = (start_w_m, _ZERO, _ZERO)
         self._next_index = 0
         self.finished = False
         self.landed = False
@@ -164,6 +192,7 @@ class MissionExecutor:
         lim, mission, start = self.limits, self.mission, self._ref_w_m
         d = mission.defaults
         yaw = self._yaw
+        legs: list[tuple[str, _Leg]]
         if isinstance(step, Takeoff):
             target = (start[0], start[1], step.altitude_m)
             legs = [("climb", _line(start, target, step.speed_m_s, d.accel_m_s2))]
@@ -178,7 +207,7 @@ class MissionExecutor:
                 legs.append(("move", _line(start, point, d.speed_m_s, d.accel_m_s2)))
             legs.append(("hold", Hold(point, step.duration_s)))
         elif isinstance(step, Morph):
-            legs = [("fold", ("fold", self._fold_target(step), step.rate_rad_s, 0.0))]
+            legs = [("fold", _Fold(self._fold_target(step), step.rate_rad_s, 0.0))]
         elif isinstance(step, Circle):
             arc = Arc(step.centre_w_m, step.altitude_m, step.radius_m, step.period_s, step.laps,
                       step.direction is Direction.CCW, step.start_phase_rad)
@@ -188,6 +217,8 @@ class MissionExecutor:
             legs.append((f"circle ({step.laps:g} laps)", arc))
         elif isinstance(step, Grasp):
             obj = mission.object_named(step.object_name)
+            if obj is None:  # the loader and the validator reject such a mission
+                raise ValueError(f"grasp of an unknown object {step.object_name!r}")
             top = obj.top_w_m
             grasp_at = (top[0], top[1], top[2] + lim.grasp_clearance_m)
             above = (top[0], top[1], grasp_at[2] + step.approach_height_m)
@@ -196,14 +227,16 @@ class MissionExecutor:
                 legs.append(("approach", _line(start, above, d.speed_m_s, d.accel_m_s2)))
             if step.approach_height_m > 0.0:
                 legs.append(("descend", _line(above, grasp_at, step.descend_speed_m_s, d.accel_m_s2)))
-            legs += [("settle", ("wait", lim.settle_s)),
-                     ("close gripper", ("fold", lim.fold_max_rad, None, step.hold_s))]
+            legs += [("settle", _Wait(lim.settle_s)),
+                     ("close gripper", _Fold(lim.fold_max_rad, None, step.hold_s))]
             if step.approach_height_m > 0.0:
                 legs.append(("lift", _line(grasp_at, above, step.descend_speed_m_s, d.accel_m_s2)))
         elif isinstance(step, Release):
-            legs = [("open gripper", ("fold", lim.fold_min_rad, None, step.hold_s))]
+            legs = [("open gripper", _Fold(lim.fold_min_rad, None, step.hold_s))]
         elif isinstance(step, TraverseGap):
             gap = mission.gap_named(step.gap_name)
+            if gap is None:  # the loader and the validator reject such a mission
+                raise ValueError(f"traverse of an unknown gap {step.gap_name!r}")
             margin = lim.gap_margin_m if step.margin_m is None else step.margin_m
             direction = (math.cos(gap.normal_rad), math.sin(gap.normal_rad), 0.0)
             cx, cy, cz = gap.centre_w_m
@@ -214,14 +247,14 @@ class MissionExecutor:
             needs_fold = lim.width_stretched_m + margin > gap.width_m
             legs = [("to gap", _line(start, entry, d.speed_m_s, d.accel_m_s2))]
             if needs_fold:
-                legs.append(("contract", ("fold", lim.fold_max_rad, None, lim.settle_s)))
+                legs.append(("contract", _Fold(lim.fold_max_rad, None, lim.settle_s)))
             legs.append(("pass", _line(entry, exit_, lim.gap_speed_m_s, d.accel_m_s2)))
             if needs_fold:
-                legs.append(("recover", ("fold", lim.fold_min_rad, None, lim.settle_s)))
+                legs.append(("recover", _Fold(lim.fold_min_rad, None, lim.settle_s)))
         elif isinstance(step, Land):
             floor = (start[0], start[1], lim.landed_height_m - 0.1)
             line = _line(start, floor, step.speed_m_s, d.accel_m_s2)
-            legs = [("descend", ("land", line, lim.landed_height_m + 0.03, lim.land_detect_s))]
+            legs = [("descend", _Touchdown(line, lim.landed_height_m + 0.03, lim.land_detect_s))]
         else:  # pragma: no cover - the loader admits no other kind
             raise ValueError(f"unknown step {step!r}")
         self._yaw = yaw
@@ -240,10 +273,10 @@ class MissionExecutor:
         steps = self.mission.steps
         # Parallel morphs: start when due, retire when done.
         if self._parallel_pending:
-            for k in list(self._parallel_pending):
-                if self._ready(steps[k], now):
-                    self._parallel_pending.remove(k)
-                    self._parallel.append(self._make_parallel(steps[k], now))
+            for entry in list(self._parallel_pending):
+                if self._ready(entry[1], now):
+                    self._parallel_pending.remove(entry)
+                    self._parallel.append(self._make_parallel(entry[1], now))
         if self._parallel:
             for runner in self._parallel:
                 runner.reference(now, position_w_m, velocity_w_m_s, fold_rad)
@@ -264,8 +297,8 @@ class MissionExecutor:
                 self._blocking.index = self._index
                 # Morphs marked parallel right after it fly alongside it.
                 k = self._index + 1
-                while k < len(steps) and isinstance(steps[k], Morph) and steps[k].parallel:
-                    self._parallel_pending.append(k)
+                while k < len(steps) and isinstance(morph := steps[k], Morph) and morph.parallel:
+                    self._parallel_pending.append((k, morph))
                     k += 1
                 self._next_index = k
             runner = self._blocking
@@ -280,14 +313,14 @@ class MissionExecutor:
             self._blocking = None
             self._index = self._next_index
             # The pending parallel morphs may be due right now.
-            for k in list(self._parallel_pending):
-                if self._ready(steps[k], now):
-                    self._parallel_pending.remove(k)
-                    self._parallel.append(self._make_parallel(steps[k], now))
+            for entry in list(self._parallel_pending):
+                if self._ready(entry[1], now):
+                    self._parallel_pending.remove(entry)
+                    self._parallel.append(self._make_parallel(entry[1], now))
 
         position, velocity, accel = self._last
         if self._blocking is None and (self.finished or self._parallel or self._parallel_pending):
-            position, velocity, accel = self._ref_w_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+            position, velocity, accel = self._ref_w_m, _ZERO, _ZERO
         current = self._blocking
         index = current.index if current else (len(steps) if self.finished else self._index)
         return MissionCommand(
@@ -299,5 +332,5 @@ class MissionExecutor:
             finished=self.finished, landed=self.landed)
 
     def _make_parallel(self, step: Morph, now: float) -> _Runner:
-        runner = _Path(step, self._ref_w_m, self._yaw, now, [("fold", ("fold", self._fold_target(step), step.rate_rad_s, 0.0))])
+        runner = _Path(step, self._ref_w_m, self._yaw, now, [("fold", _Fold(self._fold_target(step), step.rate_rad_s, 0.0))])
         return runner
