@@ -38,8 +38,12 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, fields
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Literal, TypeAlias, TypeVar, overload
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 VERSION = 1
 DEFAULT_PREFIX = "morphquad"
@@ -63,9 +67,9 @@ class _DuplicateKey(ValueError):
     pass
 
 
-def _unique_keys(pairs: list[tuple[str, Any]]) -> dict:
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     """json.loads' object hook: a key given twice is an error (JSON parsers disagree on which wins)."""
-    obj: dict = {}
+    obj: dict[str, Any] = {}
     for key, value in pairs:
         if key in obj:
             raise _DuplicateKey(key)
@@ -204,15 +208,23 @@ def _show(value: Any) -> str:
     return type(value).__name__
 
 
-def _dec_float(v, m, n):
+# A field's decoder: (JSON value, message name, field name) → the field's value, or PayloadError.
+_Decoder: TypeAlias = Callable[[Any, str, str], Any]
+# A field's encoder: the field's value → its JSON value.
+_Encoder: TypeAlias = Callable[[Any], Any]
+_Vec3: TypeAlias = tuple[float, float, float]
+_Vec4: TypeAlias = tuple[float, float, float, float]
+
+
+def _dec_float(v: Any, m: str, n: str) -> float:
     return _num(v, m, n)
 
 
-def _dec_nan(v, m, n):  # null: unknown
+def _dec_nan(v: Any, m: str, n: str) -> float:  # null: unknown
     return math.nan if v is None else _num(v, m, n)
 
 
-def _dec_age(v, m, n):  # null: never (inf)
+def _dec_age(v: Any, m: str, n: str) -> float:  # null: never (inf)
     if v is None:
         return math.inf
     x = _num(v, m, n)
@@ -221,7 +233,7 @@ def _dec_age(v, m, n):  # null: never (inf)
     return x
 
 
-def _dec_int(v, m, n):
+def _dec_int(v: Any, m: str, n: str) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
         raise _fail(m, n, f"expected an integer, got {_show(v)}")
     if not -(1 << 53) <= v <= (1 << 53):
@@ -229,20 +241,27 @@ def _dec_int(v, m, n):
     return v
 
 
-def _dec_bool(v, m, n):
+def _dec_bool(v: Any, m: str, n: str) -> bool:
     if not isinstance(v, bool):
         raise _fail(m, n, f"expected true or false, got {_show(v)}")
     return v
 
 
-def _dec_str(v, m, n):
+def _dec_str(v: Any, m: str, n: str) -> str:
     if not isinstance(v, str):
         raise _fail(m, n, f"expected text, got {_show(v)}")
     return v
 
 
-def _vec(size: int, element: Callable) -> Callable:
-    def decode(v, m, n):
+@overload
+def _vec(size: Literal[3], element: Callable[[Any, str, str], float]) -> Callable[[Any, str, str], _Vec3]: ...
+@overload
+def _vec(size: Literal[4], element: Callable[[Any, str, str], float]) -> Callable[[Any, str, str], _Vec4]: ...
+@overload
+def _vec(size: int, element: Callable[[Any, str, str], float]) -> Callable[[Any, str, str], tuple[float, ...]]: ...
+def _vec(size: int, element: Callable[[Any, str, str], float]) -> Callable[[Any, str, str], tuple[float, ...]]:
+    """A decoder of a list of exactly `size` numbers, each read with `element`."""
+    def decode(v: Any, m: str, n: str) -> tuple[float, ...]:
         if not isinstance(v, list):
             raise _fail(m, n, f"expected a list of {size} numbers, got {_show(v)}")
         if len(v) != size:
@@ -251,22 +270,22 @@ def _vec(size: int, element: Callable) -> Callable:
     return decode
 
 
-def _vec_or_null(size: int) -> Callable:
+def _vec_or_null(size: int) -> Callable[[Any, str, str], tuple[float, ...]]:
     inner = _vec(size, _dec_float)
 
-    def decode(v, m, n):
+    def decode(v: Any, m: str, n: str) -> tuple[float, ...]:
         return (math.nan,) * size if v is None else inner(v, m, n)
     return decode
 
 
-def _str_list(v, m, n):
+def _str_list(v: Any, m: str, n: str) -> tuple[str, ...]:
     if not isinstance(v, list):
         raise _fail(m, n, f"expected a list of text, got {_show(v)}")
     return tuple(_dec_str(x, m, f"{n}[{i}]") for i, x in enumerate(v))
 
 
-def _one_of(choices: tuple[str, ...]) -> Callable:
-    def decode(v, m, n):
+def _one_of(choices: tuple[str, ...]) -> Callable[[Any, str, str], str]:
+    def decode(v: Any, m: str, n: str) -> str:
         s = _dec_str(v, m, n)
         if s not in choices:
             raise _fail(m, n, f"{s[:40]!r} is not one of {', '.join(repr(c) for c in choices if c)}")
@@ -278,20 +297,20 @@ def _enc_finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _enc_vec(v) -> list | None:
+def _enc_vec(v: Iterable[float]) -> list[float] | None:
     values = [float(x) for x in v]
     if not all(math.isfinite(x) for x in values):
         return None
     return values
 
 
-def _enc_list(v) -> list:
+def _enc_list(v: Iterable[str]) -> list[str]:
     return list(v)
 
 
 _VEC3 = (_vec(3, _dec_float), lambda v: [float(x) for x in v])
 _VEC4 = (_vec(4, _dec_float), lambda v: [float(x) for x in v])
-KIND: dict[str, tuple[Callable, Callable]] = {
+KIND: dict[str, tuple[_Decoder, _Encoder]] = {
     "float": (_dec_float, float),
     "nan": (_dec_nan, _enc_finite),
     "age": (_dec_age, _enc_finite),
@@ -322,7 +341,7 @@ def _enc_field(kind: str, value: Any) -> Any:
     raise AssertionError(kind)
 
 
-def _load(data: Any, msg: str) -> dict:
+def _load(data: Any, msg: str) -> dict[str, Any]:
     """bytes → the JSON object of one message; PayloadError for anything else."""
     if isinstance(data, (bytearray, memoryview)):
         data = bytes(data)
@@ -352,9 +371,13 @@ def _load(data: Any, msg: str) -> dict:
     return obj
 
 
-def _decode(cls: type, data: Any, msg: str, spec: dict[str, str], defaults: dict[str, Any] | None = None) -> Any:
+_Message = TypeVar("_Message", bound="DataclassInstance")
+
+
+def _decode(cls: type[_Message], data: Any, msg: str, spec: dict[str, str],
+            defaults: dict[str, Any] | None = None) -> _Message:
     obj = _load(data, msg)
-    values = {}
+    values: dict[str, Any] = {}
     for f in fields(cls):
         kind = spec[f.name]
         if f.name not in obj:
@@ -784,10 +807,10 @@ def interpolate_pose(poses: tuple[ModelPose, ...], fold_rad: float) -> ModelPose
     span = b.fold_rad - a.fold_rad
     f = 0.0 if span <= 0.0 else (fold_rad - a.fold_rad) / span
 
-    def mix(p, q):
-        return tuple(x + f * (y - x) for x, y in zip(p, q))
+    def mix(p: _Vec3, q: _Vec3) -> _Vec3:
+        return (p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1]), p[2] + f * (q[2] - p[2]))
 
-    def mix_rows(p, q):
+    def mix_rows(p: tuple[_Vec3, ...], q: tuple[_Vec3, ...]) -> tuple[_Vec3, ...]:
         return tuple(mix(r, s) for r, s in zip(p, q))
 
     return ModelPose(fold_rad, mix_rows(a.joint_a_c_m, b.joint_a_c_m), mix_rows(a.joint_b_c_m, b.joint_b_c_m),
@@ -808,7 +831,7 @@ def _positive(value: Any, msg: str, name: str) -> float:
     return x
 
 
-def _get(obj: dict, name: str, msg: str) -> Any:
+def _get(obj: dict[str, Any], name: str, msg: str) -> Any:
     if name not in obj:
         raise _fail(msg, name, "missing")
     return obj[name]
@@ -816,7 +839,10 @@ def _get(obj: dict, name: str, msg: str) -> Any:
 
 def encode_info(msg: VehicleInfo) -> bytes:
     m = msg.model
-    pts = lambda rows: [[float(x) for x in r] for r in rows]  # noqa: E731
+
+    def pts(rows: tuple[_Vec3, ...]) -> list[list[float]]:
+        return [[float(x) for x in r] for r in rows]
+
     obj = {
         "v": VERSION, "vehicle_id": msg.vehicle_id, "software": msg.software, "telemetry_hz": msg.telemetry_hz,
         "geofence_min_w_m": list(msg.geofence_min_w_m), "geofence_max_w_m": list(msg.geofence_max_w_m),
