@@ -16,6 +16,7 @@ topic (for ``mq-sim plot``; tests read it with pyulog too). No I/O here beyond t
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import struct
 from dataclasses import dataclass
@@ -89,20 +90,20 @@ class UlogEncoder:
             data = value.encode("utf-8")
             k = f"char[{len(data)}] {key}".encode("ascii")
             out.append(_message(b"I", bytes((len(k),)) + k + data))
-        for key, value in params.items():
-            if isinstance(value, int) and not isinstance(value, bool):
-                k, data = f"int32_t {key}".encode("ascii"), struct.pack("<i", value)
+        for key, number in params.items():
+            if isinstance(number, int) and not isinstance(number, bool):
+                k, data = f"int32_t {key}".encode("ascii"), struct.pack("<i", number)
             else:
-                k, data = f"float {key}".encode("ascii"), struct.pack("<f", float(value))
+                k, data = f"float {key}".encode("ascii"), struct.pack("<f", float(number))
             out.append(_message(b"P", bytes((len(k),)) + k + data))
         for i, topic in enumerate(self.topics):
             out.append(_message(b"A", struct.pack("<BH", 0, i) + topic.name.encode("ascii")))
         return b"".join(out)
 
-    def data(self, name: str, time_us: int, values: tuple) -> bytes:
+    def data(self, name: str, time_us: int, values: tuple[float | tuple[float, ...], ...]) -> bytes:
         """One sample of topic ``name``; an array field is given as a tuple in its place."""
         msg_id, packer = self._packers[name]
-        flat: list = []
+        flat: list[float] = []
         for v in values:
             if isinstance(v, tuple):
                 flat.extend(v)
@@ -119,7 +120,7 @@ class UlogEncoder:
         return _message(b"S", SYNC)
 
 
-def read_ulog(data: bytes) -> tuple[dict[str, dict[str, list]], list[tuple[int, str, str]], dict[str, str]]:
+def read_ulog(data: bytes) -> tuple[dict[str, dict[str, list[Any]]], list[tuple[int, str, str]], dict[str, str]]:
     """({topic: {field: values}}, [(timestamp_us, level, text)], info) of a ULog file's bytes.
 
     Array fields come as ``name[0]``, ``name[1]``, … (pyulog's naming). A file cut short by a crash
@@ -128,7 +129,7 @@ def read_ulog(data: bytes) -> tuple[dict[str, dict[str, list]], list[tuple[int, 
         raise UlogError("not a ULog file (no ULog magic)")
     formats: dict[str, tuple[list[str], struct.Struct]] = {}
     subscribed: dict[int, str] = {}
-    columns: dict[str, dict[str, list]] = {}
+    columns: dict[str, dict[str, list[Any]]] = {}  # values as struct unpacks them (numbers, bools, bytes)
     texts: list[tuple[int, str, str]] = []
     info: dict[str, str] = {}
     levels = {v: k for k, v in LEVELS.items()}
@@ -161,13 +162,13 @@ def read_ulog(data: bytes) -> tuple[dict[str, dict[str, list]], list[tuple[int, 
             names, _ = formats[subscribed[msg_id]]
             columns.setdefault(subscribed[msg_id], {n: [] for n in names})
         elif kind == ord("D"):
-            name = subscribed.get(struct.unpack_from("<H", payload, 0)[0])
-            if name is None:
+            topic = subscribed.get(struct.unpack_from("<H", payload, 0)[0])
+            if topic is None:
                 continue
-            names, packer = formats[name]
-            cols = columns[name]
-            for n, v in zip(names, packer.unpack_from(payload, 2)):
-                cols[n].append(v)
+            names, packer = formats[topic]
+            cols = columns[topic]
+            for field, v in zip(names, packer.unpack_from(payload, 2)):
+                cols[field].append(v)
         elif kind == ord("L"):
             texts.append((struct.unpack_from("<Q", payload, 1)[0], levels.get(payload[:1], "info"),
                           payload[9:].decode("utf-8", "replace")))
