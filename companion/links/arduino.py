@@ -104,7 +104,7 @@ def _counts(name: str, value: object, scale: int, lo: int, hi: int) -> int:
 
 def _integer(name: str, value: object, lo: int, hi: int) -> int:
     """Return ``value`` as int; ``ValueError`` naming ``name`` unless it is an integer in [lo, hi]."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= int(value) <= hi:
         raise ValueError(f"{name}={value!r}: expected an integer in [{lo}, {hi}]")
     return int(value)
 
@@ -116,10 +116,11 @@ def _flag(name: str, value: object) -> int:
     return int(bool(value))
 
 
-def _vector(name: str, value: object, n: int) -> tuple:
+def _vector(name: str, value: object, n: int) -> tuple[object, ...]:
     """Return ``value`` as a tuple of ``n`` items; ``ValueError`` naming ``name`` otherwise."""
     try:
-        items = tuple(value)  # type: ignore[arg-type]
+        # `value` is whatever the caller put in the field: tuple() raising TypeError is the check.
+        items: tuple[object, ...] = tuple(value)  # type: ignore[arg-type]
     except TypeError:
         raise ValueError(f"{name}: expected {n} values, got {value!r}") from None
     if len(items) != n:
@@ -171,10 +172,11 @@ class ActuatorCommand:
     @classmethod
     def from_wire(cls, raw: tuple[int, ...]) -> ActuatorCommand | None:
         """Message from wire integers, or None when a value is out of range."""
-        *throttle, fold, flags = raw
-        if max(throttle) > THROTTLE_SCALE or not 0 <= fold <= FOLD_MAX_DEG * CENTI or flags & ~1:
+        t0, t1, t2, t3, fold, flags = raw
+        if max(t0, t1, t2, t3) > THROTTLE_SCALE or not 0 <= fold <= FOLD_MAX_DEG * CENTI or flags & ~1:
             return None
-        return cls(tuple(t / THROTTLE_SCALE for t in throttle), fold / CENTI, bool(flags))  # type: ignore[arg-type]
+        throttle = (t0 / THROTTLE_SCALE, t1 / THROTTLE_SCALE, t2 / THROTTLE_SCALE, t3 / THROTTLE_SCALE)
+        return cls(throttle, fold / CENTI, bool(flags))
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,12 +238,12 @@ class ImuSample:
     @classmethod
     def from_wire(cls, raw: tuple[int, ...]) -> ImuSample | None:
         """Message from wire integers, or None when an axis holds -32768."""
-        time_us, *axes = raw
-        if min(axes) < -32767:
+        time_us, ax, ay, az, gx, gy, gz = raw
+        if min(ax, ay, az, gx, gy, gz) < -32767:
             return None
-        accel = tuple(a / ACCEL_SCALE for a in axes[:3])
-        gyro = tuple(g / GYRO_SCALE for g in axes[3:])
-        return cls(time_us, accel, gyro)  # type: ignore[arg-type]
+        accel = (ax / ACCEL_SCALE, ay / ACCEL_SCALE, az / ACCEL_SCALE)
+        gyro = (gx / GYRO_SCALE, gy / GYRO_SCALE, gz / GYRO_SCALE)
+        return cls(time_us, accel, gyro)
 
 
 @dataclass(frozen=True, slots=True)
@@ -378,14 +380,14 @@ class Pong:
 DownMessage = ActuatorCommand | Ping
 UpMessage = ImuSample | Battery | Status | Error | Pong
 Message = DownMessage | UpMessage
-MESSAGE_TYPES: tuple[type, ...] = (ActuatorCommand, Ping, ImuSample, Battery, Status, Error, Pong)
-_BY_ID = {cls.ID: cls for cls in MESSAGE_TYPES}
+MESSAGE_TYPES: tuple[type[Message], ...] = (ActuatorCommand, Ping, ImuSample, Battery, Status, Error, Pong)
+_BY_ID: dict[int, type[Message]] = {cls.ID: cls for cls in MESSAGE_TYPES}  # MsgId is an int: any id byte looks up
 
 
 # --------------------------------------------------------------------------- framing
 
 
-def crc16(data: bytes) -> int:
+def crc16(data: bytes | bytearray) -> int:
     """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor)."""
     return binascii.crc_hqx(data, 0xFFFF)
 
@@ -399,7 +401,7 @@ def to_wire(msg: Message) -> tuple[MsgId, tuple[int, ...]]:
 
 def from_wire(msg_id: int, raw: tuple[int, ...]) -> Message | None:
     """The message for ``msg_id`` built from wire integers, or None if unknown or out of range."""
-    cls = _BY_ID.get(msg_id)  # type: ignore[call-overload]
+    cls = _BY_ID.get(msg_id)
     return None if cls is None else cls.from_wire(raw)
 
 
@@ -531,7 +533,7 @@ class Decoder:
         if self._last_seq is not None and seq != (self._last_seq + 1) & 0xFF:
             n["seq_gaps"] += 1
         self._last_seq = seq
-        cls = _BY_ID.get(msg_id)  # type: ignore[call-overload]
+        cls = _BY_ID.get(msg_id)
         if cls is None or cls.DIRECTION is not self._direction:
             n["unknown_id"] += 1
             return
