@@ -29,7 +29,7 @@ import enum
 import math
 import re
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -189,7 +189,9 @@ class MocapDecoder:
                 junk = None
             self._frames_ok += 1
             pose = self._pose(msg, time_s)
-            if pose is not None:
+            if isinstance(pose, DropReason):
+                self._counts[pose] += 1
+            else:
                 self._poses += 1
                 poses.append(pose)
             i = done = end
@@ -229,39 +231,34 @@ class MocapDecoder:
         want_system, want_component = self.source
         return (not want_system or system == want_system) and (not want_component or component == want_component)
 
-    def _pose(self, msg: mavlink.MAVLink_message, time_s: float) -> MocapPose | None:
-        """The pose in a well-formed message, or None (counted) if it carries none we trust."""
+    def _pose(self, msg: mavlink.MAVLink_message, time_s: float) -> MocapPose | DropReason:
+        """The pose in a well-formed message, or why it carries none we trust (the caller counts it)."""
         mid = msg.id
         if (mid == _ODOMETRY or mid == _ATT_POS_MOCAP or mid == _VISION) and not self._from_source(msg):
-            return self._reject(DropReason.FOREIGN_SOURCE)
+            return DropReason.FOREIGN_SOURCE
         if mid == _ODOMETRY or mid == _ATT_POS_MOCAP:
             if mid == _ODOMETRY:
                 if msg.frame_id not in ODOMETRY_FRAMES:
-                    return self._reject(DropReason.UNSUPPORTED_FRAME)
+                    return DropReason.UNSUPPORTED_FRAME
                 if msg.quality == _ODOMETRY_FAILED:
-                    return self._reject(DropReason.ESTIMATE_FAILED)
+                    return DropReason.ESTIMATE_FAILED
             x, y, z = msg.x, msg.y, msg.z
             qw, qx, qy, qz = msg.q
             # float32 values: a sum of finite ones cannot overflow a float64
             if not math.isfinite(x + y + z + qw + qx + qy + qz):
-                return self._reject(DropReason.NON_FINITE)
+                return DropReason.NON_FINITE
             norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
-                return self._reject(DropReason.BAD_QUATERNION)
+                return DropReason.BAD_QUATERNION
             q = ned_frd_to_enu_flu((qw / norm, qx / norm, qy / norm, qz / norm))
         elif mid == _VISION:
             x, y, z = msg.x, msg.y, msg.z
             if not math.isfinite(x + y + z + msg.roll + msg.pitch + msg.yaw):
-                return self._reject(DropReason.NON_FINITE)
+                return DropReason.NON_FINITE
             q = attitude_from_euler_ned_frd(msg.roll, msg.pitch, msg.yaw)
         else:
-            self._counts[DropReason.OTHER_MESSAGE] += 1
-            return None
+            return DropReason.OTHER_MESSAGE
         return MocapPose(time_s=time_s, position_w_m=(y, x, -z), attitude_wxyz=q)
-
-    def _reject(self, reason: DropReason) -> None:
-        self._counts[reason] += 1
-        return None
 
 
 class MocapEncoder:
@@ -289,7 +286,7 @@ class MocapEncoder:
     @property
     def seq(self) -> int:
         """The sequence number the next frame will carry (0..255)."""
-        return self._mav.seq
+        return cast(int, self._mav.seq)  # pymavlink is untyped
 
     def encode(self, pose: MocapPose, time_usec: int, kind: MocapKind = "odometry") -> bytes:
         """One frame carrying ``pose`` as ``kind``, stamped ``time_usec`` (µs, the bridge's clock)."""
@@ -312,6 +309,6 @@ class MocapEncoder:
                 time_usec, x, y, z, roll, pitch, yaw, _COVARIANCE_UNKNOWN, 0)
         else:
             raise ValueError(f"kind must be one of {MOCAP_KINDS}, got {kind!r}")
-        frame = msg.pack(self._mav, force_mavlink1=self._mavlink1)
+        frame = cast(bytes, msg.pack(self._mav, force_mavlink1=self._mavlink1))  # pymavlink is untyped
         self._mav.seq = (self._mav.seq + 1) & 0xFF
         return frame
