@@ -666,9 +666,7 @@ class FlightCore:
                 total = len(self._mission.steps) if self._mission is not None else len(self._executor.mission.steps)
                 self._event("info", f"step {command.step_index + self._step_offset + 1}/{total}: {command.step_kind}")
         self._hold_w_m = command.setpoint.position_w_m
-        if command.landed:
-            self._disarm("info", "landed", EventKind.LANDED)
-        elif command.finished:
+        if command.finished:
             self._executor = None
             self.mode = HOLD
             if mode == MISSION and self._mission is not None:

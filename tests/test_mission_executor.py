@@ -30,7 +30,7 @@ def fly(text: str, seconds: float, start=(0.0, 0.0, 1.0), dt=0.0025, fold_rate=m
         step = fold_rate * dt if cmd.fold_rate_rad_s is None else cmd.fold_rate_rad_s * dt
         fold += max(-step, min(step, cmd.fold_rad - fold))
         position, velocity = cmd.setpoint.position_w_m, cmd.setpoint.velocity_w_m_s
-        log.append((now, *position, *velocity, fold, cmd.step_index, cmd.finished, cmd.landed, cmd.setpoint.yaw_rad))
+        log.append((now, *position, *velocity, fold, cmd.step_index, cmd.finished, cmd.setpoint.yaw_rad))
         if cmd.finished:
             break
     return np.array(log, dtype=float), ex
@@ -65,12 +65,14 @@ def test_arc_speed_on_circle_and_smooth_ends():
 def test_steps_in_order_with_continuous_reference():
     log, ex = fly(mission("  - {kind: takeoff, altitude_m: 1.5}\n  - {kind: goto, position_m: [1, 0, 1.5]}\n"
                           "  - {kind: hover, duration_s: 1}\n  - {kind: land}\n"), 30.0, start=(0.0, 0.0, 0.06))
-    assert ex.finished and ex.landed
+    # The land step descends to below the floor and does not end by itself: the flight core's
+    # touchdown detector (the only one) disarms on the floor.
+    assert not ex.finished and log[-1, 3] == pytest.approx(LIMITS.landed_height_m - 0.1, abs=1e-9)
     jumps = np.linalg.norm(np.diff(log[:, 1:4], axis=0), axis=1)
     assert jumps.max() < 0.01  # at most a step's travel at full speed
     assert log[:, 1].max() == pytest.approx(1.0, abs=1e-6)
     assert log[:, 3].max() == pytest.approx(1.5, abs=1e-6)
-    assert list(dict.fromkeys(log[:, 8].astype(int))) == [0, 1, 2, 3, 4]
+    assert list(dict.fromkeys(log[:, 8].astype(int))) == [0, 1, 2, 3]
 
 
 def test_timed_parallel_morphs_fly_during_a_circle():

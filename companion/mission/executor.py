@@ -41,11 +41,10 @@ class _Wait:
 
 @dataclass(frozen=True, slots=True)
 class _Touchdown:
-    """A leg that descends along `line` until the vehicle is still below `height_m` for `detect_s`."""
+    """A leg that descends along `line` (to below the floor) and never ends by itself: the flight
+    core's touchdown detector (`FlightCore._land_detect`, the one there is) disarms on the floor."""
 
     line: Line
-    height_m: float
-    detect_s: float
 
 
 _Leg = Line | Hold | Arc | _Fold | _Wait | _Touchdown
@@ -65,7 +64,6 @@ class ExecutorLimits:
     gap_speed_m_s: float = 0.3  # through a gap
     gap_standoff_m: float = 0.6  # entry and exit points, from the gap's centre
     settle_s: float = 0.5  # pause before closing the gripper and after a morph inside a gap
-    land_detect_s: float = 0.5  # still and on the floor for this long: landed
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,7 +77,6 @@ class MissionCommand:
     step_kind: str
     phase: str  # what the step is doing, for people
     finished: bool
-    landed: bool  # a land step has touched down: the flight core disarms
 
 
 class _Runner:
@@ -94,7 +91,6 @@ class _Runner:
         self.fold: float | None = None  # a fold target this step commands
         self.fold_rate: float | None = None
         self.done = False
-        self.landed = False
         self.index = -1
         self.last: Sample = (start_w_m, _ZERO, _ZERO)  # the reference last returned
 
@@ -129,20 +125,8 @@ class _Path(_Runner):
                 if t < leg.duration_s:
                     return self.last
             elif isinstance(leg, _Touchdown):
-                sample = leg.line.sample(t)
-                still = abs(velocity_w_m_s[2]) < 0.1 and estimate_w_m[2] <= leg.height_m
-                self.last = sample
-                if still:
-                    if self.landed_since is None:
-                        self.landed_since = now
-                    if now - self.landed_since >= leg.detect_s:
-                        self.landed = True
-                        self.leg += 1
-                        self.leg_t0 = now
-                        continue
-                else:
-                    self.landed_since = None
-                return sample
+                self.last = leg.line.sample(t)
+                return self.last
             else:
                 sample = leg.sample(t)
                 self.last = sample
@@ -153,8 +137,6 @@ class _Path(_Runner):
             self.leg_t0 = now
         self.done = True
         return self.last
-
-    landed_since: float | None = None
 
 
 def _line(a: Vec3, b: Vec3, speed: float, accel: float) -> Line:
@@ -180,7 +162,6 @@ class MissionExecutor:
         self._last: Sample = (start_w_m, _ZERO, _ZERO)
         self._next_index = 0
         self.finished = False
-        self.landed = False
 
     # --- step construction ---------------------------------------------------------------
 
@@ -254,7 +235,7 @@ class MissionExecutor:
         elif isinstance(step, Land):
             floor = (start[0], start[1], lim.landed_height_m - 0.1)
             line = _line(start, floor, step.speed_m_s, d.accel_m_s2)
-            legs = [("descend", _Touchdown(line, lim.landed_height_m + 0.03, lim.land_detect_s))]
+            legs = [("descend", _Touchdown(line))]
         else:  # pragma: no cover - the loader admits no other kind
             raise ValueError(f"unknown step {step!r}")
         self._yaw = yaw
@@ -305,8 +286,6 @@ class MissionExecutor:
             self._last = runner.reference(now, position_w_m, velocity_w_m_s, fold_rad)
             if runner.fold is not None:
                 self._fold, self._fold_rate = runner.fold, runner.fold_rate
-            if runner.landed:
-                self.landed = True
             if not runner.done:
                 break
             self._ref_w_m = runner.last[0]  # the next step starts where this reference ended
@@ -329,7 +308,7 @@ class MissionExecutor:
             step_index=index,
             step_kind=current.step.kind if current else ("done" if self.finished else "waiting"),
             phase=current.phase if current else ("mission complete" if self.finished else "waiting"),
-            finished=self.finished, landed=self.landed)
+            finished=self.finished)
 
     def _make_parallel(self, step: Morph, now: float) -> _Runner:
         runner = _Path(step, self._ref_w_m, self._yaw, now, [("fold", _Fold(self._fold_target(step), step.rate_rad_s, 0.0))])
