@@ -19,19 +19,18 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.flight import FlightCore, FlightInputs, Settings
 from companion.links import frames
-from companion.links.mavlink_gcs import (
-    COMPONENT_ID,
+from companion.links.geodesy import GeoOrigin
+from companion.links.mavlink_codec import (
     FOLD_NAME,
     MAV_CMD_FOLD,
     MODE_TO_PX4,
-    GeoOrigin,
-    MavlinkGcs,
     int_to_param_float,
-    load_signing_key,
     param_float_to_int,
     px4_custom_mode,
     px4_mode_of,
 )
+from companion.links.mavlink_gcs import MavlinkGcs
+from companion.links.mavlink_wire import COMPONENT_ID, load_signing_key
 from companion.messages import ImuSample, LinkStatus, MocapPose
 from companion.params import (
     INT32,

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as C
 
 from companion.links.geodesy import GeoOrigin, GeodesyError, from_deg_e7, geodetic_from_ned, ned_from_geodetic, \
     to_deg_e7
-from companion.links.mavlink_gcs import FLIGHT_SW_VERSION, PROJECT_VERSION, ascii_text
+from companion.links.mavlink_codec import FLIGHT_SW_VERSION, PROJECT_VERSION, ascii_text
 from companion.mission import load_mission
 from tests.test_mavlink_gcs import POSITION, Bench, _acks
 

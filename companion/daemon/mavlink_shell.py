@@ -8,8 +8,8 @@ One non-blocking UDP socket per ``[[mavlink.links]]`` entry (deploy/MAVLINK.md):
   ``PEER_TIMEOUT_S`` (up to ``MAX_PEERS``), like ``mavutil``'s udpin but with several peers.
 
 Each tick (``service``, on the loop thread, after the core stepped) it drains every socket
-without blocking, hands each datagram to the link (``companion/links/mavlink_gcs.py``), which
-acts on the flight core, and sends what the link returns plus what is due. Every frame in and
+without blocking, hands each datagram to the link (``companion/links/mavlink_gcs.py``; its wire and
+codec decode, the link acts on the flight core), and sends what the link returns plus what is due. Every frame in and
 out of a link goes to that link's own tlog in the run's folder (``gcs-<name>.tlog``, deploy/LOGS.md),
 so each tlog is what a ground station on that link would have recorded: every vehicle frame once,
 in sequence (pymavlink's mavloss, mavflightmodes and mavsummarize read it as one link). Parameters set over MAVLink are written atomically to the overlay
@@ -36,7 +36,9 @@ from companion.daemon.config import MavlinkConfig
 from companion.daemon.ground import yield_gil
 from companion.daemon.logs import TlogWriter
 from companion.links.geodesy import GeodesyError, GeoOrigin
-from companion.links.mavlink_gcs import GcsLink, MavlinkGcs, crc32_uid, load_signing_key
+from companion.links.mavlink_codec import crc32_uid
+from companion.links.mavlink_gcs import GcsLink, MavlinkGcs
+from companion.links.mavlink_wire import load_signing_key
 from companion.params import GroundParams, build_registry, load_overlay, overlay_text
 
 PEER_TIMEOUT_S = 30.0
