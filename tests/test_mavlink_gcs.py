@@ -21,7 +21,6 @@ from companion.flight import FlightCore, FlightInputs, Settings
 from companion.links import frames
 from companion.links.geodesy import GeoOrigin
 from companion.links.mavlink_codec import (
-    FOLD_NAME,
     MAV_CMD_FOLD,
     MODE_TO_PX4,
     int_to_param_float,
@@ -30,6 +29,7 @@ from companion.links.mavlink_codec import (
     px4_mode_of,
 )
 from companion.links.mavlink_gcs import MavlinkGcs
+from companion.links.mavlink_telemetry import FOLD_NAME
 from companion.links.mavlink_wire import COMPONENT_ID, load_signing_key
 from companion.messages import ImuSample, LinkStatus, MocapPose
 from companion.params import (

@@ -8,11 +8,9 @@ Two directions, both plain functions of data (no sockets, no clock, never a vehi
   ``SetCurrent``, ``SetOrigin``, ``TimesyncRequest``; ``NotForUs`` for another system or component,
   ``Unhandled`` for a message this vehicle does not act on, None for one that needs nothing.
   The link (companion/links/mavlink_gcs.py) acts on them.
-- **Out**: HEARTBEAT, AUTOPILOT_VERSION, the telemetry streams (``telemetry_message``, from
-  ``Telemetry`` and a ``StreamContext``), SYS_STATUS (from the core's ``Health``), PARAM_VALUE,
-  COMMAND_ACK, STATUSTEXT (``Statustext``: ASCII, chunked), MISSION_CURRENT, GPS_GLOBAL_ORIGIN,
-  MESSAGE_INTERVAL; and ``Streams``, the per-link schedule of the telemetry streams that
-  SET_MESSAGE_INTERVAL changes.
+- **Out**: HEARTBEAT, AUTOPILOT_VERSION, PARAM_VALUE, COMMAND_ACK, STATUSTEXT (``Statustext``:
+  ASCII, chunked), MISSION_CURRENT, TIMESYNC. The telemetry streams and their schedule are
+  companion/links/mavlink_telemetry.py's, the mission protocol companion/links/mavlink_mission.py's.
 
 Identity (why: deploy/MAVLINK.md): HEARTBEAT from component 1 (MAV_COMP_ID_AUTOPILOT1) as
 ``MAV_AUTOPILOT_PX4``, ``MAV_TYPE_QUADROTOR``, with PX4 custom modes ``main << 16 | sub << 24``
@@ -20,8 +18,8 @@ Identity (why: deploy/MAVLINK.md): HEARTBEAT from component 1 (MAV_COMP_ID_AUTOP
 SAFETY_ARMED bit of base_mode for the armed state. Parameters are PX4 style: INT32 values
 travel bit-cast in the float (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
 
-Frames: every position, velocity, attitude and rate goes through companion/links/frames.py
-(ENU/FLU inside, NED/FRD on the wire), nowhere else.
+Frames: every position, velocity and attitude goes through companion/links/frames.py (ENU/FLU
+inside, NED/FRD on the wire), nowhere else.
 """
 
 from __future__ import annotations
@@ -35,21 +33,9 @@ from typing import Any, Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.links.frames import (
-    attitude_from_euler_ned_frd,
-    enu_flu_to_ned_frd,
-    enu_to_ned,
-    euler_ned_frd_from_attitude,
-    euler_zyx_from_quat,
-    flu_to_frd,
-    ned_to_enu,
-)
-from companion.links.geodesy import GeoOrigin, geodetic_from_ned, to_deg_e7
-from companion.links.mavlink_wire import COMPONENT_ID, LinkStats
+from companion.links.frames import attitude_from_euler_ned_frd, euler_zyx_from_quat, ned_to_enu
+from companion.links.mavlink_wire import COMPONENT_ID
 from companion.messages import Mode, SEVERITIES
-from companion.quaternion import quat_rotate
-from companion.safety import (check_battery, check_estimator, check_geofence, check_imu_fresh, check_mocap_consistent,
-                              check_mocap_fresh, check_serial_link)
 
 # --- identity -------------------------------------------------------------------------------
 
@@ -98,30 +84,6 @@ def crc32_uid(text: str) -> int:
     return (zlib.crc32(data) << 32) | zlib.crc32(data[::-1])
 
 
-# --- telemetry streams ----------------------------------------------------------------------
-
-FOLD_NAME, FOLD_COMMAND_NAME = "FOLD_DEG", "FOLD_CMD"  # NAMED_VALUE_FLOAT names of the fold state
-
-#: Streams and their default rates (Hz), per link; SET_MESSAGE_INTERVAL changes them.
-DEFAULT_RATES_HZ: dict[int, float] = {
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 20.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 20.0,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
-    mavlink.MAVLINK_MSG_ID_ODOMETRY: 10.0,
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
-    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 10.0,
-    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 5.0,  # the fold state: FOLD_DEG and FOLD_CMD
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.0,  # only with a geodetic origin (default rate then 10 Hz)
-    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.0,  # sent when it is set or changes, and on request
-    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,  # as PX4; and at once when the current item changes
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 0.0,
-}
-GLOBAL_RATE_HZ = 10.0
-MAX_RATE_HZ = 100.0  # a faster request is clamped to this
-HEARTBEAT_PERIOD_S = 1.0
 
 # Commands (MAV_CMD) with a meaning of this vehicle's own.
 MAV_CMD_FOLD = mavlink.MAV_CMD_USER_1  # 31010: param1 fold angle in deg, param2 rate in deg/s (NaN: default)
@@ -415,25 +377,8 @@ def mission_current_message(seq: int, total: int, state: int, mode: str) -> mavl
     return mavlink.MAVLink_mission_current_message(min(seq, UINT16_MAX), total, state, in_mission)
 
 
-def origin_message(origin: GeoOrigin | None, now: float) -> mavlink.MAVLink_message | None:
-    if origin is None:
-        return None
-    return mavlink.MAVLink_gps_global_origin_message(to_deg_e7(origin.latitude_deg), to_deg_e7(origin.longitude_deg),
-                                                     int(round(origin.altitude_m * 1000.0)),
-                                                     int(now * 1e6) & _UINT64)
-
-
 def timesync_message(now: float, ts1: int) -> mavlink.MAVLink_message:
     return mavlink.MAVLink_timesync_message(int(now * 1e9), ts1)
-
-
-def fold_messages(boot_ms: int, t: Any, command_too: bool = True) -> list[mavlink.MAVLink_message]:
-    """NAMED_VALUE_FLOAT FOLD_DEG (and FOLD_CMD) from ``Telemetry`` ``t``."""
-    out = [mavlink.MAVLink_named_value_float_message(boot_ms, FOLD_NAME.encode(), math.degrees(t.fold_rad))]
-    if command_too:
-        out.append(mavlink.MAVLink_named_value_float_message(boot_ms, FOLD_COMMAND_NAME.encode(),
-                                                             math.degrees(t.fold_command_rad)))
-    return out
 
 
 _ASCII = {"°": " deg", "−": "-", "–": "-", "—": "-", "…": "...", "×": "x", "·": "*", "≥": ">=", "≤": "<=",
@@ -489,286 +434,10 @@ class Statustext:
                 for seq, chunk in enumerate(statustext_chunks(data))]
 
 
-# --- telemetry ------------------------------------------------------------------------------
-
-@dataclass(frozen=True, slots=True)
-class StreamContext:
-    """What a telemetry message needs besides ``Telemetry``: the times and where home and the origin are."""
-
-    now_s: float  # daemon time
-    boot_ms: int  # the link's time since its first message
-    unix_offset_s: float  # daemon time → Unix time
-    home_w_m: tuple[float, float, float] | None
-    origin: GeoOrigin | None
-
-    @property
-    def now_us(self) -> int:
-        return int(self.now_s * 1e6) & _UINT64
-
-
-def geodetic(origin: GeoOrigin | None, p_w_m: tuple[float, float, float]) -> tuple[int, int, int]:
-    """Lat, lon (degE7) and altitude AMSL (mm) of a world point (companion/links/geodesy.py); 0s without an origin."""
-    if origin is None:
-        return 0, 0, 0
-    lat, lon, alt = geodetic_from_ned(origin, *enu_to_ned(p_w_m))
-    return to_deg_e7(lat), to_deg_e7(lon), int(round(alt * 1000.0))
-
-
-def _attitude(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
-    est = t.estimate
-    roll, pitch, yaw = euler_ned_frd_from_attitude(est.attitude_wxyz)
-    p, q, r = flu_to_frd(est.rate_b_rad_s)
-    return mavlink.MAVLink_attitude_message(ctx.boot_ms, roll, pitch, yaw, p, q, r)
-
-
-def _attitude_quaternion(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
-    est = t.estimate
-    qn = enu_flu_to_ned_frd(est.attitude_wxyz)
-    p, q, r = flu_to_frd(est.rate_b_rad_s)
-    return mavlink.MAVLink_attitude_quaternion_message(ctx.boot_ms, qn[0], qn[1], qn[2], qn[3], p, q, r,
-                                                       (0.0, 0.0, 0.0, 0.0))
-
-
-def _local_position_ned(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
-    est = t.estimate
-    x, y, z = enu_to_ned(est.position_w_m)
-    vx, vy, vz = enu_to_ned(est.velocity_w_m_s)
-    return mavlink.MAVLink_local_position_ned_message(ctx.boot_ms, x, y, z, vx, vy, vz)
-
-
-def _odometry(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
-    c, est = mavlink, t.estimate
-    x, y, z = enu_to_ned(est.position_w_m)
-    q_wb = est.attitude_wxyz
-    v_b = quat_rotate((q_wb[0], -q_wb[1], -q_wb[2], -q_wb[3]), est.velocity_w_m_s)  # world → body (FLU)
-    vx, vy, vz = flu_to_frd(v_b)
-    p, q, r = flu_to_frd(est.rate_b_rad_s)
-    unknown = (math.nan,) + (0.0,) * 20
-    return c.MAVLink_odometry_message(ctx.now_us, c.MAV_FRAME_LOCAL_NED, c.MAV_FRAME_BODY_FRD, x, y, z,
-                                      enu_flu_to_ned_frd(q_wb), vx, vy, vz, p, q, r, unknown, unknown, 0,
-                                      c.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if est.converged else 0)
-
-
-def _battery_status(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
-    c = mavlink
-    volts = t.battery_v
-    cells = [UINT16_MAX] * 10
-    if math.isfinite(volts):
-        cells[0] = min(int(volts * 1000.0), UINT16_MAX - 1)
-    remaining = _remaining_percent(t)
-    state = c.MAV_BATTERY_CHARGE_STATE_UNDEFINED if remaining < 0 else c.MAV_BATTERY_CHARGE_STATE_OK
-    return c.MAVLink_battery_status_message(0, c.MAV_BATTERY_FUNCTION_ALL, c.MAV_BATTERY_TYPE_LIPO, 0x7FFF,
-                                            cells, -1, -1, -1, remaining, 0, state, [0, 0, 0, 0], 0, 0)
-
-
-def _remaining_percent(t: Any) -> int:
-    return int(round(t.battery_remaining * 100.0)) if math.isfinite(t.battery_remaining) else -1
-
-
-def _extended_sys_state(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
-    c = mavlink
-    if t.mode == Mode.TAKEOFF:
-        landed = c.MAV_LANDED_STATE_TAKEOFF
-    elif t.mode in (Mode.LAND, Mode.DESCEND) and not t.landed:
-        landed = c.MAV_LANDED_STATE_LANDING
-    elif t.landed:
-        landed = c.MAV_LANDED_STATE_ON_GROUND
-    else:
-        landed = c.MAV_LANDED_STATE_IN_AIR
-    return c.MAVLink_extended_sys_state_message(c.MAV_VTOL_STATE_UNDEFINED, landed)
-
-
-def _home_position(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message | None:
-    home = ctx.home_w_m
-    if home is None:
-        return None
-    x, y, z = enu_to_ned(home)
-    lat, lon, alt = geodetic(ctx.origin, home)
-    return mavlink.MAVLink_home_position_message(lat, lon, alt, x, y, z, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
-                                                 ctx.now_us)
-
-
-def _actuator_output_status(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
-    outputs = list(t.rotor_speed_rad_s) + [math.degrees(t.fold_rad), math.degrees(t.fold_command_rad)]
-    outputs += [0.0] * (32 - len(outputs))
-    return mavlink.MAVLink_actuator_output_status_message(ctx.now_us, 0b111111, outputs)
-
-
-def _global_position_int(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message | None:
-    if ctx.origin is None:
-        return None
-    est = t.estimate
-    lat, lon, alt = geodetic(ctx.origin, est.position_w_m)
-    home_z = ctx.home_w_m[2] if ctx.home_w_m is not None else 0.0
-    vn, ve, vd = enu_to_ned(est.velocity_w_m_s)
-    yaw = euler_ned_frd_from_attitude(est.attitude_wxyz)[2]
-    heading = int(math.degrees(yaw) % 360.0 * 100.0) % 36000
-    clip = lambda v: max(-32767, min(32767, int(v * 100.0)))  # noqa: E731
-    return mavlink.MAVLink_global_position_int_message(ctx.boot_ms, lat, lon, alt,
-                                                       int((est.position_w_m[2] - home_z) * 1000.0),
-                                                       clip(vn), clip(ve), clip(vd), heading)
-
-
-def _system_time(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
-    unix_us = int((ctx.now_s + ctx.unix_offset_s) * 1e6)
-    return mavlink.MAVLink_system_time_message(max(0, unix_us) & _UINT64, ctx.boot_ms)
-
-
-#: The telemetry messages made from ``Telemetry`` alone (SYS_STATUS and MISSION_CURRENT need more).
-TELEMETRY_ENCODERS: dict[int, Callable[[Any, StreamContext], mavlink.MAVLink_message | None]] = {
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: _attitude,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _attitude_quaternion,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position_ned,
-    mavlink.MAVLINK_MSG_ID_ODOMETRY: _odometry,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
-    mavlink.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
-    mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: _actuator_output_status,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position_int,
-    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: lambda t, ctx: origin_message(ctx.origin, ctx.now_s),
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
-}
-
-
-def telemetry_message(mid: int, t: Any, ctx: StreamContext) -> mavlink.MAVLink_message | None:
-    """One telemetry message from ``Telemetry`` ``t`` (None if there is none for ``mid``, or not yet)."""
-    encoder = TELEMETRY_ENCODERS.get(mid)
-    return encoder(t, ctx) if encoder is not None else None
-
-
-def sys_status_message(t: Any, health: Any, safety: Any, arming_failures: tuple[str, ...], origin_set: bool,
-                       stats: LinkStats) -> mavlink.MAVLink_message:
-    """Present / enabled / healthy bits that are true (deploy/MAVLINK.md, "Health"): each health bit
-    is the arming check of that part (``health`` the core's ``Health``, ``safety`` its ``SafetyConfig``),
-    so PREARM_CHECK is healthy exactly when the vehicle may arm (``arming_failures`` empty; read only
-    while disarmed). The link's error counters fill drop_rate_comm and errors_comm."""
-    c = mavlink
-    imu = c.MAV_SYS_STATUS_SENSOR_3D_GYRO | c.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    # no magnetometer and no GNSS: the heading and the global position both come from the mocap
-    # (with the lab origin), reported in the bits ground tools read for them (MAVSDK, QGC)
-    mocap = c.MAV_SYS_STATUS_SENSOR_VISION_POSITION | c.MAV_SYS_STATUS_SENSOR_3D_MAG
-    gps = c.MAV_SYS_STATUS_SENSOR_GPS if origin_set else 0
-    control = (c.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | c.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-               | c.MAV_SYS_STATUS_SENSOR_YAW_POSITION | c.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-               | c.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
-    present = (imu | mocap | gps | control | c.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | c.MAV_SYS_STATUS_SENSOR_BATTERY
-               | c.MAV_SYS_STATUS_AHRS | c.MAV_SYS_STATUS_GEOFENCE | c.MAV_SYS_STATUS_PREARM_CHECK)
-    healthy = _health_bits(t, health, safety, imu, gps, control)
-    flying_ok = t.failsafe in ("none", "warn")
-    # armed: "could arm" means the flight is not in a failsafe above a warning
-    if (flying_ok if t.armed else not arming_failures):
-        healthy |= c.MAV_SYS_STATUS_PREARM_CHECK
-    volts = t.battery_v
-    millivolts = min(int(volts * 1000.0), UINT16_MAX - 1) if math.isfinite(volts) else UINT16_MAX
-    bad = stats.bad_frames + stats.bad_signature + stats.replayed + stats.unsigned_rejected
-    total = max(1, stats.frames_in + stats.bad_frames)
-    drop = min(10000, int(10000 * stats.bad_frames / total))
-    return c.MAVLink_sys_status_message(present, present, healthy, 0, millivolts, -1, _remaining_percent(t), drop,
-                                        min(bad, UINT16_MAX), 0, 0, 0, 0, 0, 0, 0)
-
-
-def _health_bits(t: Any, h: Any, cfg: Any, imu: int, gps: int, control: int) -> int:
-    c = mavlink
-    health = 0
-    if check_imu_fresh(h, cfg) is None:
-        health |= imu
-    estimator_ok = check_estimator(h, cfg) is None
-    mocap_ok = check_mocap_fresh(h, cfg) is None and check_mocap_consistent(h, cfg) is None
-    if mocap_ok:
-        health |= c.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-    if mocap_ok and estimator_ok:
-        health |= c.MAV_SYS_STATUS_SENSOR_3D_MAG | gps
-    if estimator_ok:
-        health |= c.MAV_SYS_STATUS_AHRS
-    if t.failsafe in ("none", "warn"):
-        health |= control
-    if check_serial_link(h, cfg) is None:
-        health |= c.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    if check_battery(h, cfg) is None and "battery_critical" not in t.failsafe_rules:
-        health |= c.MAV_SYS_STATUS_SENSOR_BATTERY
-    if check_geofence(h, cfg) is None and not {"geofence", "geofence_hard"} & set(t.failsafe_rules):
-        health |= c.MAV_SYS_STATUS_GEOFENCE
-    return health
-
-
-# --- the streams' schedule --------------------------------------------------------------------
-
-@dataclass(slots=True)
-class _Stream:
-    interval_s: float  # 0: off
-    due_s: float
-
-
-class Streams:
-    """One link's telemetry streams: their intervals (SET/GET_MESSAGE_INTERVAL) and when each is due."""
-
-    def __init__(self, global_position: Callable[[], bool]) -> None:
-        self._global_position = global_position  # whether GLOBAL_POSITION_INT is on by default (an origin is set)
-        self._streams = {mid: _Stream(1.0 / hz if hz > 0.0 else 0.0, 0.0) for mid, hz in self.defaults().items()}
-        self._next_due = -math.inf  # the earliest stream due (a tick before it skips the streams)
-
-    def defaults(self) -> dict[int, float]:
-        """The default rates (Hz): GLOBAL_POSITION_INT is on only with a geodetic origin."""
-        rates = dict(DEFAULT_RATES_HZ)
-        if self._global_position():
-            rates[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = GLOBAL_RATE_HZ
-        return rates
-
-    def __contains__(self, mid: int) -> bool:
-        return mid in self._streams
-
-    def interval_us(self, mid: int) -> int:
-        """MESSAGE_INTERVAL's answer: µs, −1 for a stream that is off, 0 for one that does not exist."""
-        if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            return int(HEARTBEAT_PERIOD_S * 1e6)
-        stream = self._streams.get(mid)
-        if stream is None:
-            return 0
-        return int(stream.interval_s * 1e6) if stream.interval_s > 0.0 else -1
-
-    def set_interval(self, now: float, mid: int, interval_us: float) -> bool:
-        """SET_MESSAGE_INTERVAL for a stream that exists: 0 the default, negative off; False if not finite."""
-        stream = self._streams[mid]
-        if not math.isfinite(interval_us):
-            return False
-        if interval_us == 0.0:  # the default rate
-            hz = self.defaults()[mid]
-            stream.interval_s = 1.0 / hz if hz > 0.0 else 0.0
-        elif interval_us < 0.0:  # −1: stop
-            stream.interval_s = 0.0
-        else:
-            stream.interval_s = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
-        stream.due_s = now
-        self._next_due = now
-        return True
-
-    def start_global_position(self) -> None:
-        """A geodetic origin was set: GLOBAL_POSITION_INT at its default rate, unless a client chose one."""
-        stream = self._streams[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
-        if stream.interval_s == 0.0:
-            stream.interval_s, stream.due_s, self._next_due = 1.0 / GLOBAL_RATE_HZ, 0.0, -math.inf
-
-    def service(self, now: float, send: Callable[[int], bool]) -> None:
-        """Call ``send(mid)`` for every stream due at ``now``; one that sent nothing (False) is due again soon."""
-        if now < self._next_due:
-            return
-        for mid, stream in self._streams.items():
-            if stream.interval_s <= 0.0 or now < stream.due_s:
-                continue
-            if send(mid):
-                stream.due_s = stream.due_s + stream.interval_s if now - stream.due_s < stream.interval_s \
-                    else now + stream.interval_s
-            else:  # nothing to send yet (HOME_POSITION before the estimate converged): look again soon
-                stream.due_s = now + min(stream.interval_s, 0.1)
-        self._next_due = min((s.due_s for s in self._streams.values() if s.interval_s > 0.0), default=math.inf)
-
-
-__all__ = ["AUTOPILOT", "BadSetpoint", "CommandRequest", "DEFAULT_RATES_HZ", "FLIGHT_SW_VERSION", "FOLD_COMMAND_NAME",
-           "FOLD_NAME", "GLOBAL_RATE_HZ", "HEARTBEAT_PERIOD_S", "MAV_CMD_FOLD", "MAX_RATE_HZ", "MISSION_ID_PREFIX",
+__all__ = ["AUTOPILOT", "BadSetpoint", "CommandRequest", "FLIGHT_SW_VERSION", "MAV_CMD_FOLD", "MISSION_ID_PREFIX",
            "MODE_TO_PX4", "MissionMessage", "NotForUs", "PROJECT_VERSION", "ParamList", "ParamRead", "ParamSet",
-           "REPOSITION_ID", "Request", "SetCurrent", "SetOrigin", "Setpoint", "Statustext", "StreamContext",
-           "Streams", "TimesyncRequest", "Unhandled", "VEHICLE_TYPE", "ascii_text", "autopilot_version_message",
-           "command_ack_message", "crc32_uid", "decode", "decode_setpoint", "fold_messages", "heartbeat_message",
-           "int_to_param_float", "mission_current_message", "origin_message", "param_float_to_int",
-           "param_value_message", "px4_custom_mode", "px4_mode_of", "statustext_chunks", "sys_status_message",
-           "telemetry_message", "timesync_message"]
+           "REPOSITION_ID", "Request", "SetCurrent", "SetOrigin", "Setpoint", "Statustext", "TimesyncRequest",
+           "Unhandled", "VEHICLE_TYPE", "ascii_text", "autopilot_version_message", "command_ack_message", "crc32_uid",
+           "decode", "decode_setpoint", "heartbeat_message", "int_to_param_float", "mission_current_message",
+           "param_float_to_int", "param_value_message", "px4_custom_mode", "px4_mode_of", "statustext_chunks",
+           "timesync_message"]

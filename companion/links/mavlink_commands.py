@@ -1,13 +1,14 @@
 """MAVLink commands (MAV_CMD) and the mission protocol's outcomes, carried out on the vehicle.
 
-``CommandHandler`` belongs to one ``GcsLink`` (companion/links/mavlink_gcs.py): it takes the
-``CommandRequest`` the codec decoded (companion/links/mavlink_codec.py), turns it into the flight
-core's commands (companion/commands.py) or into the shared state of ``MavlinkGcs`` (the mission
-start item, the origin, a reboot request), and answers with COMMAND_ACK (a retransmission with
-the first answer), plus STATUSTEXT saying why when it refuses. Refusals from the core come back as
-core events, which become STATUSTEXT; refusals here say why themselves. It also carries out what
-the mission protocol asks (a completed upload, a clear, MISSION_SET_CURRENT) and
-SET_GPS_GLOBAL_ORIGIN. Commands not in ``CommandHandler.TABLE`` are answered MAV_RESULT_UNSUPPORTED.
+Both classes belong to one ``GcsLink`` (companion/links/mavlink_gcs.py) and answer through it.
+``CommandHandler`` takes the ``CommandRequest`` the codec decoded (companion/links/mavlink_codec.py),
+turns it into the flight core's commands (companion/commands.py) or into the link's or the shared
+state (a stream's interval, a reboot request), and answers with COMMAND_ACK (a retransmission
+with the first answer), plus STATUSTEXT saying why when it refuses: refusals from the core come
+back as core events, which become STATUSTEXT; refusals here say why themselves. Commands in none
+of its tables are answered MAV_RESULT_UNSUPPORTED. ``MissionCommands`` carries out the mission
+commands (start, set current, reposition), what the mission protocol's transfers ask (a completed
+upload, a clear, MISSION_SET_CURRENT) and SET_GPS_GLOBAL_ORIGIN, on ``MavlinkGcs``'s mission state.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion import commands as cmds
 from companion.commands import CommandResult
 from companion.links import mavlink_codec as codec
+from companion.links import mavlink_telemetry as telem
 from companion.links.frames import attitude_from_euler_ned_frd, enu_to_ned, euler_zyx_from_quat, ned_to_enu
 from companion.links.geodesy import GeodesyError, GeoOrigin, check_origin, geodetic_from_ned, ned_from_geodetic
 from companion.links.mavlink_codec import (GRIPPER_GRAB, GRIPPER_RELEASE, MAV_CMD_FOLD, MISSION_ID_PREFIX,
@@ -42,12 +44,11 @@ C = mavlink
 Answer = tuple[int, Any]  # (MAV_RESULT, a message to send after the ACK or None)
 
 
-class CommandHandler:
-    """One link's commands: ``handle`` a ``CommandRequest``; the mission protocol's outcomes."""
+class _OnLink:
+    """What the link's command parts share: the link (answers), the vehicle side, results."""
 
     def __init__(self, link: GcsLink) -> None:
         self.link = link
-        self._last: tuple[tuple[int, int, int], float, int] | None = None  # (source + command, time, result)
 
     @property
     def gcs(self) -> MavlinkGcs:
@@ -59,6 +60,19 @@ class CommandHandler:
     @staticmethod
     def _result(result: CommandResult) -> int:
         return C.MAV_RESULT_ACCEPTED if result.accepted else C.MAV_RESULT_DENIED
+
+    def _run(self, now: float, vehicle: Vehicle, cmd: cmds.Command) -> int:
+        return self._result(vehicle.command(now, cmd))
+
+
+class CommandHandler(_OnLink):
+    """One link's commands: ``handle`` a ``CommandRequest``, from ``TABLE``, ``ANSWERING`` and the
+    mission commands' ``MissionCommands.TABLE``."""
+
+    def __init__(self, link: GcsLink, missions: MissionCommands) -> None:
+        super().__init__(link)
+        self.missions = missions
+        self._last: tuple[tuple[int, int, int], float, int] | None = None  # (source + command, time, result)
 
     # --- one command --------------------------------------------------------------------------
 
@@ -92,12 +106,12 @@ class CommandHandler:
         if answering is not None:
             return answering(self, now, request.params, vehicle)
         handler = self.TABLE.get(request.command)
-        if handler is None:
-            return C.MAV_RESULT_UNSUPPORTED, None
-        return handler(self, now, request, vehicle), None
-
-    def _run(self, now: float, vehicle: Vehicle, cmd: cmds.Command) -> int:
-        return self._result(vehicle.command(now, cmd))
+        if handler is not None:
+            return handler(self, now, request, vehicle), None
+        mission = MissionCommands.TABLE.get(request.command)
+        if mission is not None:
+            return mission(self.missions, now, request, vehicle), None
+        return C.MAV_RESULT_UNSUPPORTED, None
 
     # --- flight commands ---------------------------------------------------------------------------
 
@@ -206,18 +220,74 @@ class CommandHandler:
             else None
         if resumed is not None and resumed.accepted:
             return C.MAV_RESULT_ACCEPTED
-        return self.mission_start(now, vehicle)
+        return self.missions.start(now, vehicle)
 
     def _mode_ready(self, now: float, vehicle: Vehicle) -> int:
         ok = vehicle.mode in (Mode.DISARMED, Mode.IDLE)
         return C.MAV_RESULT_ACCEPTED if ok else self._refuse("set mode Ready: only on the ground")
 
-    # --- missions ---------------------------------------------------------------------------------
+    # --- messages and their intervals --------------------------------------------------------------
 
-    def _mission_start(self, now: float, r: CommandRequest, vehicle: Vehicle) -> int:
-        return self.mission_start(now, vehicle)
+    def _set_interval(self, now: float, r: CommandRequest, vehicle: Vehicle) -> int:
+        mid, interval_us = int(r.params[0]), r.params[1]
+        if mid not in self.link.streams:
+            if mid == C.MAVLINK_MSG_ID_HEARTBEAT:
+                return self._refuse("HEARTBEAT stays at 1 Hz")
+            return self._refuse(f"message {mid} is not streamed by this vehicle")
+        ok = self.link.streams.set_interval(now, mid, interval_us)
+        return C.MAV_RESULT_ACCEPTED if ok else C.MAV_RESULT_DENIED
 
-    def mission_start(self, now: float, vehicle: Vehicle) -> int:
+    def _get_interval(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
+        mid = int(p[0])
+        return C.MAV_RESULT_ACCEPTED, C.MAVLink_message_interval_message(mid & 0xFFFF,
+                                                                         self.link.streams.interval_us(mid))
+
+    def _request_message(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
+        reply = self.link.requested(now, int(p[0]), vehicle)
+        return (C.MAV_RESULT_ACCEPTED, reply) if reply is not None else (C.MAV_RESULT_DENIED, None)
+
+    def _request_capabilities(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
+        return C.MAV_RESULT_ACCEPTED, self.link.requested(now, C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, vehicle)
+
+    #: Commands answered with their result alone.
+    TABLE: dict[int, Callable[[CommandHandler, float, CommandRequest, Any], int]] = {
+        C.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
+        C.MAV_CMD_NAV_TAKEOFF: _takeoff,
+        C.MAV_CMD_NAV_LAND: _land,
+        C.MAV_CMD_NAV_LOITER_UNLIM: _hold,
+        C.MAV_CMD_DO_PAUSE_CONTINUE: _pause_continue,
+        C.MAV_CMD_DO_SET_MODE: _set_mode,
+        C.MAV_CMD_DO_FLIGHTTERMINATION: _terminate,
+        C.MAV_CMD_DO_SET_ACTUATOR: _actuator,
+        MAV_CMD_FOLD: _fold,
+        C.MAV_CMD_DO_GRIPPER: _gripper,
+        C.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: _reboot,
+        C.MAV_CMD_SET_MESSAGE_INTERVAL: _set_interval,
+    }
+    #: Commands answered with a message after the ACK.
+    ANSWERING: dict[int, Callable[[CommandHandler, float, tuple, Any], Answer]] = {
+        C.MAV_CMD_REQUEST_MESSAGE: _request_message,
+        C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _request_capabilities,
+        C.MAV_CMD_GET_MESSAGE_INTERVAL: _get_interval,
+    }
+    #: DO_SET_MODE's PX4 AUTO sub modes.
+    AUTO_MODES: dict[int, Callable[[CommandHandler, float, Any], int]] = {
+        PX4_SUB_LOITER: _mode_hold,
+        PX4_SUB_LAND: _mode_land,
+        PX4_SUB_TAKEOFF: _mode_takeoff,
+        PX4_SUB_MISSION: _mode_mission,
+        PX4_SUB_READY: _mode_ready,
+    }
+
+
+class MissionCommands(_OnLink):
+    """One link's mission commands (start, set current, reposition), the mission protocol's outcomes
+    (an upload completed, a clear) and SET_GPS_GLOBAL_ORIGIN, on ``MavlinkGcs``'s mission state."""
+
+    def _start(self, now: float, r: CommandRequest, vehicle: Vehicle) -> int:
+        return self.start(now, vehicle)
+
+    def start(self, now: float, vehicle: Vehicle) -> int:
         """Fly the uploaded plan (else the daemon's --mission) from the current item (MISSION_SET_CURRENT)."""
         gcs = self.gcs
         if gcs.plan is not None:
@@ -257,7 +327,7 @@ class CommandHandler:
         result = C.MAV_RESULT_ACCEPTED
         if flying:  # a jump: hold, then fly the plan from that item
             vehicle.command(now, cmds.Hold())
-            result = self.mission_start(now, vehicle)
+            result = self.start(now, vehicle)
         elif gcs.mission_state in (C.MISSION_STATE_COMPLETE, C.MISSION_STATE_NOT_STARTED, C.MISSION_STATE_PAUSED):
             gcs.mission_state, gcs.current_seq = C.MISSION_STATE_NOT_STARTED, seq
             gcs.active = None if vehicle.mode != Mode.HOLD else gcs.active
@@ -360,62 +430,12 @@ class CommandHandler:
             self.gcs.set_origin(GeoOrigin(lat, lon, alt))
             link.statustext("info", f"geodetic origin set: {lat:.7f}, {lon:.7f}, {alt:.3f} m AMSL")
             return
-        link.send(codec.origin_message(self.gcs.origin, 0.0))
+        link.send(telem.origin_message(self.gcs.origin, 0.0))
 
-    # --- messages and their intervals --------------------------------------------------------------
-
-    def _set_interval(self, now: float, r: CommandRequest, vehicle: Vehicle) -> int:
-        mid, interval_us = int(r.params[0]), r.params[1]
-        if mid not in self.link.streams:
-            if mid == C.MAVLINK_MSG_ID_HEARTBEAT:
-                return self._refuse("HEARTBEAT stays at 1 Hz")
-            return self._refuse(f"message {mid} is not streamed by this vehicle")
-        ok = self.link.streams.set_interval(now, mid, interval_us)
-        return C.MAV_RESULT_ACCEPTED if ok else C.MAV_RESULT_DENIED
-
-    def _get_interval(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
-        mid = int(p[0])
-        return C.MAV_RESULT_ACCEPTED, C.MAVLink_message_interval_message(mid & 0xFFFF,
-                                                                         self.link.streams.interval_us(mid))
-
-    def _request_message(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
-        reply = self.link.requested(now, int(p[0]), vehicle)
-        return (C.MAV_RESULT_ACCEPTED, reply) if reply is not None else (C.MAV_RESULT_DENIED, None)
-
-    def _request_capabilities(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
-        return C.MAV_RESULT_ACCEPTED, self.link.requested(now, C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, vehicle)
-
-    #: Commands answered with their result alone.
-    TABLE: dict[int, Callable[[CommandHandler, float, CommandRequest, Any], int]] = {
-        C.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
-        C.MAV_CMD_NAV_TAKEOFF: _takeoff,
-        C.MAV_CMD_NAV_LAND: _land,
-        C.MAV_CMD_NAV_LOITER_UNLIM: _hold,
-        C.MAV_CMD_DO_PAUSE_CONTINUE: _pause_continue,
-        C.MAV_CMD_MISSION_START: _mission_start,
+    TABLE: dict[int, Callable[[MissionCommands, float, CommandRequest, Any], int]] = {
+        C.MAV_CMD_MISSION_START: _start,
         C.MAV_CMD_DO_SET_MISSION_CURRENT: _set_mission_current,
         C.MAV_CMD_DO_REPOSITION: _reposition,
-        C.MAV_CMD_DO_SET_MODE: _set_mode,
-        C.MAV_CMD_DO_FLIGHTTERMINATION: _terminate,
-        C.MAV_CMD_DO_SET_ACTUATOR: _actuator,
-        MAV_CMD_FOLD: _fold,
-        C.MAV_CMD_DO_GRIPPER: _gripper,
-        C.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: _reboot,
-        C.MAV_CMD_SET_MESSAGE_INTERVAL: _set_interval,
-    }
-    #: Commands answered with a message after the ACK.
-    ANSWERING: dict[int, Callable[[CommandHandler, float, tuple, Any], Answer]] = {
-        C.MAV_CMD_REQUEST_MESSAGE: _request_message,
-        C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _request_capabilities,
-        C.MAV_CMD_GET_MESSAGE_INTERVAL: _get_interval,
-    }
-    #: DO_SET_MODE's PX4 AUTO sub modes.
-    AUTO_MODES: dict[int, Callable[[CommandHandler, float, Any], int]] = {
-        PX4_SUB_LOITER: _mode_hold,
-        PX4_SUB_LAND: _mode_land,
-        PX4_SUB_TAKEOFF: _mode_takeoff,
-        PX4_SUB_MISSION: _mode_mission,
-        PX4_SUB_READY: _mode_ready,
     }
 
 
@@ -426,4 +446,4 @@ def _where(field: str, plan: Any, items: tuple[MissionItem, ...]) -> str:
     return f"item {seq} ({command_name(items[seq].command)})" if seq is not None else "plan"
 
 
-__all__ = ["CommandHandler", "FORCE_DISARM", "RETRANSMISSION_S"]
+__all__ = ["CommandHandler", "FORCE_DISARM", "MissionCommands", "RETRANSMISSION_S"]

@@ -1,10 +1,11 @@
 """The vehicle side of MAVLink for ground tools (QGroundControl, MAVProxy, MAVSDK): deploy/MAVLINK.md.
 
-This module acts on the vehicle; the bytes and what they mean are elsewhere, and neither of those
-ever sees a vehicle: companion/links/mavlink_wire.py (framing, signing and its timestamps, the
-counters), companion/links/mavlink_codec.py (messages decoded into typed requests, and every
-message the vehicle sends encoded from data), companion/links/mavlink_mission.py (the mission
-protocol's items and transfers).
+This module acts on the vehicle; the bytes and what they mean are elsewhere, and none of those
+modules ever sees a vehicle: companion/links/mavlink_wire.py (framing, signing and its timestamps,
+the counters), companion/links/mavlink_codec.py (messages decoded into typed requests; heartbeat,
+parameters, acks, STATUSTEXT encoded from data), companion/links/mavlink_telemetry.py (the
+telemetry streams from ``Telemetry`` and their schedule), companion/links/mavlink_mission.py (the
+mission protocol's items and transfers).
 
 ``MavlinkGcs`` is the vehicle as the ground tools see it, shared by every link: its identity,
 its parameters (companion/params.py), home, the mission the daemon holds and the mission
@@ -14,7 +15,8 @@ one endpoint (one UDP socket in the shell, companion/daemon/mavlink_shell.py):
 to the vehicle (a ``FlightCore``: ``command``, ``settings``, ``apply_settings``, ``mode``) and
 returns the frames to send back; ``service(now, telemetry, events, vehicle)`` returns what is due
 (heartbeat, telemetry streams, STATUSTEXT, the parameter list being sent). The commands
-(MAV_CMD) are carried out by ``CommandHandler`` (companion/links/mavlink_commands.py). No
+(MAV_CMD) are carried out by ``CommandHandler``, the mission commands and the mission protocol's
+outcomes by ``MissionCommands`` (both companion/links/mavlink_commands.py). No
 sockets, no clock, no threads; neither call raises on any input bytes: what is bad is counted
 (``LinkStats``) and dropped.
 """
@@ -29,9 +31,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion import commands as cmds
 from companion.commands import CommandResult
 from companion.links import mavlink_codec as codec
+from companion.links import mavlink_telemetry as telem
 from companion.links.geodesy import GeoOrigin
-from companion.links.mavlink_codec import MISSION_ID_PREFIX, REPOSITION_ID, StreamContext
-from companion.links.mavlink_commands import CommandHandler
+from companion.links.mavlink_codec import MISSION_ID_PREFIX, REPOSITION_ID
+from companion.links.mavlink_commands import CommandHandler, MissionCommands
 from companion.links.mavlink_mission import MissionItem, MissionTransfer, Plan, Site, items_from_mission
 from companion.links.mavlink_wire import LinkStats, MavlinkWire
 from companion.messages import Event, Mode
@@ -253,7 +256,7 @@ class GcsLink:
         self.stats: LinkStats = self.wire.stats
         self.last_ground_s = -math.inf
         self._t0: float | None = None
-        self.streams = codec.Streams(lambda: self.gcs.origin is not None)
+        self.streams = telem.Streams(lambda: self.gcs.origin is not None)
         self._next_heartbeat = -math.inf
         self._param_cursor: int | None = None
         self._statustext = codec.Statustext()
@@ -261,7 +264,8 @@ class GcsLink:
         self.last_mode, self.last_mission_id = "", ""
         self.last_telemetry: Any = None  # the telemetry the last heartbeat or stream was made from
         self._ctx: tuple[float, Any] = (0.0, None)  # (now, vehicle) of the message being handled
-        self.commands = CommandHandler(self)
+        self.plans = MissionCommands(self)
+        self.commands = CommandHandler(self, self.plans)
         self.missions = MissionTransfer(self.gcs.plan_items, self._plan_uploaded, self._plan_cleared,
                                         lambda text: self.statustext("warning", text))
 
@@ -337,29 +341,31 @@ class GcsLink:
             self.send(reply)
 
     def _set_current(self, now: float, request: codec.SetCurrent, vehicle: Vehicle) -> None:
-        self.commands.set_current(now, request.seq, vehicle)
+        self.plans.set_current(now, request.seq, vehicle)
 
     def _set_origin(self, now: float, request: codec.SetOrigin, vehicle: Vehicle) -> None:
-        self.commands.set_origin(request, vehicle)
+        self.plans.set_origin(request, vehicle)
 
     # --- the mission protocol's callbacks (companion/links/mavlink_mission.py MissionTransfer) ---
 
     def _plan_uploaded(self, items: tuple[MissionItem, ...], partner: tuple[int, int]) -> int:
         now, vehicle = self._ctx
-        return self.commands.plan_uploaded(items, vehicle)
+        return self.plans.plan_uploaded(items, vehicle)
 
     def _plan_cleared(self, partner: tuple[int, int]) -> int:
         now, vehicle = self._ctx
-        return self.commands.plan_cleared(vehicle)
+        return self.plans.plan_cleared(vehicle)
+
+    def mission_current(self) -> mavlink.MAVLink_message:
+        gcs = self.gcs
+        return codec.mission_current_message(gcs.current_seq, gcs.total_items(), gcs.mission_state, self.last_mode)
 
     def send_mission_current(self) -> None:
-        gcs = self.gcs
-        self.send(codec.mission_current_message(gcs.current_seq, gcs.total_items(), gcs.mission_state,
-                                                self.last_mode))
+        self.send(self.mission_current())
 
     def origin_set(self) -> None:
         """The origin was set or moved: tell this link's tool, and start global position if it was off."""
-        self.send(codec.origin_message(self.gcs.origin, 0.0))
+        self.send(telem.origin_message(self.gcs.origin, 0.0))
         self.streams.start_global_position()
 
     # --- parameters -------------------------------------------------------------------------
@@ -455,16 +461,17 @@ class GcsLink:
         for msg in self.missions.service(now):
             self.send(msg)
         if now >= self._next_heartbeat:
-            self._next_heartbeat = now + codec.HEARTBEAT_PERIOD_S if now - self._next_heartbeat > \
-                codec.HEARTBEAT_PERIOD_S else self._next_heartbeat + codec.HEARTBEAT_PERIOD_S
+            self._next_heartbeat = now + telem.HEARTBEAT_PERIOD_S if now - self._next_heartbeat > \
+                telem.HEARTBEAT_PERIOD_S else self._next_heartbeat + telem.HEARTBEAT_PERIOD_S
             self.send(self.heartbeat(telemetry))
-        self.streams.service(now, lambda mid: self._stream(now, mid, telemetry, vehicle))
+        if now >= self.streams.next_due:
+            self.streams.service(now, lambda mid: self._stream(now, mid, telemetry, vehicle))
         self._send_param_list(vehicle)
         return self.wire.take()
 
     def _stream(self, now: float, mid: int, telemetry: Any, vehicle: Vehicle) -> bool:
         if mid == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            for msg in codec.fold_messages(self.boot_ms(now), telemetry):
+            for msg in telem.fold_messages(self.boot_ms(now), telemetry):
                 self.send(msg)
             return True
         msg = self.encode(now, mid, telemetry, vehicle)
@@ -481,10 +488,10 @@ class GcsLink:
         if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat(telemetry)
         if mid == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            return codec.fold_messages(self.boot_ms(now), telemetry, command_too=False)[0]
+            return telem.fold_messages(self.boot_ms(now), telemetry, command_too=False)[0]
         return self.encode(now, mid, telemetry, vehicle) if mid in self.streams else None
 
-    # --- encoders (companion/links/mavlink_codec.py) ----------------------------------------------
+    # --- encoders (companion/links/mavlink_codec.py, mavlink_telemetry.py) ------------------------
 
     def heartbeat(self, telemetry: Any) -> mavlink.MAVLink_message:
         self.last_telemetry = telemetry
@@ -497,14 +504,12 @@ class GcsLink:
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             health = vehicle.health(now)
             failures = () if t.armed else tuple(vehicle.arming_report(now))
-            return codec.sys_status_message(t, health, vehicle.settings.flight.safety, failures,
+            return telem.sys_status_message(t, health, vehicle.settings.flight.safety, failures,
                                             self.gcs.origin is not None, self.stats)
         if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
-            gcs = self.gcs
-            return codec.mission_current_message(gcs.current_seq, gcs.total_items(), gcs.mission_state,
-                                                 self.last_mode)
-        ctx = StreamContext(now, ms, self.wire.unix_offset_s, self.gcs.home_w_m, self.gcs.origin)
-        return codec.telemetry_message(mid, t, ctx)
+            return self.mission_current()
+        ctx = telem.StreamContext(now, ms, self.wire.unix_offset_s, self.gcs.home_w_m, self.gcs.origin)
+        return telem.telemetry_message(mid, t, ctx)
 
 
 __all__ = ["GcsLink", "MavlinkGcs", "PARAMS_PER_SERVICE", "Vehicle"]
