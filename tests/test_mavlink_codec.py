@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -17,8 +18,10 @@ from companion.links.geodesy import GeoOrigin
 from companion.links.mavlink_wire import COMPONENT_ID, REPLAY_WINDOW, MavlinkWire, signing_timestamp
 from companion.messages import LinkStatus
 from companion.vehicle import VehicleParams
+from tests.test_import_rules import imports_of
 
 C = mavlink
+ROOT = Path(__file__).resolve().parents[1]
 KEY = bytes(range(32))
 UNIX_OFFSET_S = 1.8e9
 
@@ -267,3 +270,20 @@ def test_streams_follow_interval_requests() -> None:
     streams.start_global_position()
     assert streams.interval_us(glob) == 100_000
     assert streams.set_interval(1.0, attitude, 0.0) and streams.interval_us(attitude) == 50_000
+
+
+# --- the rule -------------------------------------------------------------------------------------
+
+#: The sans-IO MAVLink modules that never see a vehicle, and what they must not import to stay so.
+CODEC_MODULES = ("mavlink_wire", "mavlink_codec", "mavlink_telemetry", "mavlink_mission")
+VEHICLE_SIDE = ("companion.commands", "companion.flight", "companion.links.mavlink_gcs",
+                "companion.links.mavlink_commands", "companion.daemon")
+
+
+def test_the_codec_never_imports_the_side_that_acts_on_the_vehicle() -> None:
+    found = [(name, line, module) for name in CODEC_MODULES
+             for line, module in imports_of(ROOT / "companion" / "links" / f"{name}.py")]
+    assert len(found) > 20  # the walk saw the imports
+    bad = [f"companion/links/{name}.py:{line} imports {module}" for name, line, module in found
+           if module.startswith(VEHICLE_SIDE)]
+    assert not bad, bad
