@@ -88,6 +88,23 @@ class _Endpoint:
         return list(self.peers)
 
 
+def _socket(where: str, url: str, kind: str, host: str, port: int) -> tuple[socket.socket, tuple[str, int] | None]:
+    """A non-blocking UDP socket: bound to HOST:PORT (udpin), or to an ephemeral port sending to HOST:PORT."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        if kind == "udpin":
+            sock.bind((host, port))
+            target = None
+        else:
+            sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
+            target = (socket.gethostbyname(host), port)
+    except OSError as exc:
+        sock.close()
+        raise MavlinkShellError(f"{where}: cannot open {url}: {exc.strerror or exc}") from None
+    sock.setblocking(False)
+    return sock, target
+
+
 class MavlinkShell:
     """MAVLink for ground tools, serviced once per daemon tick (``Daemon._open_shells``)."""
 
@@ -102,74 +119,75 @@ class MavlinkShell:
         if not 1 <= config.system_id <= 255:
             raise MavlinkShellError(f"mavlink.system_id must be 1..255, got {config.system_id}")
         registry = build_registry(core.settings)
-        ground = GroundParams()
         self.params_path = self._params_path(daemon.config, config)
-        overlay: dict = {}
-        if self.params_path.exists():
-            try:
-                settings, ground, overlay = load_overlay(str(self.params_path), registry, core.settings, ground)
-            except ConfigError as exc:
-                raise MavlinkShellError(f"parameter overlay: {exc}") from None
-            result = core.apply_settings(0.0, settings)
-            if not result.accepted:
-                raise MavlinkShellError(f"parameter overlay {self.params_path}: {result.reason}")
-        try:
-            origin = GeoOrigin(config.origin_lat_deg, config.origin_lon_deg, config.origin_alt_m) \
-                if config.geodetic_origin else None
-        except GeodesyError as exc:
-            raise MavlinkShellError(f"mavlink.origin: {exc}") from None
+        ground, overlay = self._apply_overlay(registry)
         self.gcs = MavlinkGcs(registry, system_id=config.system_id, uid=crc32_uid(daemon.config.vehicle_id),
-                              ground=ground, origin=origin, mission=daemon.mission)
+                              ground=ground, origin=self._origin(config), mission=daemon.mission)
         self.gcs.overlay = dict(overlay)
         unix_offset = daemon.tlog_epoch_s if not daemon.sensor_clock else time.time()
-        names = set()
+        names: set[str] = set()
         try:
             for index, link_config in enumerate(config.links):
                 where = f"mavlink.links[{index}] ({link_config.name!r})"
                 if link_config.name in names:
                     raise MavlinkShellError(f"{where}: duplicate link name")
                 names.add(link_config.name)
-                try:
-                    kind, host, port = parse_url(link_config.url)
-                except ValueError as exc:
-                    raise MavlinkShellError(f"{where}: url: {exc}") from None
-                key = None
-                if link_config.signing_key_file:
-                    path = daemon.config.path(link_config.signing_key_file)
-                    try:
-                        key = load_signing_key(str(path))
-                    except OSError as exc:
-                        raise MavlinkShellError(f"{where}: signing key {path}: cannot read: "
-                                                f"{exc.strerror or exc}") from None
-                    except ValueError as exc:
-                        raise MavlinkShellError(f"{where}: signing key {exc}") from None
-                link_id = link_config.signing_link_id if link_config.signing_link_id >= 0 else index
-                if link_id > 255:
-                    raise MavlinkShellError(f"{where}: signing_link_id must be 0..255")
-                link = self.gcs.link(link_config.name, signing_key=key, signing_link_id=link_id,
-                                     unix_offset_s=unix_offset)
-                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                try:
-                    if kind == "udpin":
-                        sock.bind((host, port))
-                        target = None
-                    else:
-                        sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
-                        target = (socket.gethostbyname(host), port)
-                except OSError as exc:
-                    sock.close()
-                    raise MavlinkShellError(f"{where}: cannot open {link_config.url}: {exc.strerror or exc}") from None
-                sock.setblocking(False)
-                endpoint = _Endpoint(link, sock, kind, target)
-                self.endpoints.append(endpoint)
-                try:
-                    endpoint.tlog = TlogWriter(Path(daemon.run_dir) / tlog_name(link_config.name),
-                                               daemon.config.logs.flush_s)
-                except OSError as exc:
-                    raise MavlinkShellError(f"{where}: cannot open its tlog: {exc.strerror or exc}") from None
+                self._open(where, index, link_config, unix_offset)
         except BaseException:
             self.close(quiet=True)
             raise
+
+    def _apply_overlay(self, registry) -> tuple[GroundParams, dict]:
+        """The parameters set over MAVLink before (the overlay file), applied to the core: (ground, overlay)."""
+        ground, overlay = GroundParams(), {}
+        if self.params_path.exists():
+            try:
+                settings, ground, overlay = load_overlay(str(self.params_path), registry, self.core.settings, ground)
+            except ConfigError as exc:
+                raise MavlinkShellError(f"parameter overlay: {exc}") from None
+            result = self.core.apply_settings(0.0, settings)
+            if not result.accepted:
+                raise MavlinkShellError(f"parameter overlay {self.params_path}: {result.reason}")
+        return ground, overlay
+
+    @staticmethod
+    def _origin(config: MavlinkConfig) -> GeoOrigin | None:
+        try:
+            return GeoOrigin(config.origin_lat_deg, config.origin_lon_deg, config.origin_alt_m) \
+                if config.geodetic_origin else None
+        except GeodesyError as exc:
+            raise MavlinkShellError(f"mavlink.origin: {exc}") from None
+
+    def _signing_key(self, where: str, link_config) -> bytes | None:
+        if not link_config.signing_key_file:
+            return None
+        path = self.daemon.config.path(link_config.signing_key_file)
+        try:
+            return load_signing_key(str(path))
+        except OSError as exc:
+            raise MavlinkShellError(f"{where}: signing key {path}: cannot read: {exc.strerror or exc}") from None
+        except ValueError as exc:
+            raise MavlinkShellError(f"{where}: signing key {exc}") from None
+
+    def _open(self, where: str, index: int, link_config, unix_offset: float) -> None:
+        """One ``[[mavlink.links]]`` entry: its link, its socket and its tlog (an endpoint)."""
+        daemon = self.daemon
+        try:
+            kind, host, port = parse_url(link_config.url)
+        except ValueError as exc:
+            raise MavlinkShellError(f"{where}: url: {exc}") from None
+        key = self._signing_key(where, link_config)
+        link_id = link_config.signing_link_id if link_config.signing_link_id >= 0 else index
+        if link_id > 255:
+            raise MavlinkShellError(f"{where}: signing_link_id must be 0..255")
+        link = self.gcs.link(link_config.name, signing_key=key, signing_link_id=link_id, unix_offset_s=unix_offset)
+        sock, target = _socket(where, link_config.url, kind, host, port)
+        endpoint = _Endpoint(link, sock, kind, target)
+        self.endpoints.append(endpoint)
+        try:
+            endpoint.tlog = TlogWriter(Path(daemon.run_dir) / tlog_name(link_config.name), daemon.config.logs.flush_s)
+        except OSError as exc:
+            raise MavlinkShellError(f"{where}: cannot open its tlog: {exc.strerror or exc}") from None
 
     @staticmethod
     def _params_path(daemon_config, config: MavlinkConfig) -> Path:
@@ -209,33 +227,7 @@ class MavlinkShell:
         gcs = self.gcs
         gcs.observe(telemetry, core)
         for ep in self.endpoints:
-            link = ep.link
-            for _ in range(MAX_DATAGRAMS_PER_TICK):  # noqa: B007 (_ paces the yields)
-                try:
-                    data, address = ep.sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:  # ICMP port unreachable from a vanished peer, and the like
-                    continue
-                self._tlog(now, ep, data)
-                before = link.stats.frames_in - link.stats.unsigned_rejected - link.stats.bad_signature - link.stats.replayed
-                replies = link.receive(now, data, core)
-                after = link.stats.frames_in - link.stats.unsigned_rejected - link.stats.bad_signature - link.stats.replayed
-                if ep.target is None and after > before:
-                    if address in ep.peers or len(ep.peers) < MAX_PEERS:
-                        ep.peers[address] = now
-                self._send(now, ep, replies)
-                if self.threaded and _ % 8 == 7:
-                    yield_gil()  # on the ground thread: let the loop have the GIL between datagrams
-            else:  # a flood: the excess is read and dropped, so it costs little and is counted
-                for _ in range(MAX_DISCARD_PER_TICK):
-                    try:
-                        ep.sock.recv(65535)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:
-                        continue
-                    ep.flood_dropped += 1
+            self._receive(now, ep)
         for ep in self.endpoints:
             self._send(now, ep, ep.link.service(now, telemetry, outputs.events, core))
         self.last_ground_s = max((ep.link.last_ground_s for ep in self.endpoints), default=-math.inf)
@@ -245,6 +237,41 @@ class MavlinkShell:
         if gcs.reboot_requested:
             gcs.reboot_requested = False
             self._reboot_core()
+
+    def _receive(self, now: float, ep: _Endpoint) -> None:
+        """Every datagram waiting on ``ep`` (up to MAX_DATAGRAMS_PER_TICK) to its link, the replies out;
+        a peer that sent a frame the link accepted is remembered (udpin)."""
+        link = ep.link
+        for _ in range(MAX_DATAGRAMS_PER_TICK):  # noqa: B007 (_ paces the yields)
+            try:
+                data, address = ep.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ICMP port unreachable from a vanished peer, and the like
+                continue
+            self._tlog(now, ep, data)
+            before = link.stats.frames_in - link.stats.unsigned_rejected - link.stats.bad_signature - link.stats.replayed
+            replies = link.receive(now, data, self.core)
+            after = link.stats.frames_in - link.stats.unsigned_rejected - link.stats.bad_signature - link.stats.replayed
+            if ep.target is None and after > before:
+                if address in ep.peers or len(ep.peers) < MAX_PEERS:
+                    ep.peers[address] = now
+            self._send(now, ep, replies)
+            if self.threaded and _ % 8 == 7:
+                yield_gil()  # on the ground thread: let the loop have the GIL between datagrams
+        else:  # a flood: the excess is read and dropped, so it costs little and is counted
+            self._discard(ep)
+
+    @staticmethod
+    def _discard(ep: _Endpoint) -> None:
+        for _ in range(MAX_DISCARD_PER_TICK):
+            try:
+                ep.sock.recv(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            ep.flood_dropped += 1
 
     def _send(self, now: float, ep: _Endpoint, frames: list[bytes]) -> None:
         if not frames:
