@@ -69,9 +69,9 @@ class CommandHandler(_OnLink):
     """One link's commands: ``handle`` a ``CommandRequest``, from ``TABLE``, ``ANSWERING`` and the
     mission commands' ``MissionCommands.TABLE``."""
 
-    def __init__(self, link: GcsLink, missions: MissionCommands) -> None:
+    def __init__(self, link: GcsLink, plans: MissionCommands) -> None:
         super().__init__(link)
-        self.missions = missions
+        self.plans = plans
         self._last: tuple[tuple[int, int, int], float, int] | None = None  # (source + command, time, result)
 
     # --- one command --------------------------------------------------------------------------
@@ -110,7 +110,7 @@ class CommandHandler(_OnLink):
             return handler(self, now, request, vehicle), None
         mission = MissionCommands.TABLE.get(request.command)
         if mission is not None:
-            return mission(self.missions, now, request, vehicle), None
+            return mission(self.plans, now, request, vehicle), None
         return C.MAV_RESULT_UNSUPPORTED, None
 
     # --- flight commands ---------------------------------------------------------------------------
@@ -220,7 +220,7 @@ class CommandHandler(_OnLink):
             else None
         if resumed is not None and resumed.accepted:
             return C.MAV_RESULT_ACCEPTED
-        return self.missions.start(now, vehicle)
+        return self.plans.start(now, vehicle)
 
     def _mode_ready(self, now: float, vehicle: Vehicle) -> int:
         ok = vehicle.mode in (Mode.DISARMED, Mode.IDLE)

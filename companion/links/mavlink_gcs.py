@@ -264,10 +264,10 @@ class GcsLink:
         self.last_mode, self.last_mission_id = "", ""
         self.last_telemetry: Any = None  # the telemetry the last heartbeat or stream was made from
         self._ctx: tuple[float, Any] = (0.0, None)  # (now, vehicle) of the message being handled
-        self.plans = MissionCommands(self)
-        self.commands = CommandHandler(self, self.plans)
+        self.plans = MissionCommands(self)  # mission commands and what a transfer's outcome asks of the vehicle
+        self.commands = CommandHandler(self, self.plans)  # every other MAV_CMD
         self.missions = MissionTransfer(self.gcs.plan_items, self._plan_uploaded, self._plan_cleared,
-                                        lambda text: self.statustext("warning", text))
+                                        lambda text: self.statustext("warning", text))  # the handshakes
 
     # --- answering --------------------------------------------------------------------------
 
