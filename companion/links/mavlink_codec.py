@@ -107,11 +107,11 @@ _INT = struct.Struct("<i")
 
 def int_to_param_float(value: int) -> float:
     """An INT32 parameter as the float that carries its bytes (PX4's bytewise encoding)."""
-    return _FLOAT.unpack(_INT.pack(int(value)))[0]
+    return float(_FLOAT.unpack(_INT.pack(int(value)))[0])
 
 
 def param_float_to_int(value: float) -> int:
-    return _INT.unpack(_FLOAT.pack(value))[0]
+    return int(_INT.unpack(_FLOAT.pack(value))[0])
 
 
 # --- requests (messages in) -----------------------------------------------------------------
@@ -340,10 +340,10 @@ def heartbeat_message(t: Any) -> mavlink.MAVLink_message:
 
 def _system_state(failsafe: str, armed: bool) -> int:
     if failsafe == "terminate":
-        return mavlink.MAV_STATE_EMERGENCY
+        return int(mavlink.MAV_STATE_EMERGENCY)
     if failsafe in ("land", "descend", "hold"):
-        return mavlink.MAV_STATE_CRITICAL
-    return mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+        return int(mavlink.MAV_STATE_CRITICAL)
+    return int(mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
 
 
 def autopilot_version_message(uid: int) -> mavlink.MAVLink_message:

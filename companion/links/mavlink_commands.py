@@ -29,7 +29,7 @@ from companion.links.mavlink_codec import (GRIPPER_GRAB, GRIPPER_RELEASE, MAV_CM
                                            PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_SUB_LAND, PX4_SUB_LOITER,
                                            PX4_SUB_MISSION, PX4_SUB_READY, PX4_SUB_TAKEOFF, REPOSITION_ID,
                                            CommandRequest)
-from companion.links.mavlink_mission import MissionItem, PlanRejected, command_name, mission_from_items, \
+from companion.links.mavlink_mission import MissionItem, Plan, PlanRejected, command_name, mission_from_items, \
     step_of_error
 from companion.messages import Mode
 from companion.mission.schema import DEFAULT_ACCEL_M_S2, DEFAULT_SPEED_M_S, Goto, Mission
@@ -42,6 +42,14 @@ FORCE_DISARM = 21196.0  # param2 of MAV_CMD_COMPONENT_ARM_DISARM: disarm in the 
 
 C = mavlink
 Answer = tuple[int, Any]  # (MAV_RESULT, a message to send after the ACK or None)
+# The results, typed (pymavlink's generated constants are untyped).
+ACCEPTED: int = C.MAV_RESULT_ACCEPTED
+DENIED: int = C.MAV_RESULT_DENIED
+UNSUPPORTED: int = C.MAV_RESULT_UNSUPPORTED
+MISSION_ACCEPTED: int = C.MAV_MISSION_ACCEPTED
+MISSION_DENIED: int = C.MAV_MISSION_DENIED
+MISSION_INVALID: int = C.MAV_MISSION_INVALID
+MISSION_ERROR: int = C.MAV_MISSION_ERROR
 
 
 class _OnLink:
@@ -59,7 +67,7 @@ class _OnLink:
 
     @staticmethod
     def _result(result: CommandResult) -> int:
-        return C.MAV_RESULT_ACCEPTED if result.accepted else C.MAV_RESULT_DENIED
+        return ACCEPTED if result.accepted else DENIED
 
     def _run(self, now: float, vehicle: Vehicle, cmd: cmds.Command) -> int:
         return self._result(vehicle.command(now, cmd))
@@ -88,11 +96,11 @@ class CommandHandler(_OnLink):
         try:
             result, reply = self.dispatch(now, request, vehicle)
         except (TypeError, ValueError, OverflowError):
-            result, reply = C.MAV_RESULT_DENIED, None
+            result, reply = DENIED, None
             stats.rejected_values += 1
             link.statustext("warning", f"command {request.command} denied: a parameter is not a number or out of "
                                        f"range ({', '.join(f'{v:g}' for v in request.params)})")
-        if result == C.MAV_RESULT_ACCEPTED:
+        if result == ACCEPTED:
             stats.commands_accepted += 1
         else:
             stats.commands_refused += 1
@@ -111,7 +119,7 @@ class CommandHandler(_OnLink):
         mission = MissionCommands.TABLE.get(request.command)
         if mission is not None:
             return mission(self.plans, now, request, vehicle), None
-        return C.MAV_RESULT_UNSUPPORTED, None
+        return UNSUPPORTED, None
 
     # --- flight commands ---------------------------------------------------------------------------
 
@@ -136,7 +144,7 @@ class CommandHandler(_OnLink):
         return self._run(now, vehicle, cmds.Resume() if r.params[0] == 1.0 else cmds.Hold())
 
     def _terminate(self, now: float, r: CommandRequest, vehicle: Vehicle) -> int:
-        return self._run(now, vehicle, cmds.Kill()) if r.params[0] >= 0.5 else C.MAV_RESULT_ACCEPTED
+        return self._run(now, vehicle, cmds.Kill()) if r.params[0] >= 0.5 else ACCEPTED
 
     def _fold(self, now: float, r: CommandRequest, vehicle: Vehicle) -> int:
         p = r.params
@@ -168,12 +176,12 @@ class CommandHandler(_OnLink):
         if p[0] in (2.0, 3.0) or p[1] in (2.0, 3.0):
             return self._refuse("shutdown and bootloader are not supported; reboot is (param1 = 1)")
         if p[0] != 1.0 and p[1] != 1.0:
-            return C.MAV_RESULT_ACCEPTED  # nothing asked
+            return ACCEPTED  # nothing asked
         if vehicle.mode != Mode.DISARMED:
             return self._refuse("reboot refused: armed (disarm first)")
         self.gcs.reboot_requested = True
         self.link.statustext("notice", "rebooting the flight core")
-        return C.MAV_RESULT_ACCEPTED
+        return ACCEPTED
 
     def takeoff_altitude(self, param7: float) -> float:
         """World z to climb to: MIS_TAKEOFF_ALT above home, or param7 AMSL when given with an origin."""
@@ -204,7 +212,7 @@ class CommandHandler(_OnLink):
 
     def _mode_hold(self, now: float, vehicle: Vehicle) -> int:
         if vehicle.mode in (Mode.HOLD, Mode.DISARMED, Mode.IDLE):
-            return C.MAV_RESULT_ACCEPTED  # on the ground the vehicle is in Hold already
+            return ACCEPTED  # on the ground the vehicle is in Hold already
         return self._run(now, vehicle, cmds.Hold())
 
     def _mode_land(self, now: float, vehicle: Vehicle) -> int:
@@ -215,16 +223,16 @@ class CommandHandler(_OnLink):
 
     def _mode_mission(self, now: float, vehicle: Vehicle) -> int:
         if vehicle.mode == Mode.MISSION:
-            return C.MAV_RESULT_ACCEPTED
+            return ACCEPTED
         resumed = vehicle.command(now, cmds.Resume()) if vehicle.mode == Mode.HOLD and vehicle.mission is not None \
             else None
         if resumed is not None and resumed.accepted:
-            return C.MAV_RESULT_ACCEPTED
+            return ACCEPTED
         return self.plans.start(now, vehicle)
 
     def _mode_ready(self, now: float, vehicle: Vehicle) -> int:
         ok = vehicle.mode in (Mode.DISARMED, Mode.IDLE)
-        return C.MAV_RESULT_ACCEPTED if ok else self._refuse("set mode Ready: only on the ground")
+        return ACCEPTED if ok else self._refuse("set mode Ready: only on the ground")
 
     # --- messages and their intervals --------------------------------------------------------------
 
@@ -235,19 +243,19 @@ class CommandHandler(_OnLink):
                 return self._refuse("HEARTBEAT stays at 1 Hz")
             return self._refuse(f"message {mid} is not streamed by this vehicle")
         ok = self.link.streams.set_interval(now, mid, interval_us)
-        return C.MAV_RESULT_ACCEPTED if ok else C.MAV_RESULT_DENIED
+        return ACCEPTED if ok else DENIED
 
-    def _get_interval(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
+    def _get_interval(self, now: float, p: tuple[float, ...], vehicle: Vehicle) -> Answer:
         mid = int(p[0])
-        return C.MAV_RESULT_ACCEPTED, C.MAVLink_message_interval_message(mid & 0xFFFF,
+        return ACCEPTED, C.MAVLink_message_interval_message(mid & 0xFFFF,
                                                                          self.link.streams.interval_us(mid))
 
-    def _request_message(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
+    def _request_message(self, now: float, p: tuple[float, ...], vehicle: Vehicle) -> Answer:
         reply = self.link.requested(now, int(p[0]), vehicle)
-        return (C.MAV_RESULT_ACCEPTED, reply) if reply is not None else (C.MAV_RESULT_DENIED, None)
+        return (ACCEPTED, reply) if reply is not None else (DENIED, None)
 
-    def _request_capabilities(self, now: float, p: tuple, vehicle: Vehicle) -> Answer:
-        return C.MAV_RESULT_ACCEPTED, self.link.requested(now, C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, vehicle)
+    def _request_capabilities(self, now: float, p: tuple[float, ...], vehicle: Vehicle) -> Answer:
+        return ACCEPTED, self.link.requested(now, C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, vehicle)
 
     #: Commands answered with their result alone.
     TABLE: dict[int, Callable[[CommandHandler, float, CommandRequest, Any], int]] = {
@@ -265,7 +273,7 @@ class CommandHandler(_OnLink):
         C.MAV_CMD_SET_MESSAGE_INTERVAL: _set_interval,
     }
     #: Commands answered with a message after the ACK.
-    ANSWERING: dict[int, Callable[[CommandHandler, float, tuple, Any], Answer]] = {
+    ANSWERING: dict[int, Callable[[CommandHandler, float, tuple[float, ...], Any], Answer]] = {
         C.MAV_CMD_REQUEST_MESSAGE: _request_message,
         C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _request_capabilities,
         C.MAV_CMD_GET_MESSAGE_INTERVAL: _get_interval,
@@ -290,11 +298,14 @@ class MissionCommands(_OnLink):
     def start(self, now: float, vehicle: Vehicle) -> int:
         """Fly the uploaded plan (else the daemon's --mission) from the current item (MISSION_SET_CURRENT)."""
         gcs = self.gcs
+        plan: Plan | None
         if gcs.plan is not None:
             plan, mission_id = gcs.plan, MISSION_ID_PREFIX + str(gcs.plan_count)
         elif gcs.mission is not None:
             plan, mission_id = gcs._plan_of(gcs.mission, "mavlink-file"), "mavlink-file"
         else:
+            plan, mission_id = None, ""
+        if plan is None:
             return self._refuse("mission start refused: no mission (upload one, or mq-companion --mission FILE)")
         mission = plan.mission
         first = next((k for k, owners in enumerate(plan.step_items) if owners and owners[-1] >= gcs.start_seq), 0)
@@ -324,7 +335,7 @@ class MissionCommands(_OnLink):
             return self._refuse("set mission current refused: the mission flying did not come over MAVLink "
                                 "(hold, then start the plan)")
         gcs.start_seq = seq
-        result = C.MAV_RESULT_ACCEPTED
+        result = ACCEPTED
         if flying:  # a jump: hold, then fly the plan from that item
             vehicle.command(now, cmds.Hold())
             result = self.start(now, vehicle)
@@ -339,10 +350,10 @@ class MissionCommands(_OnLink):
         """A completed upload: a morphquad mission checked by the envelope, or the reasons it is not."""
         gcs, link = self.gcs, self.link
         if vehicle is None:
-            return C.MAV_MISSION_ERROR
+            return MISSION_ERROR
         if vehicle.mode == Mode.MISSION and gcs.active is not None:
             link.statustext("warning", "mission upload refused: a mission is flying (hold or land first)")
-            return C.MAV_MISSION_DENIED
+            return MISSION_DENIED
         try:
             plan = mission_from_items(items, gcs.site(), f"MAVLink plan {gcs.plan_count + 1}")
         except PlanRejected as exc:
@@ -353,23 +364,23 @@ class MissionCommands(_OnLink):
         if errors:
             for error in errors:
                 link.statustext("warning", f"mission rejected: {_where(error.field, plan, items)}: {error.message}")
-            return C.MAV_MISSION_INVALID
+            return MISSION_INVALID
         gcs.plan_count += 1
         gcs.plan, gcs.start_seq, gcs.active = plan, 0, None
         gcs.mission_state, gcs.current_seq = C.MISSION_STATE_NOT_STARTED, 0
         for other in gcs.links:
             other.send_mission_current()
         link.statustext("info", f"mission plan accepted: {len(items)} items, {len(plan.mission.steps)} steps")
-        return C.MAV_MISSION_ACCEPTED
+        return MISSION_ACCEPTED
 
     def plan_cleared(self, vehicle: Vehicle | None) -> int:
         gcs = self.gcs
         if vehicle is not None and vehicle.mode == Mode.MISSION and gcs.active is not None:
             self.link.statustext("warning", "mission clear refused: a mission is flying (hold or land first)")
-            return C.MAV_MISSION_DENIED
+            return MISSION_DENIED
         gcs.plan, gcs.mission, gcs.start_seq, gcs.active = None, None, 0, None
         gcs.mission_state, gcs.current_seq = C.MISSION_STATE_NO_MISSION, 0
-        return C.MAV_MISSION_ACCEPTED
+        return MISSION_ACCEPTED
 
     # --- reposition and the origin -----------------------------------------------------------------
 

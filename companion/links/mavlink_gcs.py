@@ -62,7 +62,7 @@ class Vehicle(Protocol):
 
     def arming_report(self, now: float) -> tuple[str, ...]: ...
 
-    def check_mission(self, mission: Any) -> list: ...
+    def check_mission(self, mission: Any) -> list[Any]: ...
 
 
 class MavlinkGcs:
@@ -284,7 +284,7 @@ class GcsLink:
     def refuse(self, text: str) -> int:
         """Tell the ground station why (a warning); MAV_RESULT_DENIED."""
         self.statustext("warning", text)
-        return mavlink.MAV_RESULT_DENIED
+        return int(mavlink.MAV_RESULT_DENIED)
 
     def boot_ms(self, now: float) -> int:
         if self._t0 is None:

@@ -185,10 +185,14 @@ def _global_position_int(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message 
     vn, ve, vd = enu_to_ned(est.velocity_w_m_s)
     yaw = euler_ned_frd_from_attitude(est.attitude_wxyz)[2]
     heading = int(math.degrees(yaw) % 360.0 * 100.0) % 36000
-    clip = lambda v: max(-32767, min(32767, int(v * 100.0)))  # noqa: E731
     return mavlink.MAVLink_global_position_int_message(ctx.boot_ms, lat, lon, alt,
                                                        int((est.position_w_m[2] - home_z) * 1000.0),
-                                                       clip(vn), clip(ve), clip(vd), heading)
+                                                       _cm_s(vn), _cm_s(ve), _cm_s(vd), heading)
+
+
+def _cm_s(v_m_s: float) -> int:
+    """A speed in cm/s as GLOBAL_POSITION_INT's int16 carries it (clipped)."""
+    return max(-32767, min(32767, int(v_m_s * 100.0)))
 
 
 def _system_time(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, fields
-from typing import Iterator
+from typing import Iterator, cast
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -147,7 +147,7 @@ class MavlinkWire:
     # --- sending ----------------------------------------------------------------------------
 
     def pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        frame = msg.pack(self._tx)
+        frame = cast(bytes, msg.pack(self._tx))
         self._tx.seq = (self._tx.seq + 1) & 0xFF  # pymavlink's pack() does not advance it
         self.stats.frames_out += 1
         self.stats.bytes_out += len(frame)
@@ -177,7 +177,7 @@ class MavlinkWire:
                 break
             found = _frame_end(buf, i)
             msg = self._decode(buf[i:found[0]]) if found is not None else None
-            if msg is None:
+            if msg is None or found is None:
                 bad_run, i = True, i + 1
                 continue
             if isinstance(msg, mavlink.MAVLink_unknown):
