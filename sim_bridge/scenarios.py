@@ -19,11 +19,11 @@ import numpy as np
 
 from companion import vehicle as vm
 from companion.control.gains import ControlGains
-from companion.commands import Arm, StartMission
 from companion.flight import FlightConfig, FlightCore, FlightInputs
 from companion.messages import ActuatorCommand, EventKind, LinkStatus, Mode
 from companion.mission import Mission, load_mission
 from companion.mission.schema import Goto, Hover, Takeoff
+from companion.pilot import Phase, Pilot, drive
 from companion.safety import Action
 from sim_bridge.config import PlantConfig
 from sim_bridge.faults import FaultInjector
@@ -158,24 +158,17 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
     config = plant_config or PlantConfig(seed=seed, mismatch=world.mismatch)
     plant = Plant(params, dataclasses.replace(config, seed=seed), world.world(), position_w_m=ground, yaw_rad=world.start_yaw_rad)
     rows: list[tuple] = []
-    state = {"phase": "converge", "t0": math.inf, "end": math.inf}
+    # Converge, arm, take off to the start point (the pre-roll), then the experiment for its duration.
+    pilot = Pilot(mission, take_off=pre_roll, mission_s=world.duration_s)
     watch = FlightWatch()
 
     def fly(now: float, observation: Observation) -> ActuatorCommand:
         out = core.step(now, FlightInputs(observation.mocap, observation.imu, observation.links))
         watch.update(out.telemetry, out.events)
-        phase = state["phase"]
-        if phase == "converge" and out.telemetry.estimate.converged:
-            if core.command(now, Arm()).accepted and core.command(now, StartMission(pre_roll)).accepted:
-                state["phase"] = "pre-roll"
-        elif phase == "pre-roll" and out.telemetry.mission_finished:
-            result = core.command(now, StartMission(mission))
-            if not result.accepted:
-                raise RuntimeError("\n".join(result.reasons))
-            state.update(phase="experiment", t0=now, end=now + world.duration_s)
-        elif phase == "experiment" and (out.telemetry.mission_finished or now >= state["end"]):
-            state["phase"] = "done"
-        if state["phase"] in ("pre-roll", "experiment"):
+        drive(pilot, core, now, out.telemetry)
+        if pilot.phase == Phase.FAILED:
+            raise RuntimeError("\n".join(pilot.reasons) or pilot.problem)
+        if pilot.flying:
             c = out.telemetry.control
             rows.append((now, *plant.centre_position(), *out.telemetry.setpoint_w_m, plant.fold_rad, out.telemetry.fold_command_rad,
                          c.mass_estimate_kg if c else math.nan, *(c.force_disturbance_w_n if c else (math.nan,) * 3),
@@ -186,13 +179,13 @@ def run_scenario(name: str, controller: str = "asmc", seed: int = 0, *, plant_co
     # feedback, serial age): sim_bridge/faults.py. No faults here.
     sim = LockstepSim(plant, fly, injector=FaultInjector((), plant))
     start = time.perf_counter()
-    sim.run(60.0 + world.duration_s, until=lambda: state["phase"] == "done")
+    sim.run(60.0 + world.duration_s, until=lambda: pilot.phase == Phase.DONE)
     wall = time.perf_counter() - start
-    if state["phase"] != "done":
+    if pilot.phase != Phase.DONE:
         worst = f"; worst failsafe {watch.failsafe}: {'; '.join(watch.worst_reasons)}" if watch.worst > Action.WARN else ""
-        raise RuntimeError(f"scenario '{name}' did not finish (phase {state['phase']} at {plant.time_s:.1f} s{worst})")
+        raise RuntimeError(f"scenario '{name}' did not finish (phase {pilot.phase} at {plant.time_s:.1f} s{worst})")
     data = np.array(rows)
-    t0 = state["t0"]
+    t0 = pilot.flight_start_s
     log = ScenarioLog(time_s=data[:, 0] - t0, position_w_m=data[:, 1:4], setpoint_w_m=data[:, 4:7],
                       fold_rad=data[:, 7], fold_command_rad=data[:, 8], mass_estimate_kg=data[:, 9],
                       force_disturbance_w_n=data[:, 10:13], torque_disturbance_b_nm=data[:, 13:16],
