@@ -35,14 +35,16 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
 from companion import vehicle as vm
-from companion.commands import Arm, OffboardSetpoint, SetFold, SetOffboard, StartMission
+from companion.commands import OffboardSetpoint, SetFold, SetOffboard
 from companion.control.gains import ControlGains
 from companion.flight import FlightConfig, FlightCore, FlightInputs
 from companion.messages import ActuatorCommand
+from companion.pilot import Phase, Pilot, drive
 from companion.safety import Action
 from sim_bridge.config import PlantConfig
 from sim_bridge.faults import FaultInjector
@@ -162,6 +164,73 @@ def _yaw(q) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+class StepPhase(StrEnum):
+    """The step program's phases, once the pilot has the vehicle hovering at the start point."""
+
+    FOLD = "fold"  # SetFold sent: waiting for the fold, then FOLD_SETTLE_S
+    STREAM = "stream"  # streaming the start point before switching to offboard
+    OFFBOARD = "offboard"  # in offboard, holding the start point OFFBOARD_HOLD_S
+    STEP = "step"  # the target changed: STEP_WINDOW_S flown
+
+
+class _StepProgram:
+    """The offboard program of one step case (the module docstring), flown in the pilot's FLY phase."""
+
+    def __init__(self, case: StepCase, core: FlightCore) -> None:
+        self.case, self.core = case, core
+        self.phase: StepPhase | None = None  # None: not started
+        self.fold = math.radians(case.fold_deg)
+        self.t = math.inf
+        self.next_sp = 0.0
+        self.target, self.yaw = case.start_w_m, 0.0
+        self.step_s = math.inf  # when the step was made
+        self.fold_sent = False
+
+    def _stream(self, now: float) -> None:
+        if now + 1e-9 >= self.next_sp:
+            self.core.command(now, OffboardSetpoint(now, self.target, yaw_rad=self.yaw))
+            self.next_sp = now + STREAM_PERIOD_S
+
+    def fly(self, now: float, tel, pilot: Pilot, started: bool) -> None:
+        """One tick; `started` False on the tick the pilot hands the vehicle over."""
+        core, case = self.core, self.case
+        phase = self.phase
+        if not started:
+            if self.fold > 0.0:
+                result = core.command(now, SetFold(self.fold))
+                if not result.accepted:
+                    pilot.fail(now, "SetFold refused: " + "; ".join(result.reasons), result.reasons)
+                    return
+                self.phase, self.t = StepPhase.FOLD, math.inf
+            else:
+                self.phase, self.t = StepPhase.STREAM, now
+        elif phase == StepPhase.FOLD:
+            if self.t == math.inf and abs(tel.fold_rad - self.fold) < 1e-6:
+                self.t = now + FOLD_SETTLE_S
+            elif now >= self.t:
+                self.phase, self.t = StepPhase.STREAM, now
+        if self.phase == StepPhase.STREAM:
+            self._stream(now)
+            if now >= self.t + 0.1:  # a few setpoints streamed, as PX4 requires before offboard
+                result = core.command(now, SetOffboard(True))
+                if not result.accepted:
+                    pilot.fail(now, "SetOffboard refused: " + "; ".join(result.reasons), result.reasons)
+                else:
+                    self.phase, self.t = StepPhase.OFFBOARD, now + OFFBOARD_HOLD_S
+        elif phase == StepPhase.OFFBOARD:
+            if now >= self.t:
+                self.phase, self.step_s, self.next_sp = StepPhase.STEP, now, now
+                self.target, self.yaw = case.target_w_m, math.radians(case.yaw_step_deg)
+            self._stream(now)
+        elif phase == StepPhase.STEP:
+            self._stream(now)
+            if case.fold_during_deg is not None and not self.fold_sent and now >= self.step_s + FOLD_DURING_AFTER_S:
+                self.fold_sent = True
+                core.command(now, SetFold(math.radians(case.fold_during_deg)))
+            if now >= self.step_s + STEP_WINDOW_S:
+                pilot.finish(now)
+
+
 def run_step(case: StepCase | str, controller: str = "asmc", seed: int = 0, *, plant_config: PlantConfig | None = None,
              params: vm.VehicleParams | None = None, gains: ControlGains | None = None,
              flight: FlightConfig | None = None) -> StepResult:
@@ -177,74 +246,36 @@ def run_step(case: StepCase | str, controller: str = "asmc", seed: int = 0, *, p
     pre_roll = pre_roll_mission(ground, case.start_w_m, SETTLE_S)
     config = dataclasses.replace(plant_config or PlantConfig(), seed=seed)
     plant = Plant(params, config, World(), position_w_m=ground)
-    yaw0 = 0.0
-    yaw_target = yaw0 + math.radians(case.yaw_step_deg)
-    fold = math.radians(case.fold_deg)
-    state = {"phase": "converge", "t": math.inf, "next_sp": 0.0, "target": case.start_w_m, "yaw": yaw0,
-             "step": math.inf, "fold_sent": False, "airborne": math.inf, "problem": ""}
+    program = _StepProgram(case, core)
+    pilot = Pilot(take_off=pre_roll)  # converge, arm, the pre-roll; then the step program flies FLY
     watch = FlightWatch()
     rows: list[tuple] = []
     ground_z = plant.centre_position()[2]
-
-    def stream(now: float) -> None:
-        if now + 1e-9 >= state["next_sp"]:
-            core.command(now, OffboardSetpoint(now, state["target"], yaw_rad=state["yaw"]))
-            state["next_sp"] = now + STREAM_PERIOD_S
+    airborne = math.inf
 
     def fly(now: float, observation: Observation) -> ActuatorCommand:
+        nonlocal airborne
         out = core.step(now, FlightInputs(observation.mocap, observation.imu, observation.links))
         tel = out.telemetry
         watch.update(tel, out.events)
-        phase = state["phase"]
-        if state["airborne"] == math.inf and plant.centre_position()[2] > ground_z + 0.1:
-            state["airborne"] = now
-        if phase == "converge" and tel.estimate.converged:
-            if core.command(now, Arm()).accepted and core.command(now, StartMission(pre_roll)).accepted:
-                state["phase"] = "pre-roll"
-        elif phase == "pre-roll" and tel.mission_finished:
-            if fold > 0.0:
-                result = core.command(now, SetFold(fold))
-                if not result.accepted:
-                    state.update(phase="done", problem="SetFold refused: " + "; ".join(result.reasons))
-                else:
-                    state.update(phase="fold", t=math.inf)
-            else:
-                state.update(phase="stream", t=now)
-        elif phase == "fold":
-            if state["t"] == math.inf and abs(tel.fold_rad - fold) < 1e-6:
-                state["t"] = now + FOLD_SETTLE_S
-            elif now >= state["t"]:
-                state.update(phase="stream", t=now)
-        if state["phase"] == "stream":
-            stream(now)
-            if now >= state["t"] + 0.1:  # a few setpoints streamed, as PX4 requires before offboard
-                result = core.command(now, SetOffboard(True))
-                if not result.accepted:
-                    state.update(phase="done", problem="SetOffboard refused: " + "; ".join(result.reasons))
-                else:
-                    state.update(phase="offboard", t=now + OFFBOARD_HOLD_S)
-        elif phase == "offboard":
-            if now >= state["t"]:
-                state.update(phase="step", step=now, target=case.target_w_m, yaw=yaw_target, next_sp=now)
-            stream(now)
-        elif phase == "step":
-            stream(now)
-            if case.fold_during_deg is not None and not state["fold_sent"] and now >= state["step"] + FOLD_DURING_AFTER_S:
-                state["fold_sent"] = True
-                core.command(now, SetFold(math.radians(case.fold_during_deg)))
-            if now >= state["step"] + STEP_WINDOW_S:
-                state["phase"] = "done"
-        if state["phase"] in ("step", "done") and state["step"] < math.inf:
-            rows.append((now - state["step"], *plant.centre_position(), *plant.centre_velocity(), _yaw(plant.attitude_wxyz)))
+        if airborne == math.inf and plant.centre_position()[2] > ground_z + 0.1:
+            airborne = now
+        up = pilot.phase == Phase.FLY
+        drive(pilot, core, now, tel)
+        if pilot.phase == Phase.FLY:
+            program.fly(now, tel, pilot, started=up)
+        if program.step_s < math.inf:
+            rows.append((now - program.step_s, *plant.centre_position(), *plant.centre_velocity(), _yaw(plant.attitude_wxyz)))
         return out.actuators
 
     sim = LockstepSim(plant, fly, injector=FaultInjector((), plant))
     start = time.perf_counter()
-    sim.run(90.0, until=lambda: state["phase"] == "done")
+    sim.run(90.0, until=lambda: pilot.phase in (Phase.DONE, Phase.FAILED))
     wall = time.perf_counter() - start
     data = np.array(rows) if rows else np.zeros((0, 8))
-    metrics = score(case, data, plant, watch, flight, state["airborne"], state["step"],
-                    state["problem"] or ("" if state["phase"] == "done" else f"did not finish (phase {state['phase']})"))
+    where = program.phase if pilot.phase == Phase.FLY and program.phase is not None else pilot.phase
+    metrics = score(case, data, plant, watch, flight, airborne, program.step_s,
+                    pilot.problem or ("" if pilot.phase == Phase.DONE else f"did not finish (phase {where})"))
     return StepResult(case.name, controller, seed, float(plant.time_s), wall, metrics, data[:, 0], data[:, 1:4],
                       data[:, 4:7], data[:, 7])
 
