@@ -38,10 +38,11 @@ from pathlib import Path
 from typing import Callable
 
 from companion import vehicle as vm
-from companion.commands import Arm, Land, OffboardSetpoint, SetFold, SetOffboard, StartMission, Takeoff
+from companion.commands import Land, OffboardSetpoint, SetFold, SetOffboard, StartMission
 from companion.flight import FlightConfig, FlightCore, FlightInputs, FlightOutputs
 from companion.messages import ActuatorCommand, EventKind, Mode
 from companion.mission.schema import Goto, Hover, Mission
+from companion.pilot import Phase, Pilot, drive
 from companion.safety import FAILSAFE_RULES, Action, SafetyConfig, geofence_excess_m
 from sim_bridge import faults as fl
 from sim_bridge.config import PlantConfig
@@ -221,14 +222,18 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
     injector = fl.FaultInjector((), plant, ground_station=True)
     rec = Flight()
     rules = [RULES[name] for name in case.rules]
-    state = {"phase": "converge", "ready": math.inf, "setup": False, "landed_at": math.inf, "land_sent": False,
+    state = {"setup": False, "landed_at": math.inf, "land_sent": False,
              "next_sp": 0.0, "mode": None, "t_setup": 0.0, "since": None}
+    # Converge (and pass the arming checks), arm, take off to 1 m and settle; the grasp experiment's
+    # own take-off to its start point for the carried box. Then the case's setup flies (FLY).
+    pilot = Pilot(take_off=pre_roll, settle_s=0.0) if case.setup == "carry" else \
+        Pilot(take_off=HOVER_W_M[2], settle_s=SETTLE_S)
     hover = (start[0], start[1], HOVER_W_M[2])
     lo, hi = flight_config.geofence_min_w_m, flight_config.geofence_max_w_m
 
     def controller(now: float, obs: Observation) -> ActuatorCommand:
-        phase = state["phase"]
-        if phase == "setup" and case.setup == "offboard" and now >= state["next_sp"] and not (
+        flying = pilot.phase == Phase.FLY
+        if flying and case.setup == "offboard" and now >= state["next_sp"] and not (
                 with_fault and injector.offboard_stopped(now)):
             core.command(now, _offboard_setpoint(now - state["t_setup"], hover))
             state["next_sp"] = now + 0.02  # a 50 Hz offboard program
@@ -239,19 +244,8 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
         if tel.mode != state["mode"]:
             state["mode"] = tel.mode
             rec.modes.append((now, tel.mode))
-        if phase == "converge" and tel.estimate.converged and not core.arming_report(now):
-            if case.setup == "carry":  # the grasp experiment's own take-off to its start point
-                if core.command(now, Arm()).accepted and core.command(now, StartMission(pre_roll)).accepted:
-                    state["phase"] = "pre-roll"
-            elif core.command(now, Arm()).accepted and core.command(now, Takeoff(HOVER_W_M[2])).accepted:
-                state["phase"] = "takeoff"
-        elif phase == "takeoff" and tel.mode == Mode.HOLD:
-            state.update(phase="settle", ready=now + SETTLE_S)
-        elif phase == "settle" and now >= state["ready"] - 1e-9:
-            state["phase"] = "setup"
-            _start_setup(now)
-        elif phase == "pre-roll" and tel.mode == Mode.HOLD:
-            state["phase"] = "setup"
+        drive(pilot, core, now, tel, check_arming=True)
+        if not flying and pilot.phase == Phase.FLY:
             _start_setup(now)
         if not math.isnan(rec.inject_s) and now >= rec.inject_s - 1e-9:
             _measure(now, out, tel)
