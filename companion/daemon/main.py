@@ -23,7 +23,7 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from companion import vehicle as vm
 from companion.config_file import ConfigError
@@ -32,13 +32,14 @@ from companion.daemon.config import DaemonConfig, load_daemon_config
 from companion.daemon.ground import CoreGate, CoreProxy, GroundWorker, yield_gil
 from companion.daemon.logs import open_run_logs, run_label
 from companion.daemon.sdnotify import Notifier
-from companion.commands import Arm, Kill, StartMission
+from companion.commands import Kill
 from companion.flight import FlightCore, FlightInputs
 from companion.links import arduino as wire
 from companion.links.board_clock import BoardClock
 from companion.links.mavlink_mocap import MocapDecoder
 from companion.messages import ImuSample, LinkStatus, Mode
 from companion.mission import MissionRejected, load_and_validate, read_mission_file
+from companion.pilot import Phase, Pilot, drive
 
 
 class LogDirError(OSError):
@@ -147,6 +148,8 @@ class Daemon:
         self._cpu0 = time.process_time()
         self.stopped = False
         self.mission_started = False
+        # --autostart: converge, arm once the arming checks pass, start the mission (it takes off itself)
+        self.pilot = Pilot(mission, mission_id="autostart") if mission is not None else None
         self._arm_wait: tuple[str, ...] = ()
         self._pending_imu: list[ImuSample] = []
         self._pending_mocap: list = []
@@ -397,18 +400,15 @@ class Daemon:
             self.log(f"{self.restart_reason}: not resuming the mission; the vehicle stays disarmed")
             self.mission_started = True  # never try again in this run
             return
-        if self.core.mode == Mode.DISARMED and telemetry.estimate.converged:
-            reasons = self.core.arming_report(now)
-            if reasons:  # not ready yet (the link or the estimate is still settling): try again next tick
-                if reasons != self._arm_wait:
-                    self.log(f"autostart waiting to arm: {'; '.join(reasons)}")
-                    self._arm_wait = reasons
-                return
-            if not self.core.command(now, Arm()).accepted:
-                return
-        if self.core.mode == Mode.IDLE:
-            result = self.core.command(now, StartMission(self.mission, "autostart"))
-            for reason in result.reasons:
+        if telemetry.mode != self.core.mode:  # a ground link armed or disarmed it since this tick's telemetry
+            telemetry = replace(telemetry, mode=self.core.mode)
+        pilot = self.pilot
+        drive(pilot, self.core, now, telemetry, check_arming=True)  # arm once the checks pass, then start it
+        if pilot.phase == Phase.ARM and pilot.waiting and pilot.waiting != self._arm_wait:
+            self.log(f"autostart waiting to arm: {'; '.join(pilot.waiting)}")  # the link or the estimate is settling
+            self._arm_wait = pilot.waiting
+        if pilot.phase in (Phase.FLY, Phase.FAILED):
+            for reason in pilot.reasons:
                 self.log(f"mission refused: {reason}")
             self.mission_started = True
             self._write_state(running=True)
