@@ -24,11 +24,12 @@ from pymavlink.dialects.v20 import common
 from companion import vehicle as vm
 from companion.daemon.logs import (FLIGHT_LOG_COLUMNS, FLIGHT_LOG_NAME, TLOG_NAME, ULOG_NAME, FlightLogWriter,
                                    TlogWriter, open_run_logs, run_label)
-from companion.commands import Arm, StartMission
+from companion.commands import Arm
 from companion.messages import LinkStatus
 from companion.flight import FlightCore, FlightInputs, Telemetry
 from companion.messages import ImuSample, MocapPose
 from companion.mission import Hover, Mission, Morph, Takeoff
+from companion.pilot import Phase, Pilot, drive
 from sim_bridge.config import PlantConfig
 from sim_bridge.lockstep import LockstepSim
 from sim_bridge.logplot import fold_instants, load_flight_log, plot_flight_log
@@ -47,6 +48,7 @@ def fly_still(ticks: int, mission: Mission | None = FOLD_50, t0: float = 0.0) ->
     Arms once the estimate has converged and starts `mission` (so the controller's columns fill).
     """
     core = FlightCore(vm.VehicleParams())
+    pilot = Pilot(mission) if mission is not None else None
     out = []
     for k in range(ticks):
         now = t0 + k * DT
@@ -54,10 +56,11 @@ def fly_still(ticks: int, mission: Mission | None = FOLD_50, t0: float = 0.0) ->
         imu = (ImuSample(now, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0)),)
         telemetry = core.step(now, FlightInputs(mocap=mocap, imu=imu, links=LinkStatus(battery_v=12.4))).telemetry
         out.append(telemetry)
-        if core.mode == "disarmed" and telemetry.estimate.converged:
+        if pilot is not None:
+            drive(pilot, core, now, telemetry)
+            assert not pilot.waiting and pilot.phase != Phase.FAILED, pilot.problem or pilot.waiting
+        elif core.mode == "disarmed" and telemetry.estimate.converged:
             assert core.command(now, Arm()).accepted
-            if mission is not None:
-                assert core.command(now, StartMission(mission)).accepted
     return out
 
 
@@ -334,20 +337,18 @@ def fly_in_sim(log: FlightLogWriter) -> float:
     mission = Mission("fold-and-stretch", (Takeoff(1.0, 0.5), Hover(5.0, (0.0, 0.0, 1.0)),
                                            Morph(servo_rad=math.radians(50.0), parallel=True, at_s=4.0),
                                            Morph(servo_rad=0.0, parallel=True, at_s=6.0)))
-    state = {"start": math.nan, "done": False}
+    pilot = Pilot(mission)  # converge, arm, fly the mission (it takes off itself)
 
     def fly(now, observation):
         out = core.step(now, FlightInputs(observation.mocap, observation.imu, LinkStatus(battery_v=12.4)))
-        if core.mode == "disarmed" and out.telemetry.estimate.converged:
-            assert core.command(now, Arm()).accepted and core.command(now, StartMission(mission)).accepted
-            state["start"] = now
-        state["done"] = out.telemetry.mission_finished
+        drive(pilot, core, now, out.telemetry)
+        assert not pilot.waiting and pilot.phase != Phase.FAILED, pilot.problem or pilot.waiting
         log.write(out.telemetry, (*plant.centre_position(), plant.fold_rad))
         return out.actuators
 
-    LockstepSim(plant, fly).run(20.0, until=lambda: state["done"])
-    assert state["done"]
-    return state["start"]
+    LockstepSim(plant, fly).run(20.0, until=lambda: pilot.phase == Phase.DONE)
+    assert pilot.phase == Phase.DONE
+    return pilot.flight_start_s
 
 
 def test_plot_of_a_flight_flown_in_lockstep(tmp_path):
