@@ -52,8 +52,8 @@ from pathlib import Path
 from typing import Any, ClassVar, Iterable, Sequence
 
 from companion.config_file import ConfigError, TomlDocument, bind, parse_toml, read_text_file
-from companion.links.arduino import WATCHDOG_TIMEOUT_S
 from companion.messages import ActuatorCommand, ImuSample, LinkStatus, MocapPose
+from sim_bridge.board import MotorWatchdog
 
 Vec3 = tuple[float, float, float]
 _NAN = float("nan")
@@ -426,11 +426,9 @@ class FaultInjector:
         self._running: list[Fault] = []
         self._index(self.faults)
         self._winds: list[tuple[GeofencePush, Any]] = []
-        # The board (what the Arduino knows) and what has reached the flight computer from it.
-        self.last_command: ActuatorCommand | None = None
-        self.last_command_s = -math.inf
-        self.trips: list[tuple[float, float]] = []  # (motors stopped, last valid command)
-        self._tripped = True  # deploy/arduino/PROTOCOL.md: "The board is tripped until the first command arrives"
+        # The board (what the Arduino knows: its motor watchdog, sim_bridge/board.py) and what has
+        # reached the flight computer from it.
+        self.watchdog = MotorWatchdog()
         self._uplink_s = -math.inf  # newest uplink frame the flight computer has
         self._next_status = 0.0
         self._status: tuple[float, float | None, bool] = (_NAN, None, False)  # battery_v, servo_rad, tripped
@@ -492,7 +490,7 @@ class FaultInjector:
             self._next_status += self._status_period
             if not self.uplink_cut(now):
                 feedback = self.plant.servo_rad
-                self._status = (self.battery.voltage_v, feedback, self._tripped)
+                self._status = (self.battery.voltage_v, feedback, self.watchdog.tripped)
                 self._uplink_s = max(self._uplink_s, now)
 
     def _start(self, fault: Fault, now: float) -> None:
@@ -613,21 +611,26 @@ class FaultInjector:
     def sent(self, now: float, command: ActuatorCommand) -> None:
         """The core sent `command` at `now`; the board gets it unless the downlink is cut."""
         if not self.downlink_cut(now):
-            self.last_command, self.last_command_s = command, now
-            self._tripped = False
+            self.watchdog.received(command, now)
 
     def applied(self, now: float) -> ActuatorCommand:
         """What the ESCs and the servo do at `now`: the board's last command, or motors off once
         no valid command has come for WATCHDOG_TIMEOUT_S (deploy/arduino/PROTOCOL.md, motor watchdog)."""
-        cmd = self.last_command
+        cmd: ActuatorCommand | None = self.watchdog.last_command
         if cmd is None:
             return _STOPPED
-        if now - self.last_command_s > WATCHDOG_TIMEOUT_S:
-            if not self._tripped:
-                self._tripped = True
-                self.trips.append((now, self.last_command_s))
+        if self.watchdog.expired(now):
             return ActuatorCommand((0.0, 0.0, 0.0, 0.0), cmd.fold_servo_rad, False)
         return cmd
+
+    @property
+    def last_command(self) -> ActuatorCommand | None:
+        return self.watchdog.last_command
+
+    @property
+    def trips(self) -> list[tuple[float, float]]:
+        """(motors stopped, last valid command) for each trip of the board's watchdog."""
+        return self.watchdog.trips
 
 
 __all__ = ["FAULT_CLASSES", "FAULT_KINDS", "FAULT_TYPES", "BatteryCritical", "BatteryLow", "ConfigError",

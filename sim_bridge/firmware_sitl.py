@@ -13,7 +13,7 @@ sketch in an emulated ATmega328P (sim_bridge/firmware.py), not the Python stand-
 
 Each plant step advances the AVR by exactly 16 MHz × dt cycles. In lockstep the simulator
 waits, after each step's uplink bytes, for the actuator frames of the daemon ticks those bytes
-let it run (the daemon's sensor-clock rule, mirrored in `_ticks_for`), so a run is
+let it run (the daemon's sensor-clock rule, sim_bridge/board.py `SensorClockTicks`), so a run is
 deterministic; in real time the plant and the AVR keep pace with the wall clock if this machine
 can (`firmware: ... real-time factor` at the end says how fast the emulation ran).
 
@@ -90,23 +90,9 @@ class FirmwareSitl(Sitl):
         self.tx_overruns = 0
         self.esc_stops: list[tuple[float, float]] = []  # (all at minimum at, seconds after the last command)
         self._driving = False
-        self._daemon_next_tick: float | None = None
         self._board_base_s = 0.0  # the daemon's time of the board's newest (re)start (sensor clock)
         self._last_sample_s = 0.0  # the newest IMU sample's time on the daemon's clock
         self.wall_s = 0.0
-
-    def _ticks_for(self, sample_s: float) -> int:
-        """How many ticks the daemon runs on an IMU sample (companion/daemon/main.py, sensor clock)."""
-        if self._daemon_next_tick is None:
-            self._daemon_next_tick = sample_s
-        ticks = 0
-        while self._daemon_next_tick < sample_s - 1e-9:
-            ticks += 1
-            self._daemon_next_tick += self._period
-        if sample_s + 1e-9 >= self._daemon_next_tick:
-            ticks += 1
-            self._daemon_next_tick += self._period
-        return ticks
 
     def _watch(self, data: bytes, until_s: float) -> int:
         """Bookkeeping of the uplink: BOOTs, overruns; returns the daemon ticks it lets run."""
@@ -114,7 +100,7 @@ class FirmwareSitl(Sitl):
         for msg in self.uplink.feed(data):
             if isinstance(msg, wire.ImuSample):
                 self._last_sample_s = self._board_base_s + msg.time_us * 1e-6
-                expected += self._ticks_for(self._last_sample_s)
+                expected += self.daemon_ticks.on_sample(self._last_sample_s)  # sim_bridge/board.py
             elif isinstance(msg, wire.Error):
                 if msg.code == wire.ErrorCode.BOOT:
                     # micros() starts again from 0; on the sensor clock the daemon continues its

@@ -40,6 +40,7 @@ from companion.links import arduino as wire
 from companion.links.mavlink_mocap import MocapEncoder
 from companion.messages import ActuatorCommand
 from sim_bridge.battery import Battery
+from sim_bridge.board import MotorWatchdog, SensorClockTicks
 from sim_bridge.config import PlantConfig
 from sim_bridge.faults import BoardClockJump, BoardRestart, Fault, FaultInjector, check_sitl
 from sim_bridge.plant import Plant
@@ -70,18 +71,14 @@ class SimulatedArduino:
         self.params = params
         self.decoder = wire.Decoder(wire.Direction.DOWN)
         self.encoder = wire.Encoder()
-        self.last_command: wire.ActuatorCommand | None = None
-        self.last_command_s = -math.inf
-        self.trips: list[tuple[float, float]] = []  # (time motors stopped, time of the last valid command)
-        self._tripped = True  # PROTOCOL.md: "The board is tripped until the first command arrives"
+        self.watchdog = MotorWatchdog()  # sim_bridge/board.py, as the in-process runner's board keeps it
         self.epoch_s = 0.0  # simulated time of the board's last (re)start: micros() counts from it
         self.clock_jump_s = 0.0  # added to its stamps (a board_clock_jump fault)
 
     def restart(self, now_s: float) -> bytes:
         """The board comes out of a reset: micros() from zero, no command yet, BOOT on the wire."""
         self.epoch_s = now_s
-        self.last_command, self.last_command_s = None, -math.inf
-        self._tripped = True
+        self.watchdog.restart()
         self.decoder = wire.Decoder(wire.Direction.DOWN)
         return self.encoder.encode(wire.Error(wire.ErrorCode.BOOT, wire.PROTOCOL_VERSION))
 
@@ -97,22 +94,27 @@ class SimulatedArduino:
         count = 0
         for msg in self.decoder.feed(data):
             if isinstance(msg, wire.ActuatorCommand):
-                self.last_command, self.last_command_s = msg, now_s
-                self._tripped = False
+                self.watchdog.received(msg, now_s)
                 count += 1
         return count
 
     def command(self, now_s: float) -> ActuatorCommand:
         """What the ESCs and servo do now: the last command, or motors off once the watchdog trips."""
-        cmd = self.last_command
-        if cmd is None or now_s - self.last_command_s > wire.WATCHDOG_TIMEOUT_S:
-            if cmd is not None and not self._tripped:
-                self._tripped = True
-                self.trips.append((now_s, self.last_command_s))
+        cmd: wire.ActuatorCommand | None = self.watchdog.last_command
+        if self.watchdog.expired(now_s) or cmd is None:
             servo = math.radians(cmd.fold_servo_deg) if cmd is not None else 0.0
             return ActuatorCommand((0.0, 0.0, 0.0, 0.0), servo, False)
         speeds = tuple(vm.speed_from_throttle(self.params, t) for t in cmd.throttle)
         return ActuatorCommand(speeds, math.radians(cmd.fold_servo_deg), cmd.armed)  # type: ignore[arg-type]
+
+    @property
+    def last_command(self) -> wire.ActuatorCommand | None:
+        return self.watchdog.last_command
+
+    @property
+    def trips(self) -> list[tuple[float, float]]:
+        """(time the motors stopped, time of the last valid command) for each trip."""
+        return self.watchdog.trips
 
     def imu_frame(self, time_s: float, accel: tuple, gyro: tuple) -> bytes:
         clip = lambda v, lim: max(-lim, min(lim, v))  # noqa: E731 - the sensor saturates, it does not wrap
@@ -124,8 +126,8 @@ class SimulatedArduino:
         """Battery and Status, as the sketch sends them at 10 Hz (`servo_deg`: the servo
         potentiometer's reading, None for a board without feedback)."""
         stats = self.decoder.stats
-        status = wire.Status(self.last_command is not None and self.last_command.armed and not self._tripped,
-                             self._tripped,
+        tripped = self.watchdog.tripped
+        status = wire.Status(self.last_command is not None and self.last_command.armed and not tripped, tripped,
                              min(stats.frames_ok, 0xFFFF), min(stats.bad_crc + stats.truncated, 0xFFFF),
                              min(stats.seq_gaps, 0xFFFF), min(stats.malformed + stats.unknown_id, 0xFFFF), servo_deg)
         current = None if current_a is None else min(max(current_a, -327.0), 327.0)
@@ -165,8 +167,8 @@ class Sitl:
         self.master = master_fd
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.target = (config.mocap_host, config.mocap_port)
-        self._next_tick = None
         self._period = 1.0 / config.loop_rate_hz
+        self.daemon_ticks = SensorClockTicks(self._period)  # lockstep: the frames each IMU sample lets come
         self._next_status = 0.0
         self._truth = open(truth_log, "w", encoding="utf-8") if truth_log else None
         if self._truth:
@@ -294,11 +296,7 @@ class Sitl:
             expected = 0
             for sample in samples:
                 out += self.arduino.imu_frame(sample.time_s, sample.accel_b_m_s2, sample.gyro_b_rad_s)
-                if self._next_tick is None:
-                    self._next_tick = sample.time_s
-                while sample.time_s + 1e-9 >= self._next_tick:
-                    expected += 1
-                    self._next_tick += self._period
+                expected += self.daemon_ticks.on_sample(sample.time_s)
             if now >= self._next_status:
                 status = self.arduino.status_frames(battery.voltage_v, battery.current_a, math.degrees(plant.servo_rad))
                 if not up_cut and not resetting:
