@@ -22,7 +22,8 @@ Arduino and the links tell the flight core when nothing is wrong, so the in-proc
 lockstep runner hands the core a `LinkStatus` every tick as the daemon's shells would:
 battery voltage (sim_bridge/battery.py) and servo feedback from the board's 10 Hz Status,
 the serial link's age from the newest uplink frame (IMU at 400 Hz, Status at 10 Hz), the
-board's motor watchdog (no valid command for `WATCHDOG_TIMEOUT_S`: motors off), and,
+board's motor watchdog (no valid command for `WATCHDOG_TIMEOUT_S`: motors off; sim_bridge/board.py,
+the one SITL's board keeps too), and,
 when a ground station is simulated, the age of its newest heartbeat (1 Hz, as MAVLink
 ground stations send; MAVLink common message set, HEARTBEAT).
 

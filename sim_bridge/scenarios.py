@@ -2,7 +2,7 @@
 
 A scenario is a shipped mission (`deploy/missions/NAME.yaml`, what the vehicle is told) and a
 world (`deploy/worlds/NAME.toml`, what the simulator knows: payload masses, walls, where the
-vehicle starts). The vehicle starts on the floor: it arms once its estimate has converged,
+vehicle starts). The vehicle starts on the floor and the pilot (companion/pilot.py) flies it: it arms once its estimate has converged,
 takes off and settles at the experiment's start point, and then the experiment's mission
 starts; its time 0 is the paper's time 0. The controller is never told a payload's mass.
 """

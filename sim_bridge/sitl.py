@@ -7,15 +7,16 @@ prints the pty path (`serial: /dev/pts/N`) for the daemon to open as it would op
 
 - `--realtime` (the demo): the plant runs at wall-clock pace; IMU frames go out at their
   rate and actuator frames are applied as they arrive. The simulated Arduino keeps the
-  board's motor watchdog: no valid command for WATCHDOG_TIMEOUT_S and the motors stop.
+  board's motor watchdog (sim_bridge/board.py, as the in-process runner's board does): no
+  valid command for WATCHDOG_TIMEOUT_S and the motors stop.
 - `--lockstep` (tests and CI): the daemon's clock follows the IMU timestamps (its config
   says `loop.clock = "sensor"`), and after each IMU frame the simulator waits for the
   actuator frames of the ticks that frame lets the daemon run, before it steps on. A run
   flies faster than real time and the same at any speed.
 
 The daemon's tick rule in sensor-clock mode, which the simulator mirrors to know how many
-frames to wait for: the first tick is at the first IMU sample's time; every sample at time t
-runs every tick due by then (`while t ≥ next_tick: tick; next_tick += 1/rate`).
+frames to wait for (sim_bridge/board.py `SensorClockTicks`, also the firmware SITL's): the first
+tick is at the first IMU sample's time; every sample at time t runs every tick due by then.
 
 Faults (`--faults FILE`, or `[[faults]]` in the world file; sim_bridge/faults.py) are injected
 here as the lab would see them: lost or offset mocap datagrams, IMU frames not sent or
@@ -108,13 +109,8 @@ class SimulatedArduino:
         return ActuatorCommand(speeds, math.radians(cmd.fold_servo_deg), cmd.armed)  # type: ignore[arg-type]
 
     @property
-    def last_command(self) -> wire.ActuatorCommand | None:
+    def last_command(self) -> wire.ActuatorCommand | None:  # the newest valid command (None: none yet)
         return self.watchdog.last_command
-
-    @property
-    def trips(self) -> list[tuple[float, float]]:
-        """(time the motors stopped, time of the last valid command) for each trip."""
-        return self.watchdog.trips
 
     def imu_frame(self, time_s: float, accel: tuple, gyro: tuple) -> bytes:
         clip = lambda v, lim: max(-lim, min(lim, v))  # noqa: E731 - the sensor saturates, it does not wrap
@@ -316,10 +312,11 @@ class Sitl:
                     self._read_commands(0, now, deliver=False)  # drain the line: what the daemon sends is lost
             else:
                 self._read_commands(0, now, deliver=not down_cut)
-            trips = len(self.arduino.trips)
+            trips = self.arduino.watchdog.trips
+            seen = len(trips)
             command = self.arduino.command(now) if not resetting else _RESET_OUTPUTS
-            if len(self.arduino.trips) > trips:
-                stopped, last = self.arduino.trips[-1]
+            if len(trips) > seen:
+                stopped, last = trips[-1]
                 print(f"watchdog: motors stopped at {stopped:.4f} s, {stopped - last:.4f} s after the last valid command",
                       flush=True)
             self._step_plant(command, self.injector.battery.voltage_v)

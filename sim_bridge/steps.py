@@ -1,7 +1,7 @@
 """The step suite: offboard position and heading steps from a hover, flown as a real client flies them.
 
-Each case takes off as the experiments do (converge → Arm → StartMission with a take-off and a
-hover at the case's start point, sim_bridge/scenarios.py `pre_roll_mission`), folds the arms
+Each case takes off as the experiments do (the pilot, companion/pilot.py: converge, Arm, and a
+take-off mission with a hover at the case's start point, sim_bridge/scenarios.py `pre_roll_mission`), folds the arms
 with SetFold when the case flies folded, then drives offboard as an offboard program does:
 it streams OffboardSetpoint at 50 Hz (the core's offboard timeout is 0.5 s) holding the start
 point, switches to offboard with SetOffboard(True), holds 1 s, and changes the streamed target
