@@ -32,10 +32,10 @@ import tracemalloc
 import pytest
 
 from companion import vehicle as vm
-from companion.commands import Arm, StartMission
 from companion.flight import FlightCore, FlightInputs
 from companion.messages import EventKind
 from companion.mission.schema import Circle, Goto, Hover, Land, Mission, Morph, Takeoff
+from companion.pilot import Phase, Pilot, drive
 from companion.safety import FAILSAFE_RULES
 from sim_bridge import faults as fl
 from sim_bridge.config import PlantConfig
@@ -133,7 +133,7 @@ class Soak:
             self.on_floor_since = now
             self.next_try = now + 2.0
         if not tel.armed and self.plant.on_ground and now >= self.next_try:
-            self._next_flight(now)
+            self._next_flight(now, tel)
         return out.actuators
 
     def _memory(self, now: float) -> None:
@@ -161,7 +161,7 @@ class Soak:
                 return (k + 1) * BIN_S
         return math.inf
 
-    def _next_flight(self, now: float) -> None:
+    def _next_flight(self, now: float, telemetry) -> None:
         core = self.core
         if core.arming_report(now):
             if now - self.on_floor_since > 10.0:  # it came down where it cannot arm: carry it back
@@ -173,8 +173,9 @@ class Soak:
             self.next_try = now + 0.5
             return
         self.injector.battery.swap()
-        mission = self.rng.choice(MISSIONS)
-        if core.command(now, Arm()).accepted and core.command(now, StartMission(mission)).accepted:
+        pilot = Pilot(self.rng.choice(MISSIONS))  # arm and start it (the mission takes off itself)
+        drive(pilot, core, now, telemetry)
+        if pilot.phase == Phase.FLY:
             self.flying = True
             self.flights += 1
             fault = random_fault(self.rng, now + self.rng.uniform(2.0, 12.0))
