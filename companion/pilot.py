@@ -143,11 +143,12 @@ class Pilot:
             return ()
         if mode not in (Mode.DISARMED, Mode.IDLE):  # someone else is flying it: wait
             return ()
-        first = (Arm(),) if mode == Mode.DISARMED else ()
+        first: tuple[Command, ...] = (Arm(),) if mode == Mode.DISARMED else ()
         take_off = self.take_off
         if take_off is None:
-            return self._send(first + (StartMission(self.mission, self.mission_id),), Phase.FLY)  # type: ignore[arg-type]
-        start = StartMission(take_off) if isinstance(take_off, Mission) else Takeoff(float(take_off))
+            assert self.mission is not None  # the constructor admits no pilot with neither
+            return self._send(first + (StartMission(self.mission, self.mission_id),), Phase.FLY)
+        start: Command = StartMission(take_off) if isinstance(take_off, Mission) else Takeoff(float(take_off))
         return self._send(first + (start,), Phase.TAKE_OFF)
 
     def _fly(self, now: float) -> tuple[Command, ...]:

@@ -32,8 +32,9 @@ from companion.links.geodesy import GeoOrigin, GeodesyError, from_deg_e7, geodet
     ned_from_geodetic, to_deg_e7
 from companion.mission.schema import (DEFAULT_ACCEL_M_S2, DEFAULT_LAND_SPEED_M_S, DEFAULT_RELEASE_HOLD_S,
                                       DEFAULT_SPEED_M_S, DEFAULT_VERTICAL_SPEED_M_S, Circle, Direction,
-                                      FoldPreset, Goto, Grasp, Hover, Land, Mission, Morph, Release, Takeoff,
+                                      FoldPreset, Goto, Grasp, Hover, Land, Mission, Morph, Release, Step, Takeoff,
                                       TraverseGap)
+from companion.messages import Vec3
 
 C = mavlink
 MAV_CMD_FOLD = C.MAV_CMD_USER_1  # 31010: p1 fold angle deg, p2 rate deg/s (0: default), p3 1 = parallel
@@ -197,7 +198,7 @@ def mission_from_items(items: tuple[MissionItem, ...], site: Site, name: str = "
 
     The envelope (geofence, speeds, fold range) is not checked here: the caller hands the mission to
     ``FlightCore.check_mission``, like every other mission."""
-    steps: list = []
+    steps: list[Step] = []
     owners: list[list[int]] = []
     pending: list[int] = []  # items that make no step (a speed change) belong to the next step
     reasons: list[str] = []
@@ -205,7 +206,7 @@ def mission_from_items(items: tuple[MissionItem, ...], site: Site, name: str = "
     z = site.home_z_m
     result = C.MAV_MISSION_INVALID
 
-    def add(step, seq: int) -> None:
+    def add(step: Step, seq: int) -> None:
         steps.append(step)
         owners.append(pending + [seq])
         pending.clear()
@@ -317,7 +318,7 @@ def items_from_mission(mission: Mission, site: Site) -> Plan:
     owners: list[tuple[int, ...]] = []
     speed = DEFAULT_SPEED_M_S
 
-    def position(p_w_m) -> tuple[int, int, int, float]:
+    def position(p_w_m: Vec3) -> tuple[int, int, int, float]:
         """(frame, x, y, z) of a world point: global relative-altitude with an origin, local NED without."""
         ned = enu_to_ned(p_w_m)
         if site.origin is None:
@@ -325,7 +326,7 @@ def items_from_mission(mission: Mission, site: Site) -> Plan:
         lat, lon, _ = geodetic_from_ned(site.origin, ned[0], ned[1], ned[2])
         return C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, to_deg_e7(lat), to_deg_e7(lon), p_w_m[2] - site.home_z_m
 
-    def add(command: int, *params: float, at=None, frame: int = C.MAV_FRAME_MISSION) -> int:
+    def add(command: int, *params: float, at: Vec3 | None = None, frame: int = C.MAV_FRAME_MISSION) -> int:
         p = list(params) + [math.nan] * (4 - len(params))
         x = y = 0
         z = math.nan
@@ -393,7 +394,7 @@ def items_from_mission(mission: Mission, site: Site) -> Plan:
 @dataclass(slots=True)
 class _Upload:
     partner: tuple[int, int]
-    items: list
+    items: list[MissionItem | None]  # None: not received yet
     next_seq: int
     asked_s: float
     retries: int
@@ -427,11 +428,12 @@ class MissionTransfer:
 
     def _request(self, now: float) -> Any:
         up = self.upload
+        assert up is not None, "a request is only made during an upload"
         up.asked_s = now
         return C.MAVLink_mission_request_int_message(up.partner[0], up.partner[1], up.next_seq,
                                                      C.MAV_MISSION_TYPE_MISSION)
 
-    def handle(self, now: float, msg: Any, partner: tuple[int, int]) -> list:
+    def handle(self, now: float, msg: Any, partner: tuple[int, int]) -> list[Any]:
         kind = msg.get_type()
         mission_type = getattr(msg, "mission_type", C.MAV_MISSION_TYPE_MISSION)
         if kind == "MISSION_COUNT":
@@ -466,7 +468,7 @@ class MissionTransfer:
             return [self._ack(partner, self._on_clear(partner), mission_type)]
         return []
 
-    def _count(self, now: float, msg: Any, partner: tuple[int, int], mission_type: int) -> list:
+    def _count(self, now: float, msg: Any, partner: tuple[int, int], mission_type: int) -> list[Any]:
         if mission_type in (C.MAV_MISSION_TYPE_FENCE, C.MAV_MISSION_TYPE_RALLY):
             if msg.count == 0:
                 return [self._ack(partner, C.MAV_MISSION_ACCEPTED, mission_type)]
@@ -488,7 +490,7 @@ class MissionTransfer:
         self.upload = _Upload(partner, [None] * msg.count, 0, now, 0)
         return [self._request(now)]
 
-    def _item(self, now: float, msg: Any, partner: tuple[int, int]) -> list:
+    def _item(self, now: float, msg: Any, partner: tuple[int, int]) -> list[Any]:
         up = self.upload
         if up is None or up.partner != partner:
             return []  # not uploading: a stray or late item (the protocol says ignore)
@@ -502,9 +504,10 @@ class MissionTransfer:
         if up.next_seq < len(up.items):
             return [self._request(now)]
         self.upload = None
-        return [self._ack(partner, self._on_uploaded(tuple(up.items), partner))]
+        items = tuple(item for item in up.items if item is not None)  # all of them: received in order
+        return [self._ack(partner, self._on_uploaded(items, partner))]
 
-    def service(self, now: float) -> list:
+    def service(self, now: float) -> list[Any]:
         """Re-request an item that did not come; give up after ``RETRIES``; forget stale downloads."""
         out = []
         up = self.upload
