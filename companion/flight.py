@@ -21,6 +21,7 @@ from typing import Any, Callable
 import numpy as np
 
 from companion import vehicle as vm
+from companion.vehicle import GRAVITY_M_S2
 from companion.command_table import NOOP, RUN, kind_of, subject_of
 from companion.command_table import TABLE as COMMANDS
 from companion.cog_frame import CogFrame
@@ -104,7 +105,6 @@ class FlightOutputs:
 # trigger is seen within its delay + 10 ms. A NaN is also acted on at the very tick it appears
 # (the motor command is zeroed at once and the table runs).
 SAFETY_PERIOD_S = 0.01
-TOUCHDOWN_CONFIRM_S = 0.1  # on the floor this long: motors off (deploy/SAFETY.md)
 FLYABLE_TRACKING_ALLOWANCE_M = 0.05  # the flyable volume's extra inset from the geofence rule's boundary
 
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
@@ -772,17 +772,20 @@ class FlightCore:
                        yaw_rate_rad_s=math.copysign(self.config.max_yaw_rate_rad_s, error))
 
     def _land_detect(self, now: float, control: ControlOutput, est: Estimate, setpoint: Setpoint) -> bool:
-        """Touchdown, PX4-style: commanded down but no longer descending, or the thrust well below the
-        weight, while not moving vertically, for `TOUCHDOWN_CONFIRM_S`. Then the motors stop at once:
-        a controller left pushing against the floor winds up its integrators and can flip the vehicle."""
+        """Touchdown, PX4-style (its land detector: no vertical motion while commanded down, or low
+        thrust): commanded down but no longer descending, or the thrust well below the weight, while not
+        moving vertically, near the floor, for `touchdown_confirm_s` (the `touchdown_*` thresholds of
+        SafetyConfig). Then the motors stop at once: a controller left pushing against the floor winds
+        up its integrators and can flip the vehicle."""
+        s = self.config.safety
         vz = est.velocity_w_m_s[2]
-        weight = self.params.mass_kg * 9.80665
-        stopped = vz > -0.1 and setpoint.velocity_w_m_s[2] < -0.2
-        light = sum(control.rotor_thrust_n) < 0.5 * weight and abs(vz) < 0.15
-        near_floor = self.mode == DESCEND or est.position_w_m[2] <= self.limits.landed_height_m + 0.15
+        weight = self.params.mass_kg * GRAVITY_M_S2
+        stopped = vz > -s.touchdown_descent_m_s and setpoint.velocity_w_m_s[2] < -s.touchdown_command_m_s
+        light = sum(control.rotor_thrust_n) < s.touchdown_thrust_fraction * weight and abs(vz) < s.touchdown_still_m_s
+        near_floor = self.mode == DESCEND or est.position_w_m[2] <= self.limits.landed_height_m + s.touchdown_height_m
         if (stopped or light) and near_floor:
             if self._touchdown_since is None:
                 self._touchdown_since = now
-            return now - self._touchdown_since >= TOUCHDOWN_CONFIRM_S
+            return now - self._touchdown_since >= s.touchdown_confirm_s
         self._touchdown_since = None
         return False

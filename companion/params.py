@@ -202,6 +202,12 @@ _TABLE: dict[str, _Def] = {
     "flight.safety.arm_fold_error_rad": _d("FS_ARM_FOLDERR", "deg", 0.1, 90, "arming: most fold error"),
     "flight.safety.descend_speed_m_s": _d("FS_DESC_VEL", "m/s", 0.05, 3, "failsafe blind descent rate"),
     "flight.safety.land_speed_m_s": _d("FS_LAND_VEL", "m/s", 0.05, 3, "failsafe land rate"),
+    "flight.safety.touchdown_confirm_s": _d("LND_CONFIRM_T", "s", 0.01, 2, "touchdown: its signs held this long"),
+    "flight.safety.touchdown_command_m_s": _d("LND_CMD_VZ", "m/s", 0.01, 3, "touchdown: commanded down faster than this"),
+    "flight.safety.touchdown_descent_m_s": _d("LND_VZ", "m/s", 0.01, 3, "touchdown: but descending slower than this"),
+    "flight.safety.touchdown_thrust_fraction": _d("LND_THR_FRAC", "", 0.05, 1, "touchdown: or thrust below this of the weight"),
+    "flight.safety.touchdown_still_m_s": _d("LND_STILL_VZ", "m/s", 0.01, 3, "touchdown: ...and |vz| below this"),
+    "flight.safety.touchdown_height_m": _d("LND_HEIGHT", "m", 0.01, 2, "touchdown: within this of the landed height"),
     # --- vehicle model (companion/vehicle.py), changed only while disarmed ---
     "vehicle.frame.body_length_m": _d("MQ_FR_LB", "m", 0.01, 1, "l_b: body length (eq. 1)"),
     "vehicle.frame.arm_length_m": _d("MQ_FR_LA", "m", 0.01, 1, "l_a: arm length (eq. 1)"),

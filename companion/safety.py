@@ -74,6 +74,15 @@ class SafetyConfig:
     arm_fold_error_rad: float = 0.09  # 5°: the arms must be where commanded to arm
     descend_speed_m_s: float = 0.4  # blind descent rate
     land_speed_m_s: float = 0.4  # failsafe land rate
+    # Touchdown (FlightCore._land_detect, the one detector): near the floor, and either commanded down
+    # faster than touchdown_command_m_s but descending slower than touchdown_descent_m_s, or the thrust
+    # below touchdown_thrust_fraction of the weight while |vz| < touchdown_still_m_s, for touchdown_confirm_s
+    touchdown_confirm_s: float = 0.1
+    touchdown_command_m_s: float = 0.2
+    touchdown_descent_m_s: float = 0.1
+    touchdown_thrust_fraction: float = 0.5
+    touchdown_still_m_s: float = 0.15
+    touchdown_height_m: float = 0.15  # "near the floor": within this of the landed height (any height in a blind descent)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
