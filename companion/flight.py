@@ -32,12 +32,13 @@ from companion.estimation import Estimate, Estimator
 from companion.fold_profile import FoldProfile
 from companion.messages import ActuatorCommand, Event, EventKind, ImuSample, LinkStatus, MocapPose, Mode, Vec3
 from companion.mission.envelope import Envelope, validate
-from companion.mission.executor import ExecutorLimits, MissionCommand, MissionExecutor
+from companion.mission.executor import ExecutorLimits, MissionCommand
 from companion.commands import (ACCEPTED, Abort, Arm, Command, CommandResult, Disarm, Gripper, Hold, Kill, Land,
                                 OffboardSetpoint, Resume, SetFold, SetOffboard, StartMission, Takeoff, refused)
 from companion.mission.schema import Land as StepLand
 from companion.mission.schema import Mission, MissionError
 from companion.mission.schema import Takeoff as StepTakeoff
+from companion.mission_run import MissionRun
 from companion.offboard import FlyableVolume, Offboard
 from companion.payload_monitor import PayloadMonitor
 from companion.settings import FlightConfig as FlightConfig
@@ -138,17 +139,13 @@ class FlightCore:
         self.reference = ReferenceGenerator(self.reference.limits)
         frame = self.params.frame
         self.mode = DISARMED
-        self._executor: MissionExecutor | None = None
-        self._mission: Mission | None = None  # the pilot's mission (flying or paused)
-        self._mission_id = ""
-        self._paused_step = -1  # the step a Hold paused (Resume continues from it)
+        self.missions = MissionRun()
         self._hold_w_m: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_sp = 0.0
         self.fold = FoldProfile(frame.fold_min_rad)
         self._last_pose_s = -math.inf
         self._last_imu_s = -math.inf
         self._last_now: float | None = None
-        self._last_step = -1
         self._links = LinkStatus()
         self._board_restarts_at_arm = 0  # the board's restart count when the vehicle armed
         self.offboard = Offboard()
@@ -159,8 +156,6 @@ class FlightCore:
         self._touchdown_since: float | None = None
         self.payload = PayloadMonitor()
         self._finite = True
-        self._executor_index = -1
-        self._step_offset = 0
         self._saturated_since: float | None = None
         self._mass_estimate = self.params.mass_kg
         self._finite_out = True
@@ -255,7 +250,7 @@ class FlightCore:
     @property
     def mission(self) -> Mission | None:
         """The mission flying or paused (None: none), read-only: what a ground tool downloads."""
-        return self._mission
+        return self.missions.mission
 
     def check_mission(self, mission: Mission) -> list[MissionError]:
         """Every reason this vehicle cannot fly `mission` here (empty: it can)."""
@@ -374,7 +369,7 @@ class FlightCore:
     def _start_mission(self, now: float, cmd: StartMission) -> CommandResult:
         mission = cmd.mission
         self._run(now, mission, MISSION)
-        self._mission, self._mission_id, self._paused_step = mission, cmd.mission_id, -1
+        self.missions.adopt(mission, cmd.mission_id)
         self._event("info", f"mission '{mission.name}' started", EventKind.MISSION_STARTED, mission.name)
         return ACCEPTED
 
@@ -383,20 +378,16 @@ class FlightCore:
         return ACCEPTED
 
     def _resume(self, now: float, cmd: Resume) -> CommandResult:
-        if self._mission is None or self._paused_step < 0:
+        run = self.missions
+        if run.mission is None or not run.paused:
             return self._refuse("resume", "no paused mission")
-        rest = tuple(replace(step, at_s=None) for step in self._mission.steps[self._paused_step:])
-        mission = replace(self._mission, steps=rest)
-        self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self.fold.command_rad)
-        self._step_offset = self._paused_step
+        at = run.resume(now, self.limits, self._hold_w_m, self._yaw_sp, self.fold.command_rad)
         self.mode = MISSION
-        self._last_step = -1
-        self._event("info", f"mission '{self._mission.name}' resumed at step {self._paused_step + 1}")
-        self._paused_step = -1
+        self._event("info", f"mission '{run.mission.name}' resumed at step {at + 1}")
         return ACCEPTED
 
     def _land_command(self, now: float, cmd: Land) -> CommandResult:
-        self._mission, self._mission_id, self._paused_step = None, "", -1
+        self.missions.forget()
         self._land(now)
         return ACCEPTED
 
@@ -404,8 +395,9 @@ class FlightCore:
         if self.mode == IDLE:
             self._disarm("info", "aborted on the ground: disarmed")
             return ACCEPTED
-        if self._mission is not None:
-            self._event("warning", f"mission '{self._mission.name}' aborted", EventKind.MISSION_ENDED, self._mission.name)
+        mission = self.missions.mission
+        if mission is not None:
+            self._event("warning", f"mission '{mission.name}' aborted", EventKind.MISSION_ENDED, mission.name)
         return self._land_command(now, Land())
 
     def _fold_problems(self, cmd: SetFold) -> tuple[str, ...]:
@@ -434,7 +426,8 @@ class FlightCore:
         timeout = self.config.safety.offboard_timeout_s
         if self.offboard.setpoint is None or now - self.offboard.time_s > timeout:
             return self._refuse("offboard", f"send setpoints first (none in the last {timeout:g} s)")
-        self._executor, self._mission, self._paused_step = None, None, -1
+        self.missions.stop()
+        self.missions.forget()
         self.mode = OFFBOARD
         self._event("info", "offboard control")
         return ACCEPTED
@@ -453,24 +446,22 @@ class FlightCore:
         self._event(severity, text, kind, subject)
 
     def _run(self, now: float, mission: Mission, mode: Mode) -> None:
-        self._executor = MissionExecutor(mission, self.limits, now, self._hold_w_m, self._yaw_sp, self.fold.command_rad)
-        self._step_offset = 0
+        self.missions.fly(now, mission, self.limits, self._hold_w_m, self._yaw_sp, self.fold.command_rad)
         self.mode = mode
-        self._last_step = -1
 
     def _land(self, now: float) -> None:
         speed = self.config.safety.land_speed_m_s
         self._run(now, Mission("land", (StepLand(speed_m_s=speed),)), LAND)
         self._event("info", "landing")
 
-    def _remember_pause(self) -> None:
-        """Leaving a running mission (hold, or a failsafe): remember its step for Resume."""
-        if self.mode == MISSION and self._executor is not None and self._mission is not None:
-            self._paused_step = self._step_offset + max(self._executor_index, 0)
+    def _leave_mission(self) -> None:
+        """Stop the executor; a running mission is remembered at its step for Resume."""
+        if self.mode == MISSION:
+            self.missions.pause()
+        self.missions.stop()
 
     def _hold(self, now: float, text: str) -> None:
-        self._remember_pause()
-        self._executor = None
+        self._leave_mission()
         if self.mode != HOLD:  # hold where the reference can stop, not where it was told to go
             self._hold_w_m = self.reference.stopping_point_w_m()
         self.mode = HOLD
@@ -478,10 +469,11 @@ class FlightCore:
 
     def _disarm(self, severity: str, text: str, kind: str = EventKind.DISARMED) -> None:
         self.mode = DISARMED
-        self._executor = None
-        if self._mission is not None and self._paused_step < 0 and severity != "info":
-            self._event("warning", f"mission '{self._mission.name}' ended: {text}", EventKind.MISSION_ENDED, self._mission.name)
-        self._mission, self._mission_id, self._paused_step = None, "", -1
+        run = self.missions
+        run.stop()
+        if run.mission is not None and not run.paused and severity != "info":
+            self._event("warning", f"mission '{run.mission.name}' ended: {text}", EventKind.MISSION_ENDED, run.mission.name)
+        run.forget()
         self._touchdown_since = None
         self.payload.start(None)
         if self._pending_gains is not None:
@@ -543,15 +535,14 @@ class FlightCore:
             return
         if action == Action.DESCEND:
             if self.mode != DESCEND:
-                self._remember_pause()
-                self._executor = None
+                self._leave_mission()
                 self.mode = DESCEND
                 self._descend_z = est.position_w_m[2]
                 self._touchdown_since = None
             return
         if action == Action.LAND:
             if self.mode not in (LAND, DESCEND):
-                self._remember_pause()
+                self._leave_mission()
                 self._land(now)
             return
         if self.mode not in (HOLD, LAND, DESCEND):  # HOLD
@@ -635,8 +626,9 @@ class FlightCore:
         the blind descent's, or the hold point."""
         p = est.position_w_m
         mode = self.mode
-        if mode in (MISSION, TAKEOFF, LAND) and self._executor is not None:
-            command = self._executor.update(now, p, est.velocity_w_m_s, self.fold.fold_rad)
+        executor = self.missions.executor
+        if mode in (MISSION, TAKEOFF, LAND) and executor is not None:
+            command = executor.update(now, p, est.velocity_w_m_s, self.fold.fold_rad)
             self._follow_mission(mode, command)
             return command, command.setpoint
         if mode == OFFBOARD and self.offboard.setpoint is not None:
@@ -657,22 +649,20 @@ class FlightCore:
     def _follow_mission(self, mode: Mode, command: MissionCommand) -> None:
         """The mission executor's step: its fold, its progress events, its end."""
         self._yaw_sp = command.setpoint.yaw_rad
-        self._executor_index = command.step_index
+        run = self.missions
+        progress = run.follow(command)
         if mode == MISSION:
             self.fold.aim(command.fold_rad, command.fold_rate_rad_s)
-            if command.step_index != self._last_step and not command.finished and command.step_kind != "waiting":
-                self._last_step = command.step_index
-                assert self._executor is not None
-                total = len(self._mission.steps) if self._mission is not None else len(self._executor.mission.steps)
-                self._event("info", f"step {command.step_index + self._step_offset + 1}/{total}: {command.step_kind}")
+            if progress:
+                self._event("info", progress)
         self._hold_w_m = command.setpoint.position_w_m
         if command.finished:
-            self._executor = None
+            run.stop()
             self.mode = HOLD
-            if mode == MISSION and self._mission is not None:
-                self._event("info", f"mission '{self._mission.name}' complete", EventKind.MISSION_COMPLETE,
-                            self._mission.name)
-                self._mission, self._paused_step = None, -1
+            if mode == MISSION and run.mission is not None:
+                self._event("info", f"mission '{run.mission.name}' complete", EventKind.MISSION_COMPLETE,
+                            run.mission.name)
+                run.forget()
             elif mode == TAKEOFF:
                 self._event("info", "takeoff complete: holding")
 
@@ -727,9 +717,9 @@ class FlightCore:
                    armed: bool) -> Telemetry:
         """This tick's Telemetry (`mode`: the mode its setpoint was flown in)."""
         links = self._links
-        mission = self._mission
+        mission = self.missions.mission
         if command is not None and mode == MISSION:
-            step_index, step_kind, phase, finished = (command.step_index + self._step_offset, command.step_kind,
+            step_index, step_kind, phase, finished = (self.missions.step_of(command), command.step_kind,
                                                       command.phase, command.finished)
         elif command is not None:
             step_index, step_kind, phase, finished = -1, self.mode, command.phase, command.finished
@@ -744,7 +734,7 @@ class FlightCore:
             failsafe_reasons=fs.active, battery_v=links.battery_v, battery_remaining=_battery_remaining(links.battery_v),
             serial_age_s=links.serial_age_s, ground_link_age_s=links.ground_link_age_s,
             mission_name=mission.name if mission is not None else "",
-            mission_id=self._mission_id if mission is not None else "",
+            mission_id=self.missions.mission_id if mission is not None else "",
             step_count=len(mission.steps) if mission is not None else 0, rotor_speed_rad_s=rotors,
             failsafe_rules=fs.names, target_w_m=target)
 
