@@ -47,6 +47,16 @@ class FlyableVolume:
         return (min(max(p[0], lo[0]), hi[0]), min(max(p[1], lo[1]), hi[1]), min(max(p[2], lo[2]), hi[2]))
 
 
+def _tell_once(told: bool, off: bool, notify: Notify, warning: Callable[[], str], back: str) -> bool:
+    """Tell the client once when its setpoints go `off` the limits (a warning), and once when they are
+    back within (`back`); returns whether it stands told."""
+    if off and not told:
+        notify("warning", warning(), "", "")
+    elif told and not off:
+        notify("info", back, "", "")
+    return off
+
+
 class Offboard:
     """The latest offboard setpoint (`setpoint`, taken at `time_s`) and what the client was told."""
 
@@ -102,30 +112,20 @@ class Offboard:
         scale = v_max / horizontal if horizontal > v_max else 1.0
         vz = min(max(v[2], -vz_max), vz_max)
         clipped: Vec3 = (v[0] * scale, v[1] * scale, vz) if scale != 1.0 or vz != v[2] else v
-        if clipped != v:
-            if not self._fast:
-                self._fast = True
-                notify("warning", f"offboard velocity {math.hypot(horizontal, v[2]):.3g} m/s beyond the limits "
-                                  f"(horizontal {v_max:g} m/s, vertical {vz_max:g} m/s): "
-                                  f"clipped to ({clipped[0]:.2f}, {clipped[1]:.2f}, {clipped[2]:.2f}) m/s", "", "")
-        elif self._fast:
-            self._fast = False
-            notify("info", "offboard velocity within the limits again", "", "")
+        self._fast = _tell_once(self._fast, clipped != v, notify, lambda: (
+            f"offboard velocity {math.hypot(horizontal, v[2]):.3g} m/s beyond the limits (horizontal {v_max:g} m/s, "
+            f"vertical {vz_max:g} m/s): clipped to ({clipped[0]:.2f}, {clipped[1]:.2f}, {clipped[2]:.2f}) m/s"),
+            "offboard velocity within the limits again")
         return clipped
 
     def _clip_position(self, p: Vec3, volume: FlyableVolume, notify: Notify) -> Vec3:
         """`p` clipped into the flyable volume; the client is told once when its targets leave it, and
         once when they are back inside."""
         inside = volume.clip(p)
-        if inside != p:
-            if not self._clipped:
-                self._clipped = True
-                notify("warning", f"offboard target {math.dist(inside, p):.2f} m outside the flyable volume (the "
-                                  f"geofence less {volume.inset_m:g} m): clipped to "
-                                  f"({inside[0]:.2f}, {inside[1]:.2f}, {inside[2]:.2f})", "", "")
-        elif self._clipped:
-            self._clipped = False
-            notify("info", "offboard target inside the flyable volume again", "", "")
+        self._clipped = _tell_once(self._clipped, inside != p, notify, lambda: (
+            f"offboard target {math.dist(inside, p):.2f} m outside the flyable volume (the geofence less "
+            f"{volume.inset_m:g} m): clipped to ({inside[0]:.2f}, {inside[1]:.2f}, {inside[2]:.2f})"),
+            "offboard target inside the flyable volume again")
         return inside
 
     def target(self, dt: float, *, reference_w_m: Vec3, limits: ReferenceLimits, volume: FlyableVolume,
