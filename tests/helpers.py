@@ -41,11 +41,31 @@ def hardware_priority() -> None:
         pass
 
 
+def as_hardware(pid: int) -> bool:
+    """Every thread of process `pid` (and of its children) at the simulator's `hardware_priority`, when
+    root: for a simulator another program started (`mq-sim stack`). Whether it could."""
+    done = False
+    todo, seen = [pid], set()
+    while todo:
+        p = todo.pop()
+        if p in seen:
+            continue
+        seen.add(p)
+        todo += child_pids(p)
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(40))
+                done = True
+            except (OSError, AttributeError, ValueError):
+                pass
+    return done
+
+
 BROWSER_NICE = -10
 BROWSER_PROCESSES = ("chrom", "headless", "node")  # Chromium's processes and Playwright's driver
 
 
-def _children(pid: int) -> list[int]:
+def child_pids(pid: int) -> list[int]:
     kids = []
     for task in Path(f"/proc/{pid}/task").glob("*"):
         try:
@@ -68,7 +88,7 @@ def ahead_of_load(nice: int = BROWSER_NICE) -> dict[int, int]:
         if pid in seen:
             continue
         seen.add(pid)
-        todo += _children(pid)
+        todo += child_pids(pid)
         try:
             name = Path(f"/proc/{pid}/comm").read_text().strip()
         except OSError:

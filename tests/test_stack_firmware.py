@@ -6,6 +6,7 @@ simulator reports how well the emulation kept pace; Ctrl-C stops all three.
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import socket
@@ -18,7 +19,7 @@ import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.firmware import ELF
-from tests.helpers import BIN, DEPLOY, ROOT, free_port
+from tests.helpers import BIN, DEPLOY, ROOT, child_pids, as_hardware, free_port
 
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
 
@@ -32,6 +33,8 @@ def demo_config(tmp: Path, mocap: int, zenoh: int) -> Path:
     text = re.sub(r'directory = "[^"]*"', f'directory = "{tmp / "logs"}"', text)
     text = re.sub(r"^listen_port = \d+", f"listen_port = {mocap}", text, flags=re.M)
     text = text.replace('listen = ["tcp/127.0.0.1:7447"]', f'listen = ["tcp/127.0.0.1:{zenoh}"]')
+    if os.geteuid() == 0:  # the loop at SCHED_FIFO as the unit runs it on the vehicle (CI runs as root)
+        text = re.sub(r"^realtime_priority = \d+", "realtime_priority = 50", text, flags=re.M)
     path = tmp / "demo.toml"
     path.write_text(text)
     return path
@@ -49,6 +52,11 @@ def test_the_stack_flies_through_the_emulated_firmware_in_real_time(tmp_path):
     fleet = Fleet(FleetConfig(connect=(f"tcp/127.0.0.1:{zport}",), history_s=120.0)).open()
     try:
         assert fleet.wait_for_vehicle("sim1", 60.0), "".join(lines)
+        # The simulated board is hardware, which never stalls: beside two CPU hogs at normal priority
+        # it was held off the CPU past the IMU timeout (issue 13), which is a fault test's business.
+        for pid in child_pids(stack.pid):
+            if "sitl" in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace"):
+                as_hardware(pid)
         assert fleet.wait_for(lambda: any(f"open http://127.0.0.1:{http}" in x for x in lines), 30.0), "".join(lines)
         page = urllib.request.urlopen(f"http://127.0.0.1:{http}/", timeout=10).read()
         assert page  # the panel serves
