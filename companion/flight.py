@@ -10,6 +10,12 @@ run the controller and mixer; command the fold servo; report telemetry. Pure: it
 The estimate and the mission speak of the centre frame {F_c} (where the mocap markers are);
 the controller (paper §III) regulates the CoG, which moves in {F_c} as the arms fold (eq. 2).
 The core converts both ways with the model's r_CoG(α), so folding does not move the body.
+
+FlightCore coordinates; the parts are their own modules: what each command may do in each mode
+(`command_table`), the settings (`settings`), the mission bookkeeping (`mission_run`), offboard
+setpoints (`offboard`), the fold profile and servo model (`fold_profile`), the CoG frame
+(`cog_frame`), the payload monitor (`payload_monitor`), the reference (`reference`), the
+failsafe table (`safety`).
 """
 
 from __future__ import annotations
