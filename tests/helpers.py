@@ -13,6 +13,7 @@ import subprocess
 import sys
 import tty
 from pathlib import Path
+from typing import Iterator
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -45,13 +46,7 @@ def as_hardware(pid: int) -> bool:
     """Every thread of process `pid` (and of its children) at the simulator's `hardware_priority`, when
     root: for a simulator another program started (`mq-sim stack`). Whether it could."""
     done = False
-    todo, seen = [pid], set()
-    while todo:
-        p = todo.pop()
-        if p in seen:
-            continue
-        seen.add(p)
-        todo += child_pids(p)
+    for p in process_tree(pid):
         for task in Path(f"/proc/{p}/task").glob("*"):
             try:
                 os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(40))
@@ -75,6 +70,18 @@ def child_pids(pid: int) -> list[int]:
     return kids
 
 
+def process_tree(pid: int) -> Iterator[int]:
+    """`pid` and every process below it, each once."""
+    todo, seen = [pid], set()
+    while todo:
+        p = todo.pop()
+        if p in seen:
+            continue
+        seen.add(p)
+        todo += child_pids(p)
+        yield p
+
+
 def ahead_of_load(nice: int = BROWSER_NICE) -> dict[int, int]:
     """This test process's threads (the panel's server) and the browser's processes it started
     (Chromium and Playwright's driver) at `nice`, when root (as CI is): the operator's browser runs on the operator's laptop, not beside
@@ -82,13 +89,7 @@ def ahead_of_load(nice: int = BROWSER_NICE) -> dict[int, int]:
     60 s and Playwright's click timed out (issue 13). Returns the previous values, for `restore`."""
     before: dict[int, int] = {}
     me = os.getpid()
-    todo, seen = [me], set()
-    while todo:
-        pid = todo.pop()
-        if pid in seen:
-            continue
-        seen.add(pid)
-        todo += child_pids(pid)
+    for pid in process_tree(me):
         try:
             name = Path(f"/proc/{pid}/comm").read_text().strip()
         except OSError:
