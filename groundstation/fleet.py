@@ -16,7 +16,6 @@ live vehicle that a ground station is there (the vehicle's ground-link failsafe 
 
 from __future__ import annotations
 
-import json
 import math
 import threading
 import time
@@ -53,14 +52,7 @@ def zenoh_config(config: FleetConfig):
 
     if config.config_file:
         return zenoh.Config.from_file(config.config_file)
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(config.mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("scouting/gossip/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(list(config.listen)))
-    c.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
-    c.insert_json5("transport/link/tx/lease", "2000")
-    return c
+    return zc.embedded_config(config.mode, config.listen, config.connect)
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,7 +22,6 @@ field; nothing a ground station sends can raise into the loop.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import queue
@@ -68,25 +67,7 @@ def session_config(config, base_dir: Path | str = "."):
         if not path.is_absolute():
             path = Path(base_dir) / path
         return zenoh.Config.from_file(str(path))
-    return embedded_config(mode=config.mode, listen=config.listen, connect=config.connect)
-
-
-def embedded_config(mode: str = "peer", listen=(), connect=()):
-    """Zenoh on loopback without scouting (insert_json5 with the keys of zenoh 1.x's JSON5 config).
-
-    Multicast and gossip scouting are off: peers meet only at the endpoints given. The lease
-    is 2 s (default 10 s), so a frozen peer's liveliness token goes within about 2 s.
-    """
-    import zenoh
-
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("scouting/gossip/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("transport/link/tx/lease", "2000")
-    return c
+    return zc.embedded_config(mode=config.mode, listen=config.listen, connect=config.connect)
 
 
 def model_table(params: vm.VehicleParams) -> zc.VehicleModel:

@@ -928,3 +928,23 @@ __all__ = [
     "encode_command_request", "encode_error", "encode_event", "encode_ground", "encode_info", "encode_mission_reply",
     "encode_mission_request", "encode_telemetry", "fleet_keys", "interpolate_pose", "vehicle_of_key",
 ]
+
+
+def embedded_config(mode: str = "peer", listen: Iterable[str] = (), connect: Iterable[str] = ()) -> Any:
+    """The ``zenoh.Config`` of the embedded default, for the daemon and the ground station alike:
+    on the endpoints given, without scouting (insert_json5 with the keys of zenoh 1.x's JSON5 config).
+
+    Multicast and gossip scouting are off: peers meet only at the endpoints given. The lease
+    is 2 s (default 10 s), so a frozen peer's liveliness token goes within about 2 s. (Building a
+    config opens nothing: this module stays free of I/O.)
+    """
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("transport/link/tx/lease", "2000")
+    return c

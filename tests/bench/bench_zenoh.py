@@ -27,7 +27,8 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from companion import vehicle as vm  # noqa: E402
-from companion.daemon.zenoh_shell import embedded_config, vehicle_info  # noqa: E402
+from companion.daemon.zenoh_shell import vehicle_info  # noqa: E402
+from companion.links.zenoh_contract import embedded_config  # noqa: E402
 from companion.flight import FlightConfig  # noqa: E402
 from companion.links import zenoh_contract as zc  # noqa: E402
 from groundstation.fleet import Fleet, FleetConfig  # noqa: E402
