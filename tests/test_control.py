@@ -23,7 +23,7 @@ from companion.control.attitude import (attitude_from_force, euler_coriolis, eul
 from companion.control.gains import ObserverGains
 from companion.control.mixer import Mixer
 from companion.control.observer import DisturbanceObserver
-from companion.vehicle import GRAVITY_M_S2, VehicleParams, allocation_matrix, mass_properties
+from companion.vehicle import GRAVITY_M_S2, VehicleParams, allocation_matrix, mass_properties, rotor_positions_b_m
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = VehicleParams()
@@ -442,6 +442,44 @@ def test_adaptation_does_not_learn_outside_its_band_nor_on_late_ticks():
     for k in range(40):
         law.update(0.0025 if k else 0.0, state, Setpoint((0.0, 0.0, 0.0)), inertia_diag(0.0))
     assert law.adapting and law.mass_estimate_kg > PARAMS.mass_kg
+
+
+def test_the_rotor_drag_moment_is_fed_forward_about_the_cog_on_the_folds_lever():
+    """The rotors' drag −d̂ v_⊥ acts in the rotor plane, h(α) above the CoG: the law adds the torque
+    that cancels its moment d̂ h (v_b,y, −v_b,x, 0) at the reference velocity, and the controller's
+    table gives h(α) from the model (above the CoG stretched, below it folded to 70°)."""
+    base = ControlGains()
+    gains = dataclasses.replace(base.asmc, drag_adaptation_rate=0.0)
+    state = VehicleState((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), euler_to_quat(0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    h = 0.03
+    for v_d, expected in (((0.75, 0.0, 0.0), (0.0, 1.0)), ((0.0, 0.75, 0.0), (-1.0, 0.0))):
+        sp = Setpoint((0.0, 0.0, 1.0), v_d)
+        torques = []
+        for lever in (0.0, h):
+            law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg, use_observer=False)
+            torques.append(law.update(0.0, state, sp, inertia_diag(0.0), lever)[1])
+        moment = gains.drag_initial_kg_s * h * 0.75
+        assert torques[1][0] - torques[0][0] == pytest.approx(expected[0] * moment, abs=1e-9)
+        assert torques[1][1] - torques[0][1] == pytest.approx(expected[1] * moment, abs=1e-9)
+        assert torques[1][2] == pytest.approx(torques[0][2], abs=1e-12)
+    # the observer is told the modelled moment at the measured velocity: a vehicle held steady at
+    # 0.75 m/s by a realised torque that cancels the moment leaves τ̂_d at zero (without it, τ̂_d
+    # would take the moment)
+    law = AdaptiveSlidingModeController(gains, base.observer, PARAMS.mass_kg)
+    moving = VehicleState((0.0, 0.0, 1.0), (0.75, 0.0, 0.0), euler_to_quat(0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for k in range(400):
+        law.update(0.0025 if k else 0.0, moving, Setpoint((0.0, 0.0, 1.0), (0.75, 0.0, 0.0)), inertia_diag(0.0), h)
+        law.applied(PARAMS.mass_kg * G, (0.0, gains.drag_initial_kg_s * h * 0.75, 0.0), False)
+    assert max(abs(t) for t in law.disturbance_estimate[1]) < 1e-6
+    table = make_controller("asmc", PARAMS)._inertia
+    for fold_deg in (0.0, 35.0, 70.0):
+        fold = math.radians(fold_deg)
+        table(fold)
+        assert table.rotor_height_m == pytest.approx(float(np.mean(rotor_positions_b_m(PARAMS, fold)[:, 2])), abs=1e-4)
+    table(0.0)
+    stretched = table.rotor_height_m
+    table(math.radians(70.0))
+    assert stretched > 0.01 and table.rotor_height_m < -0.01
 
 
 def test_the_rotor_drag_estimate_learns_the_force_that_holds_a_speed_and_stays_projected():

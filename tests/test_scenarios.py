@@ -15,6 +15,7 @@ from companion import vehicle as vm
 from companion.control.gains import ControlGains
 from companion.flight import FlightConfig, FlightCore
 from companion.mission import MissionRejected, load_and_validate
+from sim_bridge.config import PlantConfig
 from sim_bridge.scenarios import load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,6 +45,18 @@ def test_circle_morph_tracks_within_the_papers_bound_and_beats_pid(seed):
     assert asmc["max_track_err_m"] <= 0.05
     assert asmc["rms_track_err_m"] <= 0.02
     assert asmc["rms_track_err_m"] < pid["rms_track_err_m"]
+
+
+def test_circle_morph_with_three_times_the_rotor_drag_stays_near_nominal():
+    """Rotor drag ×3, an airframe the controller was not tuned on (issue 11: rms ≤ 20 mm): the
+    drag's force and its moment about the CoG (fed forward with the learned d̂) keep the circle
+    within 15 mm rms; without the moment the attitude loop carried it and the circle ran 20 mm."""
+    _, world = load_scenario("circle-morph")
+    base = PlantConfig(seed=0, mismatch=world.mismatch)
+    aero = dataclasses.replace(base.aero, rotor_drag_coeff_n_per_rad_m=3.0 * base.aero.rotor_drag_coeff_n_per_rad_m)
+    m = run_scenario("circle-morph", "asmc", 0, plant_config=dataclasses.replace(base, aero=aero)).metrics
+    assert m["max_track_err_m"] <= 0.05
+    assert m["rms_track_err_m"] <= 0.015
 
 
 @pytest.mark.parametrize("seed", SEEDS)

@@ -39,6 +39,11 @@ Desired attitude rates. ζ̇_d, ζ̈_d come from finite differences of ζ_d: the
 setpoint's ψ̇_d, and ψ̈_d its filtered difference. The first tick (and any tick with Δt ≤ 0)
 only primes the differences: no integration, zero desired rates.
 
+Rotor drag. The drag force d̂ v_d is fed forward in eq. 20 (Faessler, Franchi & Scaramuzza
+2018), and its moment about the CoG in eq. 21: the drag acts in the rotor plane, h(α) above the
+CoG (`controller.InertiaTable`), so τ^b gets −d̂ h (v_d,b,y, −v_d,b,x, 0). The observer is told
+both at the measured velocity, so f̂_d and τ̂_d are what the model leaves out.
+
 Thrust: T = f · z_b of the current attitude (see `attitude.attitude_from_force`).
 Hot path: plain floats and tuples, no numpy.
 """
@@ -65,7 +70,7 @@ class AdaptiveSlidingModeController:
     __slots__ = ("gains", "_mass_nominal", "_observer", "_lambda1", "_lambda2", "_kp1", "_kp2", "_kz1", "_kz2",
                  "_gamma2_on", "_mass", "_rho", "_b", "_prev_saturated", "_w_rate", "_w_accel",
                  "_ref_prev", "_ref_rate", "_ref_accel", "_primed", "_zb", "_zero", "_thrust_full", "_tan_tilt",
-                 "force_limited", "adapting", "_drag", "_v_h")
+                 "force_limited", "adapting", "_drag", "_v_h", "_drag_moment")
 
     def __init__(self, gains: AsmcGains, observer_gains: ObserverGains, mass_nominal_kg: float,
                  use_observer: bool = True, thrust_full_n: float = math.inf) -> None:
@@ -97,6 +102,7 @@ class AdaptiveSlidingModeController:
         self._zb = (0.0, 0.0, 1.0)
         self._drag = self.gains.drag_initial_kg_s  # d̂: the rotor-drag coefficient the feed-forward uses
         self._v_h = (0.0, 0.0)  # the measured horizontal velocity of the last tick (the drag model's input)
+        self._drag_moment = (0.0, 0.0)  # the modelled rotor-drag moment (body x, y) at the measured velocity, N m
         self.force_limited = False  # the last tick's force (eq. 20) had to be limited (`_limit_force`)
         self.adapting = False  # eqs. 23–24 ran on the last tick
         if self._observer is not None:
@@ -175,13 +181,16 @@ class AdaptiveSlidingModeController:
             zx, zy, zz = self._zb
             d = self._drag
             vx, vy = self._v_h
-            obs.set_applied((thrust_n * zx - d * vx, thrust_n * zy - d * vy, thrust_n * zz), torque_b_nm)
+            mx, my = self._drag_moment
+            obs.set_applied((thrust_n * zx - d * vx, thrust_n * zy - d * vy, thrust_n * zz),
+                            (torque_b_nm[0] + mx, torque_b_nm[1] + my, torque_b_nm[2]))
 
     def update(self, dt: float, state: VehicleState, setpoint: Setpoint,
-               inertia_model_kgm2: Vec3) -> tuple[Vec3, Vec3, Vec3, float]:
+               inertia_model_kgm2: Vec3, rotor_height_m: float = 0.0) -> tuple[Vec3, Vec3, Vec3, float]:
         """One tick: returns (f world N (eq. 20), τ^b body N m (eq. 21), ζ_d rad, thrust T N).
 
-        `inertia_model_kgm2` is diag J(α) at the current fold; dt ≤ 0 means no integration.
+        `inertia_model_kgm2` is diag J(α) at the current fold, `rotor_height_m` h(α) the height of the
+        rotor plane above the CoG (the rotor drag's lever); dt ≤ 0 means no integration.
         """
         g = self.gains
         integrate = dt > 0.0 and self._primed
@@ -372,8 +381,21 @@ class AdaptiveSlidingModeController:
         kx = kz1[0] * d2x + kz2[0] * sat2x
         ky = kz1[1] * d2y + kz2[1] * sat2y
         kz = kz1[2] * d2z + kz2[2] * sat2z
-        tx = yx + sigma2 * csx - kx - tdx  # eq. 21, τ^b = W⁻ᵀ τ
-        ty = yy + sigma2 * csy - (sf * tt * kx + cf * ky + sf / ct * kz) - tdy
+        # Rotor-drag moment. The drag −d̂ v_⊥ of the rotors acts in the rotor plane, h(α) above the
+        # CoG (+2.8 cm stretched, −2.8 cm folded to 70°), so it pitches the vehicle by
+        # h ẑ_b × (−d̂ v_b) = d̂ h (v_b,y, −v_b,x, 0). On the circle that moment turns with the velocity
+        # (0.006 N m at 0.75 m/s, three times that at three times the drag), faster than the
+        # torque observer follows, and the attitude loop had to hold it with K_ζ1: 0.2–0.6° of
+        # tilt error, the circle's along-track error. It is fed forward from the reference
+        # velocity, and told to the observer at the measured velocity (`applied`), as the drag
+        # force is (Faessler, Franchi & Scaramuzza 2018 model the force; the moment is its lever).
+        r01, r11, r21 = 2.0 * (qx * qy - qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qw * qx)
+        r00, r10 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz)
+        dh = self._drag * rotor_height_m
+        self._drag_moment = (dh * (r01 * vx + r11 * vy + r21 * vz), -dh * (r00 * vx + r10 * vy + r31 * vz))
+        mdx, mdy = dh * (r01 * vdx + r11 * vdy + r21 * vdz), -dh * (r00 * vdx + r10 * vdy + r31 * vdz)
+        tx = yx + sigma2 * csx - kx - tdx - mdx  # eq. 21, τ^b = W⁻ᵀ τ
+        ty = yy + sigma2 * csy - (sf * tt * kx + cf * ky + sf / ct * kz) - tdy - mdy
         tz = yz + sigma2 * csz - (cf * tt * kx - sf * ky + cf / ct * kz) - tdz
 
         if adapt and self._gamma2_on:  # eq. 24 on ρ = b̂/J(α) − 1, projected

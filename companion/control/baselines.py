@@ -81,8 +81,9 @@ class CascadePid:
         """Nothing to learn from the applied wrench (kept for the common interface)."""
 
     def update(self, dt: float, state: VehicleState, setpoint: Setpoint,
-               inertia_model_kgm2: Vec3) -> tuple[Vec3, Vec3, Vec3, float]:
-        """One tick: (f world N, τ^b body N m, ζ_d rad, thrust T N); dt ≤ 0 means no integration."""
+               inertia_model_kgm2: Vec3, rotor_height_m: float = 0.0) -> tuple[Vec3, Vec3, Vec3, float]:
+        """One tick: (f world N, τ^b body N m, ζ_d rad, thrust T N); dt ≤ 0 means no integration.
+        `rotor_height_m` (the ASMC's drag-moment lever) is not used by this law."""
         g = self.gains
         integrate = dt > 0.0 and self._primed
         px, py, pz = state.position_w_m

@@ -27,7 +27,7 @@ from companion.control.gains import ControlGains
 from companion.control.mixer import Mixer
 from companion.control.types import ControlOutput, Setpoint, VehicleState
 from companion.messages import Vec3
-from companion.vehicle import VehicleParams, mass_properties
+from companion.vehicle import VehicleParams, mass_properties, rotor_positions_b_m
 
 #: The names `make_controller` accepts.
 CONTROLLER_NAMES = ("asmc", "asmc-nodob", "pid")
@@ -47,25 +47,33 @@ class ControlLaw(Protocol):
     def reset(self) -> None: ...
 
     def update(self, dt: float, state: VehicleState, setpoint: Setpoint,
-               inertia_model_kgm2: Vec3) -> tuple[Vec3, Vec3, Vec3, float]: ...
+               inertia_model_kgm2: Vec3, rotor_height_m: float = 0.0) -> tuple[Vec3, Vec3, Vec3, float]: ...
 
     def applied(self, thrust_n: float, torque_b_nm: Vec3, saturated: bool) -> None: ...
 
 
 @functools.lru_cache(maxsize=8)
-def _inertia_rows(params: VehicleParams, nodes: int) -> tuple[Vec3, ...]:
-    """diag J at each grid node, once per vehicle model: a gain change rebuilds the controller on
-    the loop thread, and this table costs ~20 ms here (~80 ms on a Pi 4); the model itself changes
-    rarely (disarmed only)."""
+def _inertia_rows(params: VehicleParams, nodes: int) -> tuple[tuple[float, float, float, float], ...]:
+    """diag J and the rotor plane's height above the CoG at each grid node, once per vehicle model:
+    a gain change rebuilds the controller on the loop thread, and this table costs ~20 ms here
+    (~80 ms on a Pi 4); the model itself changes rarely (disarmed only)."""
     frame = params.frame
-    return tuple(tuple(float(x) for x in np.diag(mass_properties(params, float(a)).inertia_kgm2))
-                 for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, nodes))
+    rows = []
+    for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, nodes):
+        j = np.diag(mass_properties(params, float(a)).inertia_kgm2)
+        h = float(np.mean(rotor_positions_b_m(params, float(a))[:, 2]))
+        rows.append((float(j[0]), float(j[1]), float(j[2]), h))
+    return tuple(rows)
 
 
 class InertiaTable:
-    """diag J(α) of the model (eqs. 3–5) on a 1° fold grid, linearly interpolated (error < 4e-5 relative), last angle cached."""
+    """diag J(α) of the model (eqs. 3–5) on a 1° fold grid, linearly interpolated (error < 4e-5 relative), last angle cached.
 
-    __slots__ = ("_fold_min", "_inv_step", "_last", "_rows", "_fold", "_value")
+    It also holds h(α), the height of the rotor plane above the CoG along body z (eq. 2: folding
+    lowers the rotors by l_a sin α and moves the CoG; +2.8 cm stretched, −2.8 cm at 70°): the lever
+    of the rotor drag's moment (`rotor_height_m`, after a call at the same fold)."""
+
+    __slots__ = ("_fold_min", "_inv_step", "_last", "_rows", "_fold", "_value", "rotor_height_m")
 
     def __init__(self, params: VehicleParams, grid_deg: float = 1.0) -> None:
         frame = params.frame
@@ -76,7 +84,8 @@ class InertiaTable:
         self._last = nodes - 1
         self._rows = _inertia_rows(params, nodes)
         self._fold = math.nan
-        self._value: Vec3 = self._rows[0]
+        self._value: Vec3 = self._rows[0][:3]
+        self.rotor_height_m: float = self._rows[0][3]
 
     def __call__(self, fold_rad: float) -> Vec3:
         if fold_rad != self._fold:
@@ -86,6 +95,7 @@ class InertiaTable:
             w = x - i
             a, b = self._rows[i], self._rows[i + 1]
             self._value = (a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]))
+            self.rotor_height_m = a[3] + w * (b[3] - a[3])
             self._fold = fold_rad
         return self._value
 
@@ -115,7 +125,8 @@ class Controller:
             dt = 0.0
         self._last_now = now_s
         law = self.law
-        force, torque, attitude_sp, thrust = law.update(dt, state, setpoint, self._inertia(fold_rad))
+        inertia = self._inertia
+        force, torque, attitude_sp, thrust = law.update(dt, state, setpoint, inertia(fold_rad), inertia.rotor_height_m)
         thrusts, speeds, saturated, applied = self.mixer.mix(thrust, torque, fold_rad)
         law.applied(applied[0], (applied[1], applied[2], applied[3]), saturated)
         force_d, torque_d = law.disturbance_estimate
