@@ -31,9 +31,11 @@ browser:
 # make fuzz runs them in full, drawing new inputs each run.
 FUZZ_SCALE ?= 0.25
 
-# Static checks (pyproject.toml [tool.ruff]): seconds, so make test runs them first.
+# Static checks (pyproject.toml [tool.ruff], [tool.mypy]: strict on companion/ outside daemon/):
+# seconds, so make test runs them first.
 lint: $(STAMP)
 	$(BIN)/ruff check companion groundstation sim_bridge tests
+	$(BIN)/mypy
 
 test: $(STAMP) browser firmware lint
 	MQ_FUZZ_SCALE=$(FUZZ_SCALE) $(BIN)/python -m pytest -m "not realtime" -n $(JOBS) --dist loadgroup $(PYTEST_ARGS)

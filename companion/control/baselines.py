@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import math
 
-from companion.control.attitude import attitude_from_force, euler_to_quat
+from companion.control.attitude import attitude_from_force
 from companion.control.gains import PidGains
 from companion.control.types import Setpoint, VehicleState
+from companion.quaternion import euler_to_quat
 from companion.messages import Vec3
 from companion.vehicle import GRAVITY_M_S2
 

@@ -39,11 +39,22 @@ MAX_TICK_GAP_S = 0.1
 class ControlLaw(Protocol):
     """What `Controller` needs from a law (ASMC or PID)."""
 
-    mass_estimate_kg: float
-    mass_resolution_kg: float  # how far the estimate may rest from the mass it sees with no change of mass
-    inertia_estimate_kgm2: Vec3
-    disturbance_estimate: tuple[Vec3, Vec3]
-    adapting: bool  # the estimates adapted on the last tick
+    @property
+    def mass_estimate_kg(self) -> float: ...
+
+    @property
+    def mass_resolution_kg(self) -> float:
+        """How far the estimate may rest from the mass it sees with no change of mass."""
+
+    @property
+    def inertia_estimate_kgm2(self) -> Vec3: ...
+
+    @property
+    def disturbance_estimate(self) -> tuple[Vec3, Vec3]: ...
+
+    @property
+    def adapting(self) -> bool:
+        """The estimates adapted on the last tick."""
 
     def reset(self) -> None: ...
 

@@ -176,7 +176,8 @@ class Mixer:
         """Steps 1–3 of the module docstring, for a wrench that does not fit as asked."""
         inv = self._inv
         lo, hi = self.thrust_min_n, self.thrust_max_n
-        c = c0, c1, c2, c3 = inv[0:4]
+        c0, c1, c2, c3 = inv[0:4]
+        c: Vec4 = (c0, c1, c2, c3)
         # 0. the collective into the rotors' range
         base = (c0 * thrust_n, c1 * thrust_n, c2 * thrust_n, c3 * thrust_n)
         k = _closest_shift(base, c, lo, hi, -_INF, _INF)
