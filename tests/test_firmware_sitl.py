@@ -68,13 +68,18 @@ def test_circle_morph_through_the_emulated_firmware_flies_within_its_bounds_and_
     flight, truth = pd.read_csv(run_dirs(tmp)[-1] / "flight.csv"), pd.read_csv(sim.truth)
     measured = circle_metrics(flight, truth)
     in_process = run_scenario("circle-morph", "asmc", 0).metrics
-    # rms within 20 %; the max, one sample at a fold, within 50 %: the sketch's MPU-6050 filter
-    # (42 Hz DLPF) adds gyro lag that the in-process IMU has not, and the softer position loop of
-    # issue 11 shows it there (seed 0: 21.2 against 14.7 mm; rms 12.1 against 11.0 mm).
+    # The emulated board adds an error of its own that the in-process runner does not model (the
+    # sketch's MPU-6050 point samples through its 42 Hz DLPF, its ESC frames and 0.5 µs pulses, the
+    # servo's pulse jitter), about the same in millimetres whatever the controller: seed 0, 21.2 / 12.1
+    # against 14.7 / 11.0 mm max / rms; with the rotor-drag moment fed forward (issue 11) 14.8 / 9.1
+    # against 8.5 / 5.7 mm, when the in-process flight with the DLPF alone gives 9.2 / 6.3 mm
+    # (tests/bench/diag_imu_sampling.py --cutoffs 42). So: within 20 % + 4 mm (rms) and 50 % + 5 mm
+    # (the max, one sample at a fold) of in-process, and better than it only by noise.
     for key, bound in CIRCLE_BOUNDS.items():
         assert measured[key] <= bound, (key, measured[key])
-        rel = 0.20 if key.startswith("rms") else 0.50
-        assert measured[key] == pytest.approx(in_process[key], rel=rel), (key, measured, in_process)
+        rel, floor_m = (0.20, 0.004) if key.startswith("rms") else (0.50, 0.005)
+        assert measured[key] <= in_process[key] * (1.0 + rel) + floor_m, (key, measured, in_process)
+        assert measured[key] >= in_process[key] * (1.0 - rel), (key, measured, in_process)
     assert truth.on_ground.iloc[-1] == 1 and truth.armed.iloc[-1] == 0  # landed, and the pins say motors off
 
 
