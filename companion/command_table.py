@@ -20,15 +20,13 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Mapping
 
-from companion.commands import (Abort, Arm, Command, Disarm, Gripper, Hold, Kill, Land, OffboardSetpoint, Resume,
-                                SetFold, SetOffboard, StartMission, Takeoff)
+from companion.commands import Command, SetOffboard, StartMission
 from companion.messages import Mode
 
 RUN = "run"
 NOOP = "accepted"
 
 _ON_GROUND = (Mode.DISARMED, Mode.IDLE)
-_IN_AIR = tuple(m for m in Mode if m not in _ON_GROUND)
 _AUTONOMOUS = (Mode.MISSION, Mode.TAKEOFF, Mode.LAND, Mode.DESCEND)
 
 
@@ -97,17 +95,12 @@ RULES: tuple[CommandRule, ...] = (
 )
 TABLE: Mapping[str, CommandRule] = MappingProxyType({r.kind: r for r in RULES})
 
-_KINDS: dict[type, str] = {Kill: "Kill", Arm: "Arm", Disarm: "Disarm", Takeoff: "Takeoff",
-                           StartMission: "StartMission", Hold: "Hold", Resume: "Resume", Land: "Land",
-                           Abort: "Abort", SetFold: "SetFold", Gripper: "Gripper",
-                           OffboardSetpoint: "OffboardSetpoint"}
-
-
 def kind_of(cmd: Command) -> str:
     """The table row of `cmd` ("" for an unknown command)."""
     if isinstance(cmd, SetOffboard):
         return "SetOffboard on" if cmd.enabled else "SetOffboard off"
-    return _KINDS.get(type(cmd), "")
+    name = type(cmd).__name__  # the other rows are named after their command's class
+    return name if name in TABLE else ""
 
 
 def subject_of(cmd: Command, rule: CommandRule) -> str:

@@ -446,10 +446,7 @@ class FlightCore:
         """Keep an offboard setpoint (companion/offboard.py: clipped to the flyable volume and the
         speed limits, the client told once; only a non-finite one is refused)."""
         return self.offboard.take(now, cmd, yaw_rad=self._yaw_sp, reference_w_m=self.reference.position_w_m,
-                                  volume=self.flyable, notify=self._notify_event)
-
-    def _notify_event(self, severity: str, text: str, kind: str, subject: str) -> None:
-        self._event(severity, text, kind, subject)
+                                  volume=self.flyable, notify=self._event)
 
     def _run(self, now: float, mission: Mission, mode: Mode) -> None:
         self.missions.fly(now, mission, self.limits, self._hold_w_m, self._yaw_sp, self.fold.command_rad)
@@ -639,7 +636,7 @@ class FlightCore:
             return command, command.setpoint
         if mode == OFFBOARD and self.offboard.setpoint is not None:
             setpoint = self.offboard.target(dt, reference_w_m=self.reference.position_w_m, limits=self.reference.limits,
-                                            volume=self.flyable, notify=self._notify_event)
+                                            volume=self.flyable, notify=self._event)
             self._yaw_sp = setpoint.yaw_rad
         elif mode == DESCEND:
             rate = self.config.safety.descend_speed_m_s
