@@ -5,6 +5,7 @@ never share a port), a router and lab certificates.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -30,6 +31,25 @@ def free_udp_port() -> int:
     return free_port(socket.SOCK_DGRAM)
 
 
+HARDWARE_PRIORITY = 40  # the simulated hardware's, below the daemon's
+
+
+@contextlib.contextmanager
+def paced_as_hardware() -> Iterator[None]:
+    """This process at `hardware_priority` for the block, when root: a test that plays the Arduino
+    itself (writing its frames on the wall clock) must keep its pace as the board would."""
+    try:
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(HARDWARE_PRIORITY))
+    except (OSError, AttributeError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, before[0], before[1])
+
+
 def hardware_priority() -> None:
     """The simulator plays hardware, which never stalls: SCHED_FIFO 40, below the daemon's 50, when
     root (as CI is); a ``preexec_fn`` for the real-time simulator. On a loaded 2-core machine a
@@ -37,7 +57,7 @@ def hardware_priority() -> None:
     and the daemon's failsafe then rightly stops the motors in flight, or its loop counts the
     simulator's lateness as its own overruns; that is a fault test's business, not these."""
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(HARDWARE_PRIORITY))
     except (OSError, AttributeError):
         pass
 
@@ -49,7 +69,7 @@ def as_hardware(pid: int) -> bool:
     for p in process_tree(pid):
         for task in Path(f"/proc/{p}/task").glob("*"):
             try:
-                os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(40))
+                os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(HARDWARE_PRIORITY))
                 done = True
             except (OSError, AttributeError, ValueError):
                 pass
