@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Final
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (w, x, y, z), body → world
@@ -76,16 +77,16 @@ class EventKind:
     `Event.kind` and `Event.subject`, never on the text. Events without a kind are only to be read.
     """
 
-    ARMED = "armed"
-    DISARMED = "disarmed"  # subject: "" (the text says why)
-    LANDED = "landed"  # touched down and disarmed at the end of a landing
-    TOUCHED_DOWN = "touched_down"  # on the floor and disarmed at the end of a blind descent
-    REFUSED = "refused"  # subject: what was refused ("arming", "takeoff", "mission 'x'", ...)
-    MISSION_STARTED = "mission_started"  # subject: the mission's name
-    MISSION_COMPLETE = "mission_complete"  # subject: the mission's name (every step flown)
-    MISSION_ENDED = "mission_ended"  # subject: the mission's name (aborted, or ended by a disarm)
-    FAILSAFE = "failsafe"  # subject: the rule's name (companion/safety.py FAILSAFE_RULES)
-    FAILSAFE_CLEARED = "failsafe_cleared"  # subject: the rule's name
+    ARMED: Final = "armed"
+    DISARMED: Final = "disarmed"  # subject: "" (the text says why)
+    LANDED: Final = "landed"  # touched down and disarmed at the end of a landing
+    TOUCHED_DOWN: Final = "touched_down"  # on the floor and disarmed at the end of a blind descent
+    REFUSED: Final = "refused"  # subject: what was refused ("arming", "takeoff", "mission 'x'", ...)
+    MISSION_STARTED: Final = "mission_started"  # subject: the mission's name
+    MISSION_COMPLETE: Final = "mission_complete"  # subject: the mission's name (every step flown)
+    MISSION_ENDED: Final = "mission_ended"  # subject: the mission's name (aborted, or ended by a disarm)
+    FAILSAFE: Final = "failsafe"  # subject: the rule's name (companion/safety.py FAILSAFE_RULES)
+    FAILSAFE_CLEARED: Final = "failsafe_cleared"  # subject: the rule's name
 
 
 @dataclass(frozen=True, slots=True)

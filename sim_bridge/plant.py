@@ -183,7 +183,7 @@ class Plant:
         self.external_force_w_n: tuple[float, float, float] | None = None
         self.events: list[tuple[float, str]] = []
         half_yaw = 0.5 * yaw_rad
-        self._q = [math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)]
+        self._q = (math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw))
         self._w = [0.0, 0.0, 0.0]
         self._v = [0.0, 0.0, 0.0]
         self._jdot = None
@@ -211,9 +211,9 @@ class Plant:
                 (mass, np.asarray(cog), np.asarray(inertia).reshape(3, 3)),
                 (self._payload.mass_kg, np.asarray(self._payload_c), self._payload.inertia_kgm2()),
             ])
-            mass, cog, inertia = total.mass_kg, [float(x) for x in total.cog_c_m], [float(x) for x in total.inertia_kgm2.ravel()]
+            mass, cog, inertia = total.mass_kg, tuple(float(x) for x in total.cog_c_m), [float(x) for x in total.inertia_kgm2.ravel()]
         self._mass = mass
-        self._cog = cog
+        self._cog = tuple(cog)  # a tuple, as companion/quaternion.py's functions take it
         self._inertia = inertia
         self._inertia_inv = _inv3(inertia)
         off = max(abs(inertia[1]), abs(inertia[2]), abs(inertia[3]), abs(inertia[5]), abs(inertia[6]), abs(inertia[7]))
@@ -355,7 +355,7 @@ class Plant:
             self._v = [float(x) for x in velocity_w_m_s]
         if attitude_wxyz is not None:
             n = math.sqrt(sum(x * x for x in attitude_wxyz))
-            self._q = [float(x) / n for x in attitude_wxyz]
+            self._q = tuple(float(x) / n for x in attitude_wxyz)
         if rate_b_rad_s is not None:
             self._w = [float(x) for x in rate_b_rad_s]
         self.on_ground = False
@@ -600,7 +600,7 @@ class Plant:
         qy += h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
         qz += h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
         n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        self._q = [qw * n, qx * n, qy * n, qz * n]
+        self._q = (qw * n, qx * n, qy * n, qz * n)
         self._w = [wx + h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
                    wy + h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
                    wz + h6 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])]
@@ -633,7 +633,7 @@ class Plant:
         self._rise_m = 0.0
         qw, qx, qy, qz = self._q
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        self._q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+        self._q = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
         self._w = [0.0, 0.0, 0.0]
         self._v = [0.0, 0.0, max(self._v[2], 0.0) if not force_rest else 0.0]
         lowest = float(np.min(self._points_w(frame_points)[:, 2]))

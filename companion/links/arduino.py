@@ -27,7 +27,7 @@ import enum
 import math
 import numbers
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import ClassVar
 
 PROTOCOL_VERSION = 1
@@ -477,7 +477,7 @@ class Decoder:
         self._direction = direction
         self._buf = bytearray()
         self._last_seq: int | None = None
-        self._n = dict.fromkeys(DecoderStats.__slots__, 0)
+        self._n = dict.fromkeys((f.name for f in fields(DecoderStats)), 0)
 
     @property
     def stats(self) -> DecoderStats:
