@@ -33,6 +33,7 @@ from companion.daemon.ground import CoreGate, CoreProxy, GroundWorker, yield_gil
 from companion.daemon.logs import open_run_logs, run_label
 from companion.daemon.sdnotify import Notifier
 from companion.commands import Kill
+from companion import native
 from companion.flight import FlightCore, FlightInputs
 from companion.links import arduino as wire
 from companion.links.board_clock import BoardClock
@@ -68,19 +69,26 @@ STAGES = ("inputs", "core", "actuators", "ground")  # what a tick's work is made
 
 class StageClock:
     """Wall time of each stage of the loop's work per tick (perf_counter, ~0.1 µs a mark):
-    total and worst, and the work of the current report window, to name the cause of a slow loop."""
+    total and worst, and the work of the current report window, to name the cause of a slow loop.
+    With `cpu` (--profile) also the loop thread's CPU time per stage (thread_time, ~1 µs a mark):
+    the wall time counts waiting for the GIL and being preempted, the CPU time only the work."""
 
-    __slots__ = ("total_s", "worst_s", "window_work_s", "ticks", "_t")
+    __slots__ = ("total_s", "worst_s", "cpu_s", "window_work_s", "ticks", "_t", "_c", "cpu")
 
-    def __init__(self) -> None:
+    def __init__(self, cpu: bool = False) -> None:
         self.total_s = [0.0] * len(STAGES)
         self.worst_s = [0.0] * len(STAGES)
+        self.cpu_s = [0.0] * len(STAGES)
         self.window_work_s = 0.0
         self.ticks = 0
         self._t = 0.0
+        self._c = 0.0
+        self.cpu = cpu
 
     def start(self) -> None:
         self._t = time.perf_counter()
+        if self.cpu:
+            self._c = time.thread_time()
 
     def mark(self, stage: int) -> None:
         t = time.perf_counter()
@@ -90,17 +98,26 @@ class StageClock:
         if dt > self.worst_s[stage]:
             self.worst_s[stage] = dt
         self.window_work_s += dt
+        if self.cpu:
+            c = time.thread_time()
+            self.cpu_s[stage] += c - self._c
+            self._c = c
 
-    def report(self, ticks: int, cpu_s: float, ground_cpu_s: float) -> str:
-        """The --profile table: mean and worst per stage, and the CPU of the whole process."""
+    def report(self, ticks: int, cpu_s: float, ground_cpu_s: float, loop_cpu_s: float) -> str:
+        """The --profile table: per stage the mean wall and CPU time and the worst wall time; then
+        where the whole process's CPU went: the loop thread (its stages and its waiting between
+        ticks), the ground thread, and the rest (Zenoh's threads, the start-up of threads)."""
         n = max(ticks, 1)
-        rows = [f"  {name:<10} mean {self.total_s[k] / n * 1e6:8.1f} µs   worst {self.worst_s[k] * 1e3:7.2f} ms"
-                for k, name in enumerate(STAGES)]
-        work = sum(self.total_s) / n
-        return ("profile of the loop thread's work per tick (wall time):\n" + "\n".join(rows)
-                + f"\n  {'all':<10} mean {work * 1e6:8.1f} µs\n"
-                + f"  CPU per tick, whole process (every thread): {cpu_s / n * 1e6:.1f} µs"
-                + f" (ground thread {ground_cpu_s / n * 1e6:.1f} µs)")
+        rows = [f"  {name:<10} wall {self.total_s[k] / n * 1e6:7.1f} µs   CPU {self.cpu_s[k] / n * 1e6:7.1f} µs   "
+                f"worst wall {self.worst_s[k] * 1e3:6.2f} ms" for k, name in enumerate(STAGES)]
+        work, work_cpu = sum(self.total_s) / n, sum(self.cpu_s) / n
+        other = cpu_s - loop_cpu_s - ground_cpu_s
+        return ("profile of the loop thread's work per tick:\n" + "\n".join(rows)
+                + f"\n  {'all':<10} wall {work * 1e6:7.1f} µs   CPU {work_cpu * 1e6:7.1f} µs"
+                + f"\n  CPU per tick, whole process (every thread): {cpu_s / n * 1e6:.1f} µs = loop thread "
+                + f"{loop_cpu_s / n * 1e6:.1f} (its stages {work_cpu * 1e6:.1f}, the wait and the wake-up "
+                + f"{(loop_cpu_s / n - work_cpu) * 1e6:.1f}) + ground thread {ground_cpu_s / n * 1e6:.1f} "
+                + f"+ other threads {other / n * 1e6:.1f}")
 
 
 class Daemon:
@@ -146,6 +163,7 @@ class Daemon:
         self.stages = StageClock()
         self.profile = False  # --profile: print the stage table at the end
         self._cpu0 = time.process_time()
+        self._loop_cpu_s = 0.0  # the loop thread's CPU time while it ran (--profile)
         self.stopped = False
         self.mission_started = False
         # --autostart: converge, arm once the arming checks pass, start the mission (it takes off itself)
@@ -419,18 +437,21 @@ class Daemon:
         signal.signal(signal.SIGTERM, self.stop)
         signal.signal(signal.SIGINT, self.stop)
         self.log(f"up ({self.restart_reason}); serial {self.serial.port}, mocap UDP {self.udp.getsockname()[1]}, "
-                 f"{self.config.loop.rate_hz:g} Hz on the {'sensor' if self.sensor_clock else 'wall'} clock; logs in {self.run_dir}")
+                 f"{self.config.loop.rate_hz:g} Hz on the {'sensor' if self.sensor_clock else 'wall'} clock; logs in {self.run_dir}; "
+                 f"{native.describe()}")
         self._cpu0 = time.process_time()
         self.gate.loop_thread = threading.get_ident()
         self.ground.start()  # before SCHED_FIFO, which a new thread would inherit
         self._realtime_setup()
         self.notifier.ready()
+        loop_cpu0 = time.thread_time()
         try:
             if self.sensor_clock:
                 self._run_sensor_clock(max_ticks)
             else:
                 self._run_wall_clock(max_ticks)
         finally:
+            self._loop_cpu_s = time.thread_time() - loop_cpu0
             self.shutdown()
         return self.stats
 
@@ -675,7 +696,8 @@ class Daemon:
                      f"{g.dropped_rows} ticks dropped, {g.errors} errors; core requests: {self.gate.calls} run, "
                      f"{self.gate.deferred} ticks deferred some, {self.gate.withdrawn} withdrawn")
         if self.profile:
-            self.log(self.stages.report(self.stats.ticks, time.process_time() - self._cpu0, g.busy_s))
+            self.log(self.stages.report(self.stats.ticks, time.process_time() - self._cpu0, g.busy_s,
+                                        self._loop_cpu_s))
         self.log(f"stopped after {self.stats.ticks} ticks, {self.stats.overruns} overruns "
                  f"(worst tick interval {(self.stats.worst_late_s + self.period) * 1000:.2f} ms); motors off")
 
@@ -732,6 +754,7 @@ def main(argv: list[str] | None = None) -> int:
         daemon.log(f"configuration {args.config} ok; serial {daemon.serial.port} open; mocap UDP bound")
         return 0
     daemon.profile = args.profile
+    daemon.stages.cpu = args.profile  # the CPU time of each stage too (~1 µs a mark)
     daemon.run(args.max_ticks)
     return 0
 

@@ -1,0 +1,51 @@
+"""The compiled build of the vehicle's hot path (mypyc), and whether this process runs it.
+
+The flight core is pure Python and stays so: every test runs it as such. The same modules can
+also be compiled to C extensions by mypyc (part of mypy, which has aarch64 wheels on PyPI), from
+the type annotations they already carry: `sudo deploy/install.sh --compiled` on the Pi, or
+`make compiled` for a build beside the checkout. The compiled modules compute the same numbers
+(`tests/test_compiled.py` flies both and compares them) at about 1.7× the speed of the pure
+ones (`make bench`, "compiled"). Compiled code checks the declared types of what pure code hands
+it at run time: a list where a tuple is declared is a TypeError, which the tests would find.
+
+This file is read by `setup.py` without importing the package: keep it free of imports.
+"""
+
+#: The modules a compiled build compiles (paths from the repository root): what the loop thread
+#: runs every tick, measured by `make bench`. The daemon's shells (companion/daemon/) and the
+#: MAVLink code (pymavlink is untyped) stay pure Python, and so does the Arduino link (mypyc takes its
+#: messages' ClassVar constants for dataclass fields).
+COMPILED_MODULES: tuple[str, ...] = (
+    "companion/quaternion.py",
+    "companion/estimation.py",
+    "companion/reference.py",
+    "companion/cog_frame.py",
+    "companion/fold_profile.py",
+    "companion/control/attitude.py",
+    "companion/control/observer.py",
+    "companion/control/asmc.py",
+    "companion/control/mixer.py",
+)
+
+
+def compiled_modules() -> list[str]:
+    """The modules of `COMPILED_MODULES` this process imported compiled (dotted names)."""
+    import sys
+
+    found = []
+    for path in COMPILED_MODULES:
+        name = path[:-3].replace("/", ".")
+        module = sys.modules.get(name)
+        if module is not None and not str(getattr(module, "__file__", "")).endswith(".py"):
+            found.append(name)
+    return found
+
+
+def describe() -> str:
+    """What the daemon says at start: which build of the flight core runs."""
+    import companion.flight  # noqa: F401  (the flight core and what it imports)
+
+    done = compiled_modules()
+    if not done:
+        return "flight core: pure Python"
+    return f"flight core: compiled by mypyc ({len(done)} of {len(COMPILED_MODULES)} modules)"
