@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 # the ones on the wall clock (real-time SITL, the browser) then run alone, as they would fly.
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: setup lint test test-fast fuzz demo figures bench robustness attack browser clean firmware firmware-tools
+.PHONY: setup lint test test-fast fuzz demo figures bench compiled robustness attack browser clean firmware firmware-tools
 
 # The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
 CHROMIUM := /usr/bin/chromium
@@ -68,6 +68,12 @@ figures: $(STAMP)
 
 bench: $(STAMP) firmware
 	$(BIN)/python tests/bench/run.py
+
+# The flight core compiled by mypyc beside the checkout (build/compiled/<hash>/, companion/native.py
+# lists the modules); run anything against it with PYTHONPATH=<the folder it prints>. On the Pi:
+# sudo deploy/install.sh --compiled.
+compiled: $(STAMP)
+	$(BIN)/python -m tests.compiled
 
 # Issue 11: the Monte Carlo campaign (N draws per case over the four experiments and the step
 # suite) and the step suite on the nominal airframe; tables, JSON and figures under artifacts/robustness.

@@ -20,6 +20,8 @@ from __future__ import annotations
 import functools
 import math
 
+from mypy_extensions import mypyc_attr
+
 from companion import vehicle as vm
 from companion.control.types import Setpoint, VehicleState
 from companion.estimation import Estimate
@@ -35,6 +37,7 @@ def _cog_heights(params: vm.VehicleParams) -> tuple[tuple[float], ...]:
                  for a in grid_rad(frame.fold_min_rad, frame.fold_max_rad, nodes))
 
 
+@mypyc_attr(serializable=True)
 class CogFrame:
     """`to_cog(est, setpoint, fold, fold_rate, fold_accel)`: the estimate and the reference at the
     regulated point (see the module docstring)."""

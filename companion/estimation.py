@@ -23,6 +23,8 @@ from collections import deque
 from dataclasses import dataclass
 from typing import TypeAlias
 
+from mypy_extensions import mypyc_attr
+
 from companion.messages import ImuSample, MocapPose, Quat, Vec3
 from companion.quaternion import quat_from_rotation_vector, quat_multiply, quat_normalize, quat_rotate
 from companion.vehicle import GRAVITY_M_S2
@@ -39,6 +41,7 @@ INCONSISTENT_SHARE_S = 0.25  # the time constant over which the share of rejecte
 FRESH_POSES = 2.5  # the consistency gate applies while a pose was fused within this many pose periods
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class EstimatorConfig:
     """Filter gains and limits."""
@@ -57,6 +60,7 @@ class EstimatorConfig:
     consistency_gate_m: float = 0.05
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class Estimate:
     """What the controller sees at `time_s`."""
@@ -80,6 +84,7 @@ def rotation_error_b(estimate: Quat, measured: Quat) -> Vec3:
     return (2.0 * x, 2.0 * y, 2.0 * z)
 
 
+@mypyc_attr(serializable=True)
 class Estimator:
     """Mocap + IMU fusion. Feed it samples in time order; read `estimate()`."""
 

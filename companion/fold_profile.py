@@ -15,10 +15,13 @@ from __future__ import annotations
 import math
 from collections import deque
 
+from mypy_extensions import mypyc_attr
+
 FOLD_FEEDBACK_WINDOW_S = 0.2  # the servo feedback's latency window (10 Hz reports + transport)
 FOLD_FEEDBACK_TOL_RAD = math.radians(3.0)
 
 
+@mypyc_attr(serializable=True)
 class FoldProfile:
     """The fold command (`command_rad` and its rate and acceleration), its target, and the modelled
     fold `fold_rad`; all start stretched at `fold_min_rad`."""

@@ -32,6 +32,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 from companion.control.types import Setpoint
 from companion.messages import Vec3
 
@@ -41,6 +43,7 @@ VELOCITY_GAIN_1_S = 4.0 * POSITION_GAIN_1_S  # k_v = 4 k_p: critically damped
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class ReferenceLimits:
     """The vehicle's limits on its reference (FlightConfig: MQ_VEL_MAX, MQ_VZ_MAX, MQ_ACC_MAX, MQ_JERK_MAX)."""
@@ -95,6 +98,7 @@ def _scale_into(vx: float, vy: float, vz: float, h_max: float, z_max: float) -> 
     return (vx * scale, vy * scale, vz * scale) if scale < 1.0 else (vx, vy, vz)
 
 
+@mypyc_attr(serializable=True)
 class ReferenceGenerator:
     """The jerk-limited reference of the module docstring; one per flight core."""
 

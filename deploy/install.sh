@@ -3,6 +3,8 @@
 #
 #   sudo deploy/install.sh                 install or update from this checkout
 #   sudo deploy/install.sh --dry-run       print every step, change nothing
+#   sudo deploy/install.sh --compiled      ... with the flight core compiled by mypyc (about 1.7x faster;
+#                                          needs gcc and python3-dev, and a few minutes on a Pi)
 #   sudo deploy/install.sh --uninstall     remove the unit and /opt/morphquad; keep config, logs, user
 #   sudo deploy/install.sh --uninstall --purge    ... and remove config, state, logs and the user too
 #   deploy/install.sh --root /tmp/stage    install into a staging tree (no root needed, no useradd,
@@ -44,6 +46,9 @@ Options:
   --purge        with --uninstall: also remove /etc/morphquad, /var/lib/morphquad,
                  /var/log/morphquad and the morphquad user
   --python PATH  interpreter for the venv (default: python3; needs Python >= 3.11)
+  --compiled     compile the flight core with mypyc (companion/native.py lists the modules): the
+                 same numbers at about 1.7x the speed (make bench); needs gcc and the Python
+                 headers (apt-get install gcc python3-dev); mypy is installed in the venv to build it
   -h, --help     this text
 EOF
 }
@@ -55,6 +60,7 @@ dry_run=0
 uninstall=0
 purge=0
 python=python3
+compiled=0
 while [ $# -gt 0 ]; do
     case "$1" in
         --root) [ $# -ge 2 ] || { echo "install.sh: --root needs a directory" >&2; exit 2; }; root=$2; shift 2 ;;
@@ -62,6 +68,7 @@ while [ $# -gt 0 ]; do
         --dry-run) dry_run=1; shift ;;
         --uninstall) uninstall=1; shift ;;
         --purge) purge=1; shift ;;
+        --compiled) compiled=1; shift ;;
         --python) [ $# -ge 2 ] || { echo "install.sh: --python needs a path" >&2; exit 2; }; python=$2; shift 2 ;;
         --python=*) python=${1#--python=}; shift ;;
         -h|--help) usage; exit 0 ;;
@@ -209,6 +216,12 @@ ensure_venv() {
         echo "install.sh: $python cannot make venvs: apt-get install python3-venv" >&2
         exit 1
     fi
+    if [ "$compiled" = 1 ]; then
+        if ! command -v gcc >/dev/null || ! "$python" -c 'import os, sys, sysconfig; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))'; then
+            echo "install.sh: --compiled needs gcc and the Python headers: apt-get install gcc python3-dev" >&2
+            exit 1
+        fi
+    fi
     if [ -x "$venv/bin/python" ]; then
         note "venv exists"
     else
@@ -220,9 +233,19 @@ ensure_venv() {
     # leaves out what is not part of the distribution.
     # A plain install of a local directory always reinstalls it, so rerunning after a
     # `git pull` updates the code even when the version number did not change.
+    # --compiled: the pure install first (it brings the dependencies, which mypy reads), then mypy
+    # (mypyc) and setuptools in the venv, and the package again with setup.py compiling
+    # companion/native.py's modules (MQ_COMPILE=1; no build isolation, so it builds with those).
+    local pip_install=("$venv/bin/python" -m pip install --disable-pip-version-check --quiet)
+    local compile=(env MQ_COMPILE=1 "${pip_install[@]}" --no-build-isolation --no-deps --force-reinstall)
+    local build_tools=("mypy>=2.5,<3" "setuptools>=68" wheel types-PyYAML)
     if [ "$dry_run" = 1 ]; then
         note "would copy $src to a temporary folder, then:"
-        run "$venv/bin/python" -m pip install --disable-pip-version-check --quiet "<copy of $src>"
+        run "${pip_install[@]}" "<copy of $src>"
+        if [ "$compiled" = 1 ]; then
+            run "${pip_install[@]}" "${build_tools[@]}"
+            run "${compile[@]}" "<copy of $src>"
+        fi
     else
         local build
         build=$(mktemp -d "${TMPDIR:-/tmp}/morphquad-build.XXXXXX")
@@ -232,9 +255,14 @@ ensure_venv() {
         tar -C "$src" --exclude=./.git --exclude=./.venv --exclude=./build --exclude='*.egg-info' \
             --exclude=__pycache__ --exclude=./artifacts --exclude=./.pytest_cache --exclude=./.hypothesis \
             -cf - . | tar -C "$build" -xf -
-        run "$venv/bin/python" -m pip install --disable-pip-version-check --quiet "$build"
+        run "${pip_install[@]}" "$build"
+        if [ "$compiled" = 1 ]; then
+            run "${pip_install[@]}" "${build_tools[@]}"
+            run "${compile[@]}" "$build"
+        fi
         rm -rf "$build"
         trap - EXIT
+        note "$("$venv/bin/python" -I -c 'from companion import native; print(native.describe())')"  # -I: not the checkout in the working directory
     fi
     if ! cmp -s "$src/deploy/README.md" "$opt/README.md"; then
         run install -m 0644 "$src/deploy/README.md" "$opt/README.md"

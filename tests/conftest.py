@@ -17,13 +17,20 @@ settings.register_profile("ci", derandomize=True, database=None, print_blob=True
 settings.register_profile("dev", derandomize=False, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
+if os.environ.get("MQ_EXPECT_COMPILED"):  # tests/test_compiled.py runs units against the compiled build
+    import companion.flight  # noqa: F401
+    from companion.native import COMPILED_MODULES, compiled_modules
+
+    if len(compiled_modules()) != len(COMPILED_MODULES):
+        raise RuntimeError(f"MQ_EXPECT_COMPILED is set, but only {compiled_modules()} are compiled here")
+
 
 # Modules whose tests start real parts: the daemon and the simulator as processes, the firmware in
 # simavr, headless Chromium, pymavlink's and MAVSDK's tools, the install script. `make test` runs
 # them all; `make test-fast` (units and in-process closed loops) leaves them out, and the ones
 # marked `slow` too.
 INTEGRATION_MODULES = frozenset({
-    "test_attack_sitl", "test_board_faults_sitl", "test_cpu_hogs_sitl", "test_deploy", "test_faults", "test_firmware",
+    "test_attack_sitl", "test_board_faults_sitl", "test_compiled", "test_cpu_hogs_sitl", "test_deploy", "test_faults", "test_firmware",
     "test_firmware_missions", "test_firmware_sitl", "test_groundstation_cli", "test_mavlink_sitl",
     "test_mavlink_tools_sitl", "test_offboard_sitl", "test_panel", "test_panel_operator", "test_panel_security",
     "test_sitl", "test_stack_firmware", "test_stall_sitl", "test_zenoh_sitl",

@@ -374,6 +374,20 @@ def test_install_script_rejects_bad_options(tmp_path: Path) -> None:
     assert not (tmp_path / "r").exists()
 
 
+def test_a_compiled_install_says_what_it_builds_and_with_what(tmp_path: Path) -> None:
+    """--compiled: the pure install (for the dependencies), mypy beside it, then setup.py compiling
+    companion/native.py's modules; a real compiled install takes about a minute here, several on a
+    Pi (it was run by hand: 'flight core: compiled by mypyc (9 of 9 modules)')."""
+    root = tmp_path / "r"
+    dry = _run_install(root, "--dry-run", "--compiled")
+    assert not root.exists()
+    lines = [line for line in dry.splitlines() if "pip install" in line]
+    assert len(lines) == 3, dry
+    assert "mypy>=2.5,<3" in lines[1] and "setuptools" in lines[1]
+    assert "MQ_COMPILE=1" in lines[2] and "--no-build-isolation" in lines[2] and "--no-deps" in lines[2]
+    assert "MQ_COMPILE" not in _run_install(tmp_path / "p", "--dry-run")  # the plain install stays pure
+
+
 def _run_install(root: Path, *args: str) -> str:
     # Run from an unrelated directory: the script must find its checkout from $0 alone.
     env = {**os.environ, "TMPDIR": str(root.parent)}

@@ -97,7 +97,7 @@ def _python(code: str) -> subprocess.CompletedProcess[str]:
 def test_the_vehicle_installs_only_what_it_runs() -> None:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     base = {d.split(">")[0].split("<")[0].split("=")[0].strip().lower() for d in project["dependencies"]}
-    assert base == {"numpy", "pyyaml", "pymavlink", "pyserial", "eclipse-zenoh"}, base
+    assert base == {"numpy", "pyyaml", "pymavlink", "pyserial", "eclipse-zenoh", "mypy_extensions"}, base
     extras = project["optional-dependencies"]
     assert any(d.startswith("viser") for d in extras["ground"]) and any(d.startswith("matplotlib") for d in extras["sim"])
 

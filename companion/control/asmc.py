@@ -52,6 +52,8 @@ from __future__ import annotations
 
 import math
 
+from mypy_extensions import mypyc_attr
+
 from companion.control.attitude import COS_THETA_MIN, attitude_from_force
 from companion.control.gains import AsmcGains, ObserverGains
 from companion.control.observer import DisturbanceObserver
@@ -64,6 +66,7 @@ _PI = math.pi
 _DRAG_V0_2 = 0.3 ** 2  # (m/s)²: below about 0.3 m/s the drag law slows down (there is little drag to see)
 
 
+@mypyc_attr(serializable=True)
 class AdaptiveSlidingModeController:
     """The law of eqs. 13–24; `use_observer=False` is the paper's "observer off" (asmc-nodob)."""
 

@@ -36,6 +36,8 @@ import math
 
 import numpy as np
 
+from mypy_extensions import mypyc_attr
+
 from companion.control.types import Vec4
 from companion.messages import Vec3
 from companion.fold_table import FoldTable, grid_nodes
@@ -117,6 +119,7 @@ def _allocation_tables(params: VehicleParams, nodes: int) -> tuple[tuple[tuple[f
     return tuple(inv_table), tuple(fwd_table)
 
 
+@mypyc_attr(serializable=True)
 class Mixer:
     """Fold-aware inverse allocation with prioritised desaturation."""
 

@@ -28,11 +28,14 @@ from __future__ import annotations
 
 from math import expm1
 
+from mypy_extensions import mypyc_attr
+
 from companion.control.gains import ObserverGains
 from companion.messages import Vec3
 from companion.vehicle import GRAVITY_M_S2
 
 
+@mypyc_attr(serializable=True)
 class DisturbanceObserver:
     """Estimates f̂_d (world, N) and τ̂_d^b (body, N m); call `update` then `set_applied` each tick."""
 

@@ -49,8 +49,9 @@ def _hog(stop_at: float) -> None:
         pass
 
 
-def _fly(hogs: int) -> dict:
-    """The daemon flying circle-morph in real-time SITL, with `hogs` busy processes beside it."""
+def _fly(hogs: int, tree: Path | None = None) -> dict:
+    """The daemon flying circle-morph in real-time SITL, with `hogs` busy processes beside it; with
+    `tree`, the daemon runs the compiled flight core built there (tests/compiled.py)."""
     with tempfile.TemporaryDirectory() as tmp, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -68,7 +69,8 @@ def _fly(hogs: int) -> dict:
         pty = sim.stdout.readline().split(": ", 1)[1].strip()
         daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(config), "--serial-port", pty,
                                    "--mocap-port", str(port), "--mission", str(ROOT / "deploy/missions/circle-morph-flight.yaml"),
-                                   "--autostart", "--profile"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                   "--autostart", "--profile"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  env={**os.environ, "PYTHONPATH": str(tree)} if tree else None)
         import multiprocessing
         hog_procs = [multiprocessing.Process(target=_hog, args=(time.monotonic() + SECONDS + 1.0,)) for _ in range(hogs)]
         for h in hog_procs:
@@ -84,8 +86,11 @@ def _fly(hogs: int) -> dict:
             h.join()
         run_dir = sorted(p for p in (Path(tmp) / "logs").iterdir() if p.is_dir())[-1]
         times = np.loadtxt(run_dir / "flight.csv", delimiter=",", skiprows=1, usecols=0)
-    stages = re.findall(r"^\s+(\w+)\s+mean\s+([\d.]+) µs\s+worst\s+([\d.]+) ms", err, re.M)
-    return {"times": times, "cpu": cpu, "err": err, "sim_out": sim_out, "stages": stages,
+    build = re.search(r"flight core: ([^\n]*)", err)
+    stages = re.findall(r"^\s+(\w+)\s+wall\s+([\d.]+) µs\s+CPU\s+([\d.]+) µs\s+worst wall\s+([\d.]+) ms", err, re.M)
+    threads = re.search(r"whole process \(every thread\): ([\d.]+) µs = loop thread ([\d.]+) \(its stages ([\d.]+), "
+                        r"the wait and the wake-up (-?[\d.]+)\) \+ ground thread ([\d.]+) \+ other threads (-?[\d.]+)", err)
+    return {"times": times, "cpu": cpu, "err": err, "threads": threads, "build": build.group(1) if build else "?", "sim_out": sim_out, "stages": stages,
             "overruns": re.search(r"stopped after (\d+) ticks, (\d+) overruns", err),
             "latency": re.search(r"p50 ([\d.]+) ms p99 ([\d.]+) ms over (\d+)", sim_out)}
 
@@ -97,7 +102,28 @@ def _hardware_priority() -> None:
         pass
 
 
+def _cpu_rows(r: dict, label: str) -> list[tuple[str, str]]:
+    per_tick_us = r["cpu"] / 400.0 * 1e6
+    rows = [(f"daemon CPU, every thread{label}", f"{r['cpu'] * 100:5.1f} % of one core = {per_tick_us:.0f} µs per 2.5 ms tick "
+                                                 f"(MAVLink to two links, Zenoh, flight log on; flight core: {r['build']})"),
+            (f"Pi budget (× {PI_FACTOR:.0f}, README){label}",
+             f"{per_tick_us * PI_FACTOR:.0f} µs of each 2500 µs tick = {per_tick_us * PI_FACTOR / 25.0:.0f} % of a Pi 4 core "
+             f"(goal ≤ 20 %: {'met' if per_tick_us * PI_FACTOR / 25.0 <= 20.0 else 'NOT met'})")]
+    t = r["threads"]
+    if t:
+        rows.append((f"  where it goes (--profile, CPU µs a tick){label}",
+                     f"loop thread {t.group(2)} (its stages {t.group(3)}, waiting and waking {t.group(4)}), "
+                     f"ground thread {t.group(5)}, other threads {t.group(6)}"))
+    for name, wall_us, cpu_us, worst_ms in r["stages"]:
+        rows.append((f"  loop thread, stage '{name}'{label}", f"CPU {float(cpu_us):6.1f} µs, wall {float(wall_us):6.1f} µs (mean), "
+                                                               f"worst wall {float(worst_ms):.2f} ms"))
+    return rows
+
+
 def run() -> list[tuple[str, str]]:
+    from tests.compiled import compiled_tree
+
+    tree = compiled_tree()
     rows = []
     for hogs in (0, 2):
         r = _fly(hogs)
@@ -117,14 +143,8 @@ def run() -> list[tuple[str, str]]:
             ok = abs(rate - 400.0) <= 4.0 and latency is not None and float(latency.group(2)) <= 1.5
             rows.append(("  goal (issue 13): 400 Hz within 1 %, p99 ≤ 1.5 ms with two hogs", "met" if ok else "NOT met"))
             continue
-        per_tick_us = r["cpu"] / 400.0 * 1e6
-        rows.append(("daemon CPU, every thread", f"{r['cpu'] * 100:5.1f} % of one core = {per_tick_us:.0f} µs per 2.5 ms tick "
-                                                 f"(MAVLink to two links, Zenoh, flight log on)"))
-        rows.append(("Pi budget (× %.0f, README)" % PI_FACTOR,
-                      f"{per_tick_us * PI_FACTOR:.0f} µs of each 2500 µs tick = {per_tick_us * PI_FACTOR / 25.0:.0f} % of a Pi 4 core "
-                      f"(goal ≤ 20 %: {'met' if per_tick_us * PI_FACTOR / 25.0 <= 20.0 else 'NOT met'})"))
-        for name, mean_us, worst_ms in r["stages"]:
-            rows.append((f"  loop thread, stage '{name}'", f"mean {float(mean_us):6.1f} µs, worst {float(worst_ms):.2f} ms"))
+        rows.extend(_cpu_rows(r, ""))
+        rows.extend(_cpu_rows(_fly(0, tree), ", compiled core"))  # the same flight, right after
         if latency:
             rows.append(("  goal: IMU → actuator p50 ≤ 0.4 ms, p99 ≤ 1 ms",
                          "met" if float(latency.group(1)) <= 0.4 and float(latency.group(2)) <= 1.0 else "NOT met"))

@@ -8,7 +8,11 @@ plant's own step measured in the same run.
 
 from __future__ import annotations
 
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -16,6 +20,8 @@ import numpy as np
 from companion.flight import FlightCore
 from sim_bridge import scenarios
 from sim_bridge.plant import Plant
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _timed(cls, name):
@@ -29,6 +35,61 @@ def _timed(cls, name):
         return value
 
     return original, wrapper, samples
+
+
+# FlightCore.step and the closed loop's speed in a fresh process: the pure build, or the compiled
+# one (tests/compiled.py) when PYTHONPATH names it. Both are measured the same way, in turn.
+_TIMING = """
+import json, statistics, time
+import numpy as np
+from companion import native
+from companion.flight import FlightCore
+from sim_bridge import scenarios
+original, samples = FlightCore.step, []
+def timed(self, *args):
+    start = time.perf_counter()
+    value = original(self, *args)
+    samples.append(time.perf_counter() - start)
+    return value
+FlightCore.step = timed
+sim = wall = 0.0
+for name in ("hover-morph", "circle-morph"):
+    r = scenarios.run_scenario(name, "asmc", 0)
+    sim, wall = sim + r.sim_s, wall + r.wall_s
+us = np.array(samples) * 1e6
+print(json.dumps({"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "rtf": sim / wall,
+                  "build": native.describe()}))
+"""
+
+
+def _timing(tree) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | ({"PYTHONPATH": str(tree)} if tree else {})
+    run = subprocess.run([sys.executable, "-c", _TIMING], cwd=tree or ROOT, env=env, capture_output=True, text=True,
+                         check=True, timeout=600)
+    return json.loads(run.stdout)
+
+
+def compiled_rows() -> list[tuple[str, str]]:
+    """The pure and the compiled flight core side by side (issue 13: step median ≤ 30 µs, lockstep ≥ 40×)."""
+    from tests.compiled import compiled_tree
+
+    tree = compiled_tree()
+    runs: dict[str, list[dict]] = {"pure": [], "compiled": []}
+    for _ in range(2):  # in turn, so that a change of load falls on both
+        runs["pure"].append(_timing(None))
+        runs["compiled"].append(_timing(tree))
+    best = {k: min(v, key=lambda r: r["median"]) for k, v in runs.items()}
+    rows = []
+    for name, r in best.items():
+        rows.append((f"FlightCore.step, {name} build, fresh process", f"median {r['median']:5.1f} µs, p99 {r['p99']:5.1f} µs; "
+                                                                      f"lockstep {r['rtf']:5.1f}× real time ({r['build']})"))
+    ratio = best["pure"]["median"] / best["compiled"]["median"]
+    rows.append(("  compiled against pure, same run", f"{ratio:4.2f}× faster a step, "
+                                                     f"{best['compiled']['rtf'] / best['pure']['rtf']:4.2f}× the lockstep speed"))
+    for name, r in best.items():
+        rows.append((f"  goal (issue 13), {name}: step median ≤ 30 µs; lockstep ≥ 40×",
+                     f"{'met' if r['median'] <= 30.0 else 'NOT met'}; {'met' if r['rtf'] >= 40.0 else 'NOT met'}"))
+    return rows
 
 
 def run() -> list[tuple[str, str]]:
@@ -60,6 +121,8 @@ def run() -> list[tuple[str, str]]:
     rtf = sum(sims) / sum(walls)
     rows.append(("closed-loop lockstep (plant + sensors + FlightCore)", f"{rtf:5.1f}× real time over {sum(sims):.0f} s flown"))
     rows.append(("  goal (issue 3): ≥ 20× real time", "met" if rtf >= 20.0 else "NOT met"))
+    rows.append(("", ""))
+    rows.extend(compiled_rows())
     keys = {"hover-morph": ("max_pos_err_m", "rms_pos_err_m"), "circle-morph": ("max_track_err_m", "rms_track_err_m"),
             "grasp": ("grasped", "alt_err_peak_m", "alt_settle_s", "max_xy_err_m", "mass_estimate_err"),
             "traverse-gap": ("contacts", "min_clearance_m", "passed")}

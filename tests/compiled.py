@@ -1,0 +1,65 @@
+"""A compiled build of the flight core beside the checkout, for the tests and `make bench`.
+
+`compiled_tree()` copies companion/ and sim_bridge/ to build/compiled/<key>/ and compiles
+`companion.native.COMPILED_MODULES` there with mypyc, as `deploy/install.sh --compiled` does on
+the Pi (through setup.py). <key> is a hash of every copied source and of the interpreter, so an
+edit makes a new build and a rerun reuses the old one. Run it with PYTHONPATH=<that folder>:
+its companion/ then shadows the checkout's. The checkout itself is never compiled in place (a
+stale extension module would shadow an edited .py).
+
+    python -m tests.compiled        # build (or find) it and print its folder (make compiled)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("companion", "sim_bridge")
+
+
+def _sources() -> list[Path]:
+    return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*") if p.is_file() and "__pycache__" not in p.parts)
+
+
+def _key() -> str:
+    digest = hashlib.sha256(sys.version.encode())
+    for path in _sources():
+        digest.update(str(path.relative_to(ROOT)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def compiled_tree() -> Path:
+    """The folder of a compiled build of the current sources (built now if there is none)."""
+    from companion.native import COMPILED_MODULES
+
+    dest = ROOT / "build" / "compiled" / _key()
+    if (dest / ".done").exists():
+        return dest
+    if dest.exists():
+        shutil.rmtree(dest)
+    for path in _sources():
+        target = dest / path.relative_to(ROOT)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(path, target)
+    shutil.copy2(ROOT / "pyproject.toml", dest / "pyproject.toml")  # mypy's settings
+    for shared in ("deploy", "tests"):  # what the code and the tests find beside the packages
+        (dest / shared).symlink_to(ROOT / shared)
+    mypyc = Path(sys.executable).parent / "mypyc"
+    run = subprocess.run([str(mypyc), *COMPILED_MODULES], cwd=dest, capture_output=True, text=True)
+    if run.returncode != 0:
+        raise RuntimeError(f"mypyc failed in {dest}:\n{run.stdout[-4000:]}\n{run.stderr[-4000:]}")
+    built = sorted(p.relative_to(dest) for p in (dest / "companion").rglob("*.so"))
+    if len(built) < len(COMPILED_MODULES):
+        raise RuntimeError(f"mypyc built {len(built)} extension modules for {len(COMPILED_MODULES)} sources in {dest}")
+    (dest / ".done").write_text("\n".join(map(str, built)) + "\n")
+    return dest
+
+
+if __name__ == "__main__":
+    print(compiled_tree())

@@ -1,0 +1,79 @@
+"""The compiled build of the flight core (companion/native.py) flies exactly as the pure one.
+
+mypyc compiles `COMPILED_MODULES` from the annotations they carry (tests/compiled.py builds it
+beside the checkout, as `deploy/install.sh --compiled` does on the Pi). Compiled code checks the
+declared types of what it is handed at run time, so a wrong annotation, harmless in pure Python,
+is a TypeError there: these tests fly the closed loops that reach every compiled module in a
+process that imports the compiled build, and compare each number with the pure build's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from companion.native import COMPILED_MODULES
+from sim_bridge.scenarios import run_scenario
+from sim_bridge.steps import run_step
+from tests.compiled import compiled_tree
+
+pytestmark = pytest.mark.slow  # a build of about a minute (then cached in build/compiled/)
+
+FLIGHTS = """
+import json, sys
+import numpy as np
+from companion import native
+from sim_bridge.scenarios import run_scenario
+from sim_bridge.steps import run_step
+
+scenario = run_scenario(sys.argv[1], "asmc", 0)
+step = run_step(sys.argv[2])
+print(json.dumps({"compiled": native.compiled_modules(), "describe": native.describe(),
+                  "scenario": scenario.metrics, "scenario_path": scenario.log.position_w_m.tolist(),
+                  "mass": scenario.log.mass_estimate_kg.tolist(),
+                  "step": step.metrics, "step_path": step.position_w_m.tolist()}))
+"""
+
+
+@pytest.fixture(scope="module")
+def tree():
+    return compiled_tree()
+
+
+def _fly_compiled(tree, scenario: str, step: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    run = subprocess.run([sys.executable, "-c", FLIGHTS, scenario, step], cwd=tree, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(run.stdout)
+
+
+@pytest.mark.parametrize("scenario, step", [("circle-morph", "z+1@70"), ("grasp", "x+1@0>70")])
+def test_the_compiled_core_flies_every_number_as_the_pure_one(tree, scenario, step):
+    compiled = _fly_compiled(tree, scenario, step)
+    assert compiled["compiled"] == [p[:-3].replace("/", ".") for p in COMPILED_MODULES], compiled["describe"]
+    assert compiled["describe"].startswith("flight core: compiled by mypyc")
+    pure_scenario, pure_step = run_scenario(scenario, "asmc", 0), run_step(step)
+    assert compiled["scenario"] == pure_scenario.metrics
+    assert compiled["step"] == pure_step.metrics
+    # The same IEEE operations in the same order: the paths agree to the last bit, not to a tolerance.
+    assert np.array_equal(np.array(compiled["scenario_path"]), pure_scenario.log.position_w_m, equal_nan=True)
+    assert np.array_equal(np.array(compiled["mass"]), pure_scenario.log.mass_estimate_kg, equal_nan=True)  # NaN: no estimate yet
+    assert np.array_equal(np.array(compiled["step_path"]), pure_step.position_w_m, equal_nan=True)
+
+
+def test_the_compiled_modules_pass_their_own_unit_tests(tree):
+    """The units of the compiled modules, run against the compiled build (the deep copies of the
+    command table's test included: compiled classes are copied through mypyc_attr(serializable))."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "MQ_FUZZ_SCALE": "0.25", "MQ_EXPECT_COMPILED": "1"}
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:randomly",
+                          "tests/test_control.py", "tests/test_estimation.py", "tests/test_reference.py",
+                          "tests/test_fold_table.py", "tests/test_flight_commands.py", "tests/test_margins.py"],
+                         cwd=tree, env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout[-4000:]
+    assert " passed" in run.stdout and "failed" not in run.stdout
