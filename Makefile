@@ -38,8 +38,8 @@ lint: $(STAMP)
 	$(BIN)/mypy
 
 test: $(STAMP) browser firmware lint
-	MQ_FUZZ_SCALE=$(FUZZ_SCALE) $(BIN)/python -m pytest -m "not realtime" -n $(JOBS) --dist loadgroup $(PYTEST_ARGS)
-	$(BIN)/python -m pytest -m realtime $(PYTEST_ARGS)
+	MQ_FUZZ_SCALE=$(FUZZ_SCALE) $(BIN)/python -m pytest -m "not realtime" -n $(JOBS) --dist loadgroup --durations=15 $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -m realtime --durations=10 $(PYTEST_ARGS)
 
 fuzz: $(STAMP)
 	HYPOTHESIS_PROFILE=dev MQ_FUZZ_SCALE=1 $(BIN)/python -m pytest -n $(JOBS) tests/test_arduino_link.py tests/test_fuzz_inputs.py \

@@ -16,6 +16,7 @@ import hashlib
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,11 +39,12 @@ def compiled_tree() -> Path:
     """The folder of a compiled build of the current sources (built now if there is none)."""
     from companion.native import COMPILED_MODULES
 
-    dest = ROOT / "build" / "compiled" / _key()
-    if (dest / ".done").exists():
-        return dest
-    if dest.exists():
-        shutil.rmtree(dest)
+    final = ROOT / "build" / "compiled" / _key()
+    if (final / ".done").exists():
+        return final
+    final.parent.mkdir(parents=True, exist_ok=True)
+    # Built in a folder of its own, then renamed: two processes building at once cannot mix their files.
+    dest = Path(tempfile.mkdtemp(prefix=final.name + ".", dir=final.parent))
     for path in _sources():
         target = dest / path.relative_to(ROOT)
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -58,7 +60,13 @@ def compiled_tree() -> Path:
     if len(built) < len(COMPILED_MODULES):
         raise RuntimeError(f"mypyc built {len(built)} extension modules for {len(COMPILED_MODULES)} sources in {dest}")
     (dest / ".done").write_text("\n".join(map(str, built)) + "\n")
-    return dest
+    if final.exists() and not (final / ".done").exists():  # a build that was killed half-way
+        shutil.rmtree(final, ignore_errors=True)
+    try:
+        dest.rename(final)
+    except OSError:  # another process finished the same build first: use that one
+        shutil.rmtree(dest, ignore_errors=True)
+    return final
 
 
 if __name__ == "__main__":

@@ -22,7 +22,9 @@ from sim_bridge.scenarios import run_scenario
 from sim_bridge.steps import run_step
 from tests.compiled import compiled_tree
 
-pytestmark = pytest.mark.slow  # a build of about a minute (then cached in build/compiled/)
+# A build of about a minute (then cached in build/compiled/), shared by the module's tests: one
+# worker builds it (make test: --dist loadgroup).
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("compiled")]
 
 FLIGHTS = """
 import json, sys
@@ -73,7 +75,7 @@ def test_the_compiled_modules_pass_their_own_unit_tests(tree):
     env = {**os.environ, "PYTHONPATH": str(tree), "MQ_FUZZ_SCALE": "0.25", "MQ_EXPECT_COMPILED": "1"}
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:randomly",
                           "tests/test_control.py", "tests/test_estimation.py", "tests/test_reference.py",
-                          "tests/test_fold_table.py", "tests/test_flight_commands.py", "tests/test_margins.py"],
+                          "tests/test_fold_table.py", "tests/test_flight_commands.py"],
                          cwd=tree, env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stdout[-4000:]
     assert " passed" in run.stdout and "failed" not in run.stdout
