@@ -211,6 +211,7 @@ class GroundStats:
     dropped_rows: int = 0  # outputs the ground thread never saw (it fell behind by QUEUE_TICKS)
     errors: int = 0
     busy_s: float = 0.0  # CPU time of the ground thread's work
+    log_s: float = 0.0  # of which the flight log's rows
 
 
 class GroundWorker:
@@ -307,6 +308,7 @@ class GroundWorker:
             except Exception as exc:
                 self._error("the flight log", exc)
             events.extend(out.events)
+        self.stats.log_s += time.thread_time() - t0
         if not self.inline:
             yield_gil()
         for event in events:

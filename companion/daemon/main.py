@@ -164,6 +164,7 @@ class Daemon:
         self.profile = False  # --profile: print the stage table at the end
         self._cpu0 = time.process_time()
         self._loop_cpu_s = 0.0  # the loop thread's CPU time while it ran (--profile)
+        self._shell_cpu_s: dict[int, float] = {}  # --profile: each ground-link shell's CPU time
         self.stopped = False
         self.mission_started = False
         # --autostart: converge, arm once the arming checks pass, start the mission (it takes off itself)
@@ -405,11 +406,14 @@ class Daemon:
         self.flight_log.write(telemetry, None, events)
 
     def _service_shells(self, now: float, outputs) -> None:
-        for shell in self.shells:
+        for k, shell in enumerate(self.shells):
+            t0 = time.thread_time() if self.profile else 0.0
             try:
                 shell.service(now, outputs)
             except Exception as exc:  # a ground link must never take the loop down
                 self.log(f"{type(shell).__name__} failed: {exc!r}")
+            if self.profile:
+                self._shell_cpu_s[k] = self._shell_cpu_s.get(k, 0.0) + time.thread_time() - t0
             if not self.sensor_clock:
                 yield_gil()
 
@@ -696,8 +700,12 @@ class Daemon:
                      f"{g.dropped_rows} ticks dropped, {g.errors} errors; core requests: {self.gate.calls} run, "
                      f"{self.gate.deferred} ticks deferred some, {self.gate.withdrawn} withdrawn")
         if self.profile:
+            n = max(self.stats.ticks, 1)
+            shells = ", ".join(f"{type(shell).__name__} {self._shell_cpu_s.get(k, 0.0) / n * 1e6:.1f}"
+                               for k, shell in enumerate(self.shells))
             self.log(self.stages.report(self.stats.ticks, time.process_time() - self._cpu0, g.busy_s,
-                                        self._loop_cpu_s))
+                                        self._loop_cpu_s)
+                     + f"\n  the ground thread's CPU per tick: flight log {g.log_s / n * 1e6:.1f} µs, {shells or 'no shells'} µs")
         self.log(f"stopped after {self.stats.ticks} ticks, {self.stats.overruns} overruns "
                  f"(worst tick interval {(self.stats.worst_late_s + self.period) * 1000:.2f} ms); motors off")
 
