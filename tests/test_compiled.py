@@ -15,12 +15,15 @@ import subprocess
 import sys
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from companion.native import COMPILED_MODULES
 from sim_bridge.scenarios import run_scenario
 from sim_bridge.steps import run_step
 from tests.compiled import compiled_tree
+from tests.helpers import free_udp_port
+from tests.test_sitl import Sim, circle_metrics, daemon_config, run_dirs, start_daemon
 
 # A build of about a minute (then cached in build/compiled/), shared by the module's tests: one
 # worker builds it (make test: --dist loadgroup).
@@ -79,3 +82,23 @@ def test_the_compiled_modules_pass_their_own_unit_tests(tree):
                          cwd=tree, env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stdout[-4000:]
     assert " passed" in run.stdout and "failed" not in run.stdout
+
+
+def test_the_daemon_flies_the_lockstep_circle_on_the_compiled_core(tree, tmp_path, monkeypatch):
+    """What the Pi runs after `install.sh --compiled`: the daemon and its shells (pure) over the
+    compiled core, in lockstep SITL: take off, circle, land, as the pure daemon does (tests/test_sitl.py)."""
+    monkeypatch.setenv("PYTHONPATH", str(tree))  # the simulator's and the daemon's processes inherit it
+    port = free_udp_port()
+    sim = Sim(tmp_path, "lockstep", 36.0, port)
+    daemon = start_daemon(daemon_config(tmp_path, "sensor"), sim, port)
+    _, sim_err = sim.finish(timeout=240)
+    _, err = daemon.communicate(timeout=30)
+    assert sim.proc.returncode == 0, sim_err
+    assert daemon.returncode == 0, err
+    assert f"flight core: compiled by mypyc ({len(COMPILED_MODULES)} of {len(COMPILED_MODULES)} modules)" in err, err[:600]
+    for event in ("armed", "step 3/9: circle", "landed"):
+        assert f"mq-companion: info: {event}\n" in err
+    sitl = circle_metrics(pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv"), pd.read_csv(sim.truth))
+    in_process = run_scenario("circle-morph", "asmc", 0).metrics
+    for key in ("max_track_err_m", "rms_track_err_m"):  # test_sitl's tolerance for the pure daemon
+        assert sitl[key] == pytest.approx(in_process[key], rel=0.20), (key, sitl[key], in_process[key])
