@@ -26,6 +26,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from mypy_extensions import mypyc_attr
+
 from companion import vehicle as vm
 from companion.vehicle import GRAVITY_M_S2
 from companion.command_table import NOOP, RUN, kind_of, subject_of
@@ -58,6 +60,7 @@ DISARMED, IDLE, TAKEOFF, MISSION, HOLD, LAND, OFFBOARD, DESCEND = (
 MODES = tuple(Mode)
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class FlightInputs:
     """What arrived since the last tick."""
@@ -67,6 +70,7 @@ class FlightInputs:
     links: LinkStatus = LinkStatus()
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Telemetry:
     """One tick's view of the flight core, for logs, plots, MAVLink and Zenoh."""
@@ -101,6 +105,7 @@ class Telemetry:
     target_w_m: Vec3 = (0.0, 0.0, 0.0)  # what the mode asks for, before the reference generator (setpoint_w_m is after)
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class FlightOutputs:
     actuators: ActuatorCommand
@@ -125,6 +130,7 @@ def _battery_remaining(voltage_v: float) -> float:
     return min(1.0, max(0.0, (voltage_v - 10.5) / 2.1))
 
 
+@mypyc_attr(serializable=True)
 class FlightCore:
     """The vehicle's brain. See the module docstring."""
 

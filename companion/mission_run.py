@@ -9,11 +9,14 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from mypy_extensions import mypyc_attr
+
 from companion.messages import Vec3
 from companion.mission.executor import ExecutorLimits, MissionCommand, MissionExecutor
 from companion.mission.schema import Mission
 
 
+@mypyc_attr(serializable=True)
 class MissionRun:
     """`mission` (the pilot's, flying or paused; None: none) and its `mission_id`; `executor`
     (flying a mission, a take-off or a landing; None: nothing)."""

@@ -12,9 +12,13 @@ This file is read by `setup.py` without importing the package: keep it free of i
 """
 
 #: The modules a compiled build compiles (paths from the repository root): what the loop thread
-#: runs every tick, measured by `make bench`. The daemon's shells (companion/daemon/) and the
-#: MAVLink code (pymavlink is untyped) stay pure Python, and so does the Arduino link (mypyc takes its
-#: messages' ClassVar constants for dataclass fields).
+#: runs every tick, measured by `make bench`. Their classes carry `mypyc_attr(serializable=True)`,
+#: so that a compiled core deep-copies (the margins tool and the command-table test copy one).
+#: Pure Python stay: the daemon's shells (companion/daemon/), the MAVLink code (pymavlink is
+#: untyped), the Arduino link (mypyc takes its messages' ClassVar constants for dataclass fields),
+#: the mission package (the ground station imports it: stdlib, numpy and PyYAML only), and the
+#: modules whose dataclasses the config loader binds by their annotations (settings, safety,
+#: vehicle, gains), which compiled classes do not expose as it reads them.
 COMPILED_MODULES: tuple[str, ...] = (
     "companion/quaternion.py",
     "companion/estimation.py",
@@ -25,6 +29,11 @@ COMPILED_MODULES: tuple[str, ...] = (
     "companion/control/observer.py",
     "companion/control/asmc.py",
     "companion/control/mixer.py",
+    "companion/control/controller.py",
+    "companion/offboard.py",
+    "companion/payload_monitor.py",
+    "companion/mission_run.py",
+    "companion/flight.py",
 )
 
 

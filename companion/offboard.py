@@ -20,6 +20,8 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
+from mypy_extensions import mypyc_attr
+
 from companion.commands import CommandResult, OffboardSetpoint, refused
 from companion.control.types import Setpoint
 from companion.messages import EventKind, Vec3
@@ -31,6 +33,7 @@ WALL_NEAR_M = 0.5  # a velocity held back this near a wall of the volume is "sto
 Notify = Callable[[str, str, str, str], None]
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class FlyableVolume:
     """Where offboard targets may be: the box [min_w_m, max_w_m], the geofence less `inset_m`; and
@@ -57,6 +60,7 @@ def _tell_once(told: bool, off: bool, notify: Notify, warning: Callable[[], str]
     return off
 
 
+@mypyc_attr(serializable=True)
 class Offboard:
     """The latest offboard setpoint (`setpoint`, taken at `time_s`) and what the client was told."""
 

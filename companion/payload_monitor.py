@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 
+from mypy_extensions import mypyc_attr
+
 # The monitor follows m̂ through a first-order filter of this time constant: the estimate
 # overshoots a grasp and swings within its dead zone (K_p2,z / g), and a drop from the peak of the
 # raw estimate raised a false "payload lost" on a slow-motored airframe (campaign grasp:7, seed 0).
@@ -23,6 +25,7 @@ PAYLOAD_FILTER_S = 1.0
 PAYLOAD_MIN_KG = 0.03  # a smaller rise above the baseline is no payload (the estimate's swing)
 
 
+@mypyc_attr(serializable=True)
 class PayloadMonitor:
     """The baseline, the filtered estimate and its peak while carrying; nothing while not."""
 

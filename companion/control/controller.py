@@ -21,6 +21,8 @@ from typing import Protocol
 
 import numpy as np
 
+from mypy_extensions import mypyc_attr
+
 from companion.control.asmc import AdaptiveSlidingModeController
 from companion.control.baselines import CascadePid
 from companion.control.gains import ControlGains
@@ -78,6 +80,7 @@ def _inertia_rows(params: VehicleParams, nodes: int) -> tuple[tuple[float, float
     return tuple(rows)
 
 
+@mypyc_attr(serializable=True)
 class InertiaTable:
     """diag J(α) of the model (eqs. 3–5) on a 1° fold grid, linearly interpolated (error < 4e-5 relative), last angle cached.
 
@@ -104,6 +107,7 @@ class InertiaTable:
         return self._value
 
 
+@mypyc_attr(serializable=True)
 class Controller:
     """A control law and the mixer, ticked with `update(now_s, state, setpoint, fold_rad)`."""
 
