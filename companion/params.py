@@ -119,6 +119,9 @@ _TABLE: dict[str, _Def] = {
     "gains.asmc.ref_accel_cutoff_hz": _d("MQ_ASMC_RAFC", "Hz", 0.1, 200, "ASMC: low-pass on the attitude reference acceleration"),
     "gains.asmc.ref_rate_limit_rad_s": _d("MQ_ASMC_RRLIM", "deg/s", 1, 3600, "ASMC: clamp on the attitude reference rate"),
     "gains.asmc.ref_accel_limit_rad_s2": _d("MQ_ASMC_RALIM", "deg/s^2", 1, 100000, "ASMC: clamp on the attitude reference acceleration"),
+    "gains.asmc.actuation_prediction": _d("MQ_ASMC_PRED", "", 0, 1, "1: the K_zeta terms act on s2 predicted over the actuation delay and motor lag"),
+    "gains.asmc.actuation_transport_delay_s": _d("MQ_ASMC_PRDLY", "s", 0, 0.05, "ASMC prediction: command-to-ESC delay (half the ESC period is added)"),
+    "gains.asmc.prediction_observer_per_s": _d("MQ_ASMC_PRKXI", "1/s", 0.1, 1000, "ASMC prediction: bandwidth of its torque estimate"),
     # --- disturbance observer, eqs. 9-12 ---
     "gains.observer.k_f": _d("MQ_DOB_KF", "1/s", 0, 50, "DOB K_f (eq. 9): force estimate bandwidth per world axis"),
     "gains.observer.k_t": _d("MQ_DOB_KT", "1/s", 0, 50, "DOB K_t (eq. 10): torque estimate bandwidth per body axis"),
@@ -235,6 +238,7 @@ _TABLE: dict[str, _Def] = {
     "vehicle.rotor.omega_idle_rad_s": _d("MQ_MOT_WIDLE", "rad/s", 1, 20000, "rotor speed at idle when armed"),
     "vehicle.rotor.tau_up_s": _d("MQ_MOT_TAUUP", "s", 0.0001, 1, "motor time constant spinning up"),
     "vehicle.rotor.tau_down_s": _d("MQ_MOT_TAUDN", "s", 0.0001, 1, "motor time constant spinning down"),
+    "vehicle.rotor.esc_refresh_hz": _d("MQ_MOT_ESCHZ", "Hz", 1, 1000, "ESC refresh rate (the controller's actuation model)"),
     "vehicle.servo.servo_max_rad": _d("MQ_SRV_MAX", "deg", 1, 180, "servo angle that folds the arms fully"),
     "vehicle.servo.slew_rad_s": _d("MQ_SRV_SLEW", "deg/s", 1, 5000, "servo shaft speed"),
     # --- ground link ---

@@ -74,6 +74,7 @@ class Propulsion:
     omega_idle_rad_s: float = 150.0  # assumption: ESC idle when armed
     tau_up_s: float = 0.030  # first-order lag spinning up
     tau_down_s: float = 0.045  # spinning down is slower (no active braking)
+    esc_refresh_hz: float = 400.0  # the ESCs take a new command this often (the shipped sketch: 400 Hz; Servo library: 50)
 
 
 @dataclass(frozen=True, slots=True)

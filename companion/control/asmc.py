@@ -44,6 +44,33 @@ Rotor drag. The drag force d̂ v_d is fed forward in eq. 20 (Faessler, Franchi &
 CoG (`controller.InertiaTable`), so τ^b gets −d̂ h (v_d,b,y, −v_d,b,x, 0). The observer is told
 both at the measured velocity, so f̂_d and τ̂_d are what the model leaves out.
 
+Actuation prediction (not in the paper; `actuation_prediction`). Between the torque of eq. 21
+and the body sit the transport to the board, the ESC refresh (a 20 ms hold at 50 Hz: 10 ms of
+delay on average) and the motor lag (T_m ≈ 36 ms): D = `actuation_transport_delay_s` + ½/f_ESC
+of pure delay, then T_m (`make_controller` takes f_ESC and T_m from the vehicle model). Outside
+the boundary layer the law's slope K_ζ1 crosses over at 5–6 Hz, where that delay leaves too little
+phase: with 50 Hz ESCs and motors twice the model's T_m, roll and pitch limit-cycled (README,
+Robustness). So the K_ζ terms of eq. 21 act on s2 predicted at t + D + T_m (Smith 1957; the
+actuator-model feed-forward of INDI, Smeur et al. 2016, does the same for the rate):
+
+    τ_m         the modelled produced torque: the torques the mixer applied, D later, through T_m
+    δω          = Ĵ⁻¹ [∫_{t−D}^t (τ_c − τ_m) dr + (D + T_m) Ĵ ω̇]     the body rate the commands
+                  already given will have added (the torque in the pipeline not yet produced, and
+                  the current acceleration over the horizon; exact for a lag and a delay)
+    Ĵ ω̇         = τ_m + ξ − ω × Ĵω, ξ the torque besides τ_m, from the angular momentum through a
+                  first-order filter of `prediction_observer_per_s` (eq. 10's form, but fast: the
+                  law's observer at K_t = 0.5 /s left the feedback's own torque as a bias in δω)
+    s2,pred     = s2 + W⁻¹δω + Λ2 h ė2,   h = D + T_m   (rate and angle at t + h; the angle
+                  against the reference extrapolated to t + h along ζ̇_d; the rate against ζ̇_d
+                  itself: with ζ̇_d + h ζ̈_d, the filtered difference ζ̈_d, the circle ran 9.9 / 6.4 mm
+                  max / rms, without 8.5 / 5.9)
+
+and Δ2, sat(s2/σ2) of the K_ζ terms are taken of s2,pred; Y b̂ (the feed-forward and its Λ2 ė2)
+and the adaptation keep the measured s2, so inside the layer (where K_ζ1 does not act and the
+stiffness K_ζ2/σ2 is a tenth of Ĵ Λ2) the loop and the margins table barely move. The observer
+(eq. 10) is told τ_m, the torque the rotors produce, rather than the command: told the command, it
+would learn the lag as a disturbance and feed it back.
+
 Thrust: T = f · z_b of the current attitude (see `attitude.attitude_from_force`).
 Hot path: plain floats and tuples, no numpy.
 """
@@ -51,6 +78,7 @@ Hot path: plain floats and tuples, no numpy.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from companion.control.attitude import COS_THETA_MIN, attitude_from_force
 from companion.control.gains import AsmcGains, ObserverGains
@@ -70,10 +98,13 @@ class AdaptiveSlidingModeController:
     __slots__ = ("gains", "_mass_nominal", "_observer", "_lambda1", "_lambda2", "_kp1", "_kp2", "_kz1", "_kz2",
                  "_gamma2_on", "_mass", "_rho", "_b", "_prev_saturated", "_w_rate", "_w_accel",
                  "_ref_prev", "_ref_rate", "_ref_accel", "_primed", "_zb", "_zero", "_thrust_full", "_tan_tilt",
-                 "force_limited", "adapting", "_drag", "_v_h", "_drag_moment")
+                 "force_limited", "adapting", "_drag", "_v_h", "_drag_moment",
+                 "_delay", "_lag", "_horizon", "_predict", "_k_xi", "_now", "_pipe", "_tm", "_xi", "_h_prev",
+                 "_g_prev", "rate_correction")
 
     def __init__(self, gains: AsmcGains, observer_gains: ObserverGains, mass_nominal_kg: float,
-                 use_observer: bool = True, thrust_full_n: float = math.inf) -> None:
+                 use_observer: bool = True, thrust_full_n: float = math.inf,
+                 actuation_delay_s: float = 0.0, motor_lag_s: float = 0.0) -> None:
         self.gains = gains
         self._thrust_full = thrust_full_n  # the rotors' collective at full speed (the mixer's 4 × T_max)
         self._tan_tilt = math.tan(gains.tilt_max_rad)
@@ -85,6 +116,11 @@ class AdaptiveSlidingModeController:
         self._w_rate = _TWO_PI * gains.ref_rate_cutoff_hz
         self._w_accel = _TWO_PI * gains.ref_accel_cutoff_hz
         self._zero = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        # the actuator model of the prediction (module docstring): D of pure delay, then the lag T_m
+        self._predict = gains.actuation_prediction and actuation_delay_s + motor_lag_s > 0.0
+        self._delay, self._lag = max(0.0, actuation_delay_s), max(0.0, motor_lag_s)
+        self._horizon = self._delay + self._lag
+        self._k_xi = gains.prediction_observer_per_s
         self.reset()
 
     # --- state and diagnostics -------------------------------------------------------
@@ -105,6 +141,13 @@ class AdaptiveSlidingModeController:
         self._drag_moment = (0.0, 0.0)  # the modelled rotor-drag moment (body x, y) at the measured velocity, N m
         self.force_limited = False  # the last tick's force (eq. 20) had to be limited (`_limit_force`)
         self.adapting = False  # eqs. 23–24 ran on the last tick
+        self._now = 0.0  # the law's own clock: the sum of its ticks' Δt (the actuator model's time)
+        self._pipe: deque[tuple[float, float, float, float]] = deque()  # (applied at, τ_c): the last D's commands
+        self._tm = (0.0, 0.0, 0.0)  # τ_m: the modelled produced torque, body N m
+        self._xi = (0.0, 0.0, 0.0)  # ξ: the torque besides τ_m (the prediction's fast estimate), body N m
+        self._h_prev: Vec3 | None = None  # Ĵω of the last tick (None: none to difference)
+        self._g_prev = (0.0, 0.0, 0.0)  # ω × Ĵω of the last tick
+        self.rate_correction = (0.0, 0.0, 0.0)  # δω of the last tick: predicted minus measured body rate, rad/s
         if self._observer is not None:
             self._observer.reset()
 
@@ -184,6 +227,82 @@ class AdaptiveSlidingModeController:
             mx, my = self._drag_moment
             obs.set_applied((thrust_n * zx - d * vx, thrust_n * zy - d * vy, thrust_n * zz),
                             (torque_b_nm[0] + mx, torque_b_nm[1] + my, torque_b_nm[2]))
+        if self._predict:  # the torque acts from now on: it enters the actuator model's pipeline
+            self._pipe.append((self._now, torque_b_nm[0], torque_b_nm[1], torque_b_nm[2]))
+
+    # --- the actuation prediction (module docstring) ---------------------------------------
+
+    def _advance_actuators(self, dt: float) -> Vec3:
+        """Move the actuator model on by `dt`: the pipeline's torques, D later, through the lag T_m,
+        give τ_m at the new time. Returns the mean of τ_m over the tick (what the rotors produced)."""
+        tmx, tmy, tmz = self._tm
+        t0 = self._now
+        t1 = t0 + dt
+        self._now = t1
+        delay, lag = self._delay, self._lag
+        pipe = self._pipe
+        n = len(pipe)
+        sx = sy = sz = 0.0
+        i = -1  # the entry in force at a − D: the last applied at or before it (−1: none yet)
+        a = t0
+        while a < t1 - 1e-12:
+            while i + 1 < n and pipe[i + 1][0] <= a - delay + 1e-12:
+                i += 1
+            if i >= 0:
+                _, vx, vy, vz = pipe[i]
+            else:
+                vx, vy, vz = tmx, tmy, tmz  # nothing commanded yet: the model holds
+            b = pipe[i + 1][0] + delay if i + 1 < n else t1
+            b = t1 if b > t1 else b
+            h = b - a
+            if h > 1e-12:
+                if lag > 0.0:
+                    e = math.exp(-h / lag)
+                    f = lag * (1.0 - e) / h  # the mean of e^{−s/T_m} over the segment
+                    sx += h * (vx + (tmx - vx) * f)
+                    sy += h * (vy + (tmy - vy) * f)
+                    sz += h * (vz + (tmz - vz) * f)
+                    tmx, tmy, tmz = vx + (tmx - vx) * e, vy + (tmy - vy) * e, vz + (tmz - vz) * e
+                else:
+                    sx, sy, sz = sx + h * vx, sy + h * vy, sz + h * vz
+                    tmx, tmy, tmz = vx, vy, vz
+            a = b
+        self._tm = (tmx, tmy, tmz)
+        while len(pipe) > 1 and pipe[1][0] <= t1 - delay + 1e-12:  # keep the entry in force at t1 − D
+            pipe.popleft()
+        return (sx / dt, sy / dt, sz / dt)
+
+    def _rate_correction(self, dt: float, wx: float, wy: float, wz: float, tm_mean: Vec3) -> Vec3:
+        """δω = Ĵ⁻¹ [∫_{t−D}^t (τ_c − τ_m) dr + (D + T_m)(τ_m + ξ − ω × Ĵω)], with ξ moved on by `dt`."""
+        bx, by, bz = self._b
+        hx, hy, hz = bx * wx, by * wy, bz * wz
+        gx, gy, gz = wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx  # ω × Ĵω
+        xx, xy, xz = self._xi
+        hp = self._h_prev
+        if hp is not None:  # ξ: Δ(Ĵω)/Δt − τ_m + ω × Ĵω (trapezoid) through 1 − e^{−k Δt}, as eq. 10
+            k = -math.expm1(-self._k_xi * dt)
+            px, py, pz = self._g_prev
+            xx += k * ((hx - hp[0]) / dt - tm_mean[0] + 0.5 * (gx + px) - xx)
+            xy += k * ((hy - hp[1]) / dt - tm_mean[1] + 0.5 * (gy + py) - xy)
+            xz += k * ((hz - hp[2]) / dt - tm_mean[2] + 0.5 * (gz + pz) - xz)
+            self._xi = (xx, xy, xz)
+        self._h_prev = (hx, hy, hz)
+        self._g_prev = (gx, gy, gz)
+        tmx, tmy, tmz = self._tm
+        now = self._now
+        start = now - self._delay
+        ix = iy = iz = 0.0  # ∫_{t−D}^t (τ_c − τ_m) dr: applied, not yet produced
+        pipe = self._pipe
+        n = len(pipe)
+        for j in range(n):
+            t_j, ux, uy, uz = pipe[j]
+            a = t_j if t_j > start else start
+            b = pipe[j + 1][0] if j + 1 < n else now
+            h = (now if b > now else b) - a
+            if h > 0.0:
+                ix, iy, iz = ix + h * (ux - tmx), iy + h * (uy - tmy), iz + h * (uz - tmz)
+        hor = self._horizon
+        return ((ix + hor * (tmx + xx - gx)) / bx, (iy + hor * (tmy + xy - gy)) / by, (iz + hor * (tmz + xz - gz)) / bz)
 
     def update(self, dt: float, state: VehicleState, setpoint: Setpoint,
                inertia_model_kgm2: Vec3, rotor_height_m: float = 0.0) -> tuple[Vec3, Vec3, Vec3, float]:
@@ -208,6 +327,15 @@ class AdaptiveSlidingModeController:
         bx, by, bz = jx * (1.0 + rho_x), jy * (1.0 + rho_y), jz * (1.0 + rho_z)
         self._b = (bx, by, bz)
         m = self._mass
+
+        # the actuator model over the last tick; the observer is told the torque it produced
+        predict = self._predict
+        tm_mean = self._tm
+        if predict and integrate:
+            tm_mean = self._advance_actuators(dt)
+            if self._observer is not None:
+                mx, my = self._drag_moment
+                self._observer.set_applied_torque((tm_mean[0] + mx, tm_mean[1] + my, tm_mean[2]))
 
         # f̂_d, τ̂_d^b (eqs. 9–12), with the command applied since the last tick
         if self._observer is not None:
@@ -355,6 +483,27 @@ class AdaptiveSlidingModeController:
         sat2z = s2z * inv_s2
         sat2z = 1.0 if sat2z > 1.0 else (-1.0 if sat2z < -1.0 else sat2z)
         d2x, d2y, d2z = s2x - sigma2 * sat2x, s2y - sigma2 * sat2y, s2z - sigma2 * sat2z  # eq. 19
+        # The K_ζ terms act on s2 predicted at t + h (module docstring, "Actuation prediction")
+        if predict and integrate:
+            dwx, dwy, dwz = self._rate_correction(dt, wx, wy, wz, tm_mean)
+            self.rate_correction = (dwx, dwy, dwz)
+            hor = self._horizon
+            dz = sf * dwy + cf * dwz
+            k2x = s2x + dwx + dz * tt + l2x * hor * de2x  # W⁻¹δω + Λ2 h ė2
+            k2y = s2y + cf * dwy - sf * dwz + l2y * hor * de2y
+            k2z = s2z + dz / ct + l2z * hor * de2z
+            q2x = k2x * inv_s2
+            q2x = 1.0 if q2x > 1.0 else (-1.0 if q2x < -1.0 else q2x)
+            q2y = k2y * inv_s2
+            q2y = 1.0 if q2y > 1.0 else (-1.0 if q2y < -1.0 else q2y)
+            q2z = k2z * inv_s2
+            q2z = 1.0 if q2z > 1.0 else (-1.0 if q2z < -1.0 else q2z)
+            k2x, k2y, k2z = k2x - sigma2 * q2x, k2y - sigma2 * q2y, k2z - sigma2 * q2z
+        else:
+            if predict:
+                self._h_prev = None  # no difference of the momentum across a gap
+                self.rate_correction = (0.0, 0.0, 0.0)
+            k2x, k2y, k2z, q2x, q2y, q2z = d2x, d2y, d2z, sat2x, sat2y, sat2z
 
         sfct, cfct = sf * ct, cf * ct
         # Ẇ v = (−cθ θ̇ v3, −sφ φ̇ v2 + (cφ cθ φ̇ − sφ sθ θ̇) v3, −cφ φ̇ v2 − (sφ cθ φ̇ + cφ sθ θ̇) v3)
@@ -376,11 +525,11 @@ class AdaptiveSlidingModeController:
         csx = bx * (wd13 * sat2z) - (hy * wsz - hz * wsy)
         csy = by * (wd22 * sat2y + wd23 * sat2z) - (hz * wsx - hx * wsz)
         csz = bz * (wd32 * sat2y + wd33 * sat2z) - (hx * wsy - hy * wsx)
-        # W⁻ᵀ (K_ζ1 Δ2 + K_ζ2 sat)
+        # W⁻ᵀ (K_ζ1 Δ2 + K_ζ2 sat), of the predicted s2
         kz1, kz2 = self._kz1, self._kz2
-        kx = kz1[0] * d2x + kz2[0] * sat2x
-        ky = kz1[1] * d2y + kz2[1] * sat2y
-        kz = kz1[2] * d2z + kz2[2] * sat2z
+        kx = kz1[0] * k2x + kz2[0] * q2x
+        ky = kz1[1] * k2y + kz2[1] * q2y
+        kz = kz1[2] * k2z + kz2[2] * q2z
         # Rotor-drag moment. The drag −d̂ v_⊥ of the rotors acts in the rotor plane, h(α) above the
         # CoG (+2.8 cm stretched, −2.8 cm folded to 70°), so it pitches the vehicle by
         # h ẑ_b × (−d̂ v_b) = d̂ h (v_b,y, −v_b,x, 0). On the circle that moment turns with the velocity

@@ -138,6 +138,13 @@ class Controller:
                              law.mass_estimate_kg, law.inertia_estimate_kgm2, force_d, torque_d, law.adapting)
 
 
+def motor_lag_s(params: VehicleParams) -> float:
+    """The rotors' time constant for small changes: the up/down lag ω̇ = e/τ̄ + δ|e| has
+    1/τ̄ = (1/τ_up + 1/τ_down)/2 (`sim_bridge.margins`), 36 ms for the model's 30/45 ms."""
+    rotor = params.rotor
+    return 2.0 / (1.0 / rotor.tau_up_s + 1.0 / rotor.tau_down_s)
+
+
 def make_controller(name: str, params: VehicleParams, gains: ControlGains | None = None) -> Controller:
     """Build the controller called `name` ("asmc", "asmc-nodob" or "pid") for the vehicle `params`.
 
@@ -152,6 +159,10 @@ def make_controller(name: str, params: VehicleParams, gains: ControlGains | None
     if name == "pid":
         law: ControlLaw = CascadePid(gains.pid, mass)
     else:
+        rotor = params.rotor
         law = AdaptiveSlidingModeController(gains.asmc, gains.observer, mass, use_observer=(name == "asmc"),
-                                            thrust_full_n=4.0 * mixer.thrust_max_n)
+                                            thrust_full_n=4.0 * mixer.thrust_max_n,
+                                            actuation_delay_s=gains.asmc.actuation_transport_delay_s
+                                            + 0.5 / rotor.esc_refresh_hz,
+                                            motor_lag_s=motor_lag_s(params))
     return Controller(name, law, mixer, InertiaTable(params))

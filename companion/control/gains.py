@@ -62,6 +62,11 @@ class AsmcGains:
     ref_accel_cutoff_hz: float = 5.0  # first-order filter on the finite difference of ζ̇_d → ζ̈_d
     ref_rate_limit_rad_s: float = math.radians(360.0)  # |ζ̇_d| clamp
     ref_accel_limit_rad_s2: float = math.radians(3000.0)  # |ζ̈_d| clamp
+    # Actuation prediction (asmc.py docstring): the K_ζ terms act on s2 predicted over the actuation
+    # delay (this + half the ESC period of the vehicle model) and the motor lag of the vehicle model
+    actuation_prediction: bool = True  # off: the K_ζ terms act on the measured s2 (the paper's law)
+    actuation_transport_delay_s: float = 0.0025  # a tick's command reaches the ESCs about a tick later
+    prediction_observer_per_s: float = 20.0  # bandwidth of the prediction's estimate of the torque besides τ_m
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,6 +160,7 @@ def gains_from_doc(doc: TomlDocument) -> ControlGains:
     require("asmc.inertia_max_ratio", a.inertia_max_ratio >= 1.0, "must be at least 1")
     require("asmc.adaptation_band_m_s", a.adaptation_band_m_s > 0.0, "must be positive")
     require("asmc.adaptation_max_dt_s", a.adaptation_max_dt_s > 0.0, "must be positive")
+    require("asmc.prediction_observer_per_s", a.prediction_observer_per_s > 0.0, "must be positive")
     require("asmc.error_limit_m", min(a.error_limit_m) > 0.0, "must be positive on every axis")
     require("asmc.velocity_error_limit_m_s", min(a.velocity_error_limit_m_s) > 0.0, "must be positive on every axis")
     require("asmc.thrust_min_ratio", 0.0 <= a.thrust_min_ratio < 1.0, "must be in [0, 1)")

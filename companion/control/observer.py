@@ -62,6 +62,10 @@ class DisturbanceObserver:
         self._fc = force_w_n
         self._tc = torque_b_nm
 
+    def set_applied_torque(self, torque_b_nm: Vec3) -> None:
+        """τ_c alone: the torque the rotors produced over the tick (an actuator model's), in place of the command."""
+        self._tc = torque_b_nm
+
     def update(self, dt: float, mass_kg: float, velocity_w_m_s: Vec3, inertia_diag: Vec3,
                rate_b_rad_s: Vec3) -> tuple[Vec3, Vec3]:
         """Advance eqs. 9–10 by one tick of `dt` seconds; dt ≤ 0 only re-primes. Returns (f̂_d, τ̂_d^b)."""
