@@ -224,7 +224,9 @@ class _Hover:
         self.plant = Plant(params, plant_config, position_w_m=(0.0, 0.0, 0.0))
         self.mocap = Mocap(plant_config.mocap, self.plant.noise("mocap"))
         self.imu = Imu(plant_config.imu, self.plant.noise("imu"))
-        self.core = FlightCore(params, gains, FlightConfig(controller=setup.controller))
+        # the flight core is told the ESC rate it flies (its actuation prediction, `rotor.esc_refresh_hz`)
+        core_params = dataclasses.replace(params, rotor=dataclasses.replace(params.rotor, esc_refresh_hz=setup.esc_hz))
+        self.core = FlightCore(core_params, gains, FlightConfig(controller=setup.controller))
         self._kf = params.rotor.thrust_coeff_n_s2
         self._fold = math.nan
         self.set_fold(params.frame.fold_min_rad)

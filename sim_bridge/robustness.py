@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion import vehicle as vm
 from companion.control.gains import ControlGains
 from companion.safety import Action
 from sim_bridge.config import AeroConfig, EscConfig, LoopStall, LoopTiming, MocapConfig, PlantConfig
@@ -185,6 +186,16 @@ def plant_config(d: Draw, base: PlantConfig | None = None) -> PlantConfig:
                                esc=EscConfig(d.esc_refresh_hz, d.pulse_step_us), loop=loop)
 
 
+def vehicle_params(d: Draw) -> vm.VehicleParams:
+    """The vehicle model the flight core is configured with for draw `d`: the nominal one, with the
+    draw's ESC refresh (the operator sets the ESCs' rate, `rotor.esc_refresh_hz`; the controller's
+    actuation prediction uses it). Everything else stays the model's: the mismatches are unknown."""
+    params = vm.VehicleParams()
+    if d.esc_refresh_hz > 0.0:
+        params = dataclasses.replace(params, rotor=dataclasses.replace(params.rotor, esc_refresh_hz=d.esc_refresh_hz))
+    return params
+
+
 def scenario_verdict(name: str, metrics: dict, watch) -> tuple[list[str], list[str]]:
     """(why the flight failed, the nominal bounds it missed): both [] for a flight that succeeded
     within every bound."""
@@ -225,13 +236,14 @@ def fly(d: Draw, controller: str = "asmc", gains: ControlGains | None = None) ->
     start, cpu = time.perf_counter(), time.process_time()
     try:
         if d.case == "steps":
-            result = run_step(d.step_case, controller, d.plant_seed, plant_config=plant_config(d), gains=gains)
+            result = run_step(d.step_case, controller, d.plant_seed, plant_config=plant_config(d), gains=gains,
+                              params=vehicle_params(d))
             metrics, reasons, sim_s = result.metrics, [], result.sim_s
             if not result.success:
                 reasons = [metrics.get("failure") or describe_failure(metrics) or "failed"]
         else:
             _, world = load_scenario(d.case)
-            result = run_scenario(d.case, controller, d.plant_seed, gains=gains,
+            result = run_scenario(d.case, controller, d.plant_seed, gains=gains, params=vehicle_params(d),
                                   plant_config=plant_config(d, PlantConfig(mismatch=world.mismatch)))
             metrics, sim_s = dict(result.metrics), result.sim_s
             reasons, missed = scenario_verdict(d.case, metrics, result.watch)
