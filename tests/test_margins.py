@@ -4,6 +4,7 @@ flights with extra delay, and the goals of issue 11 with the shipped gains."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -14,6 +15,7 @@ from companion import vehicle as vm
 from companion.control.gains import load_gains
 from sim_bridge import margins as mg
 from sim_bridge.cli import SHIPPED_GAINS, main
+from sim_bridge.config import Mismatch
 
 pytestmark = pytest.mark.xdist_group("margins")  # its tests share one module fixture: one worker builds it (make test: --dist loadgroup)
 
@@ -138,6 +140,22 @@ def test_shipped_gains_meet_every_margin_goal_on_every_loop_at_every_fold(shippe
               f"DM {r.margins.delay_margin_ms:.1f} ms"
               for (fold, loop), r in results.items() if not r.margins.meets_goals()]
     assert not misses, "loops below the goals:\n" + "\n".join(misses)
+
+
+@pytest.mark.slow  # two take-offs and two measurements (about 10 s)
+def test_the_actuation_prediction_gives_roll_its_phase_back_at_50hz_with_slow_motors():
+    """Outside the attitude layer (the slope K_ζ1, `outside_layer_gains`) with 50 Hz ESCs and rotors
+    twice as slow as the model, roll had 7° of phase margin and limit-cycled in the campaign
+    (README, Robustness); the K_ζ terms on s2 predicted over the ESC hold and the model's motor lag
+    (asmc.py, "Actuation prediction") give it back about half the phase the slow motors took."""
+    gains = mg.outside_layer_gains(load_gains(SHIPPED_GAINS))
+    off = dataclasses.replace(gains, asmc=dataclasses.replace(gains.asmc, actuation_prediction=False))
+    slow = dataclasses.replace(mg.quiet_plant_config(), mismatch=Mismatch(motor_tau_scale=2.0))
+    setup = mg.MarginSetup(esc_hz=50.0)
+    on_m, off_m = (mg.measure_loop(mg.hover_trim(PARAMS, g, setup, slow), "roll").margins for g in (gains, off))
+    assert off_m.phase_margin_deg < 12.0  # the limit cycle's loop (7.2° measured)
+    assert on_m.phase_margin_deg >= off_m.phase_margin_deg + 5.0  # 15.9° measured
+    assert on_m.delay_margin_ms >= off_m.delay_margin_ms + 5.0  # 5.5 → 14.0 ms measured
 
 
 @pytest.mark.parametrize("argv, message", [

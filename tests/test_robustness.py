@@ -268,9 +268,9 @@ def test_step_lands_where_commanded_within_the_limits(case, suite_flights):
 @pytest.mark.slow
 def test_a_campaign_sample_over_the_four_experiments_ends_every_draw_safely():
     """Issue 11 asks this sample to succeed on every draw: no contact, no failsafe above warn, no
-    terminate, the experiment done. Today 78 of 80 do (seed 0: traverse-gap:0 touches the gap's
-    edge in 2.7 m/s of wind, hover-morph:17, 1.9× slower motors on 50 Hz ESCs, lands on the
-    saturation failsafe); that goal stays open (README, Robustness campaign). What every draw must
+    terminate, the experiment done. Today 79 of 80 do (seed 0: traverse-gap:0 touches the gap's
+    edge in 2.7 m/s of wind; hover-morph:17, 1.9× slower motors on 50 Hz ESCs, landed on the
+    saturation failsafe before the actuation prediction); that goal stays open (README, Robustness campaign). What every draw must
     already do, and what this checks: finish, never terminate, never stop its motors in the air.
     Before the thrust-priority mixer, 14 of 80 draws flew away. A flight within its experiment's
     nominal bounds is also a success, never the other way round."""
@@ -285,6 +285,24 @@ def test_a_campaign_sample_over_the_four_experiments_ends_every_draw_safely():
     succeeded = sum(r["success"] for r in records)
     within = sum(bool(r["metrics"].get("within_bounds")) for r in records)
     print(f"campaign sample: {succeeded}/{len(records)} draws succeed, {within} within every nominal bound")
+
+
+@pytest.mark.slow
+def test_slow_motors_on_50hz_escs_no_longer_limit_cycle_into_the_saturation_failsafe():
+    """hover-morph:17 of seed 0: rotors 1.9× slower than the model, 50 Hz ESCs, 13 % heavier, 8 %
+    weaker. With the K_ζ terms on the measured s2 (the paper's law, `actuation_prediction` off) roll and
+    pitch limit-cycle outside the boundary layer and the flight lands on "rotors saturated"; with them
+    on s2 predicted over the ESC hold and the motor lag (asmc.py) it flies the experiment. The flight
+    core is told the ESC rate (`rotor.esc_refresh_hz`, `rb.vehicle_params`), not the slow motors."""
+    d = rb.draw("hover-morph", SAMPLE_SEED, 17)
+    assert d.esc_refresh_hz == 50.0 and d.motor_tau_scale > 1.8
+    assert rb.vehicle_params(d).rotor.esc_refresh_hz == 50.0
+    gains = rb.ControlGains()
+    paper = dataclasses.replace(gains, asmc=dataclasses.replace(gains.asmc, actuation_prediction=False))
+    before = rb.fly(d, gains=paper)
+    assert not before["success"] and "rotors saturated" in before["failure"]
+    after = rb.fly(d, gains=gains)
+    assert after["success"], after["failure"]
 
 
 @pytest.mark.slow
