@@ -391,6 +391,28 @@ def test_asmc_first_tick_matches_equations_20_and_21():
         assert np.array(torque) == pytest.approx(np.linalg.solve(w.T, tau), abs=1e-12)  # τ^b = W⁻ᵀ τ
 
 
+def test_the_actuation_prediction_keeps_only_the_commands_that_can_still_act():
+    """The actuator model holds the torques of the last D (asmc.py, "Actuation prediction"); ticks
+    after a gap (the first, or longer than MAX_TICK_GAP_S: a core ticked slowly while idle) restart it
+    on the last command, so that nothing piles up; with the prediction off there is no model."""
+    c = make_controller("asmc", PARAMS)
+    law = c.law
+    hover = VehicleState((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.05, -0.02, 0.01))
+    sp = Setpoint((0.0, 0.0, 1.0))
+    for k in range(400):  # 1 s at 400 Hz: D = 2.5 ms + 1.25 ms holds two or three ticks' commands
+        c.update(k / 400.0, hover, sp, 0.0)
+        assert len(law._pipe) <= 3
+    assert law.rate_correction != (0.0, 0.0, 0.0)
+    for k in range(50):  # 5 Hz: every tick is a gap
+        c.update(2.0 + k / 5.0, hover, sp, 0.0)
+        assert len(law._pipe) <= 1 and law.rate_correction == (0.0, 0.0, 0.0)
+    off = ControlGains(asmc=dataclasses.replace(ControlGains().asmc, actuation_prediction=False))
+    paper = make_controller("asmc", PARAMS, off)
+    for k in range(40):
+        paper.update(k / 400.0, hover, sp, 0.0)
+    assert not paper.law._pipe and paper.law.rate_correction == (0.0, 0.0, 0.0)
+
+
 @pytest.mark.slow
 def test_adaptation_stays_inside_its_projection_bounds():
     base = ControlGains()

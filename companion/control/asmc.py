@@ -500,9 +500,14 @@ class AdaptiveSlidingModeController:
             q2z = 1.0 if q2z > 1.0 else (-1.0 if q2z < -1.0 else q2z)
             k2x, k2y, k2z = k2x - sigma2 * q2x, k2y - sigma2 * q2y, k2z - sigma2 * q2z
         else:
-            if predict:
-                self._h_prev = None  # no difference of the momentum across a gap
+            if predict:  # a first tick or a gap: the rotors have settled on the last command
+                self._h_prev = None  # no difference of the momentum across it
                 self.rate_correction = (0.0, 0.0, 0.0)
+                pipe = self._pipe
+                if pipe:
+                    _, ux, uy, uz = pipe[-1]
+                    self._tm = (ux, uy, uz)
+                    pipe.clear()
             k2x, k2y, k2z, q2x, q2y, q2z = d2x, d2y, d2z, sat2x, sat2y, sat2z
 
         sfct, cfct = sf * ct, cf * ct
