@@ -23,7 +23,7 @@ from sim_bridge.scenarios import run_scenario
 from sim_bridge.steps import run_step
 from tests.compiled import compiled_tree
 from tests.helpers import free_udp_port
-from tests.test_sitl import Sim, circle_metrics, daemon_config, run_dirs, start_daemon
+from tests.test_sitl import Sim, assert_sitl_agrees, circle_metrics, daemon_config, run_dirs, start_daemon
 
 # A build of about a minute (then cached in build/compiled/), shared by the module's tests: one
 # worker builds it (make test: --dist loadgroup).
@@ -99,6 +99,4 @@ def test_the_daemon_flies_the_lockstep_circle_on_the_compiled_core(tree, tmp_pat
     for event in ("armed", "step 3/9: circle", "landed"):
         assert f"mq-companion: info: {event}\n" in err
     sitl = circle_metrics(pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv"), pd.read_csv(sim.truth))
-    in_process = run_scenario("circle-morph", "asmc", 0).metrics
-    for key in ("max_track_err_m", "rms_track_err_m"):  # test_sitl's tolerance for the pure daemon
-        assert sitl[key] == pytest.approx(in_process[key], rel=0.20), (key, sitl[key], in_process[key])
+    assert_sitl_agrees(sitl, run_scenario("circle-morph", "asmc", 0).metrics)  # as test_sitl asks of the pure daemon
