@@ -80,7 +80,12 @@ def test_the_experiment_flies_through_the_firmware_within_its_bounds(mission_fli
     f = mission_flight
     assert f.run.returncode == 0, f.run.stdout + f.run.stderr + f.daemon_err[-3000:] + f.sim_out + f.sim_err
     assert f"mission '{f.name}' completed" in f.run.stdout, f.run.stdout
-    assert "failsafe" not in f.daemon_err, f.daemon_err[-3000:]
+    # No failsafe while the mission flew. After it, `mq-gcs run` exits and the vehicle hovers with no
+    # ground station until the test stops it: beside two CPU hogs that took over 5 s, and the
+    # ground-link failsafe then rightly landed it (what a lab's vehicle does when its operator leaves).
+    flown, complete, _ = f.daemon_err.partition(f"info: mission '{f.name}' complete")
+    assert complete, f.daemon_err[-3000:]
+    assert "failsafe" not in flown, flown[-3000:]
     assert "board: BOOT (protocol 1)" in f.sim_out and "1 boots" in f.sim_out, f.sim_out  # the board never restarted
     assert "0 TX overruns" in f.sim_out, f.sim_out
     log = f.log
