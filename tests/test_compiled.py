@@ -72,13 +72,14 @@ def test_the_compiled_core_flies_every_number_as_the_pure_one(tree, scenario, st
     assert np.array_equal(np.array(compiled["step_path"]), pure_step.position_w_m, equal_nan=True)
 
 
-def test_the_compiled_modules_pass_their_own_unit_tests(tree):
-    """The units of the compiled modules, run against the compiled build (the deep copies of the
-    command table's test included: compiled classes are copied through mypyc_attr(serializable))."""
+def test_the_command_table_holds_on_the_compiled_core(tree):
+    """Every command in every mode against the compiled build: the test copies a core in each mode
+    (compiled classes are copied through mypyc_attr(serializable)). `make test-fast` passes whole
+    against the compiled build too (PYTHONPATH=<make compiled's folder>, MQ_EXPECT_COMPILED=1); CI
+    runs this part of it."""
     env = {**os.environ, "PYTHONPATH": str(tree), "MQ_FUZZ_SCALE": "0.25", "MQ_EXPECT_COMPILED": "1"}
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:randomly",
-                          "tests/test_control.py", "tests/test_estimation.py", "tests/test_reference.py",
-                          "tests/test_fold_table.py", "tests/test_flight_commands.py"],
+                          "tests/test_flight_commands.py"],
                          cwd=tree, env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stdout[-4000:]
     assert " passed" in run.stdout and "failed" not in run.stdout

@@ -143,8 +143,17 @@ def run() -> list[tuple[str, str]]:
             ok = abs(rate - 400.0) <= 4.0 and latency is not None and float(latency.group(2)) <= 1.5
             rows.append(("  goal (issue 13): 400 Hz within 1 %, p99 ≤ 1.5 ms with two hogs", "met" if ok else "NOT met"))
             continue
-        rows.extend(_cpu_rows(r, ""))
-        rows.extend(_cpu_rows(_fly(0, tree), ", compiled core"))  # the same flight, right after
+        # The pure and the compiled core in turn, the least CPU of two flights each: the machine's
+        # speed drifts by tens of per cent from one minute to the next.
+        pure, compiled = [r], [_fly(0, tree)]
+        pure.append(_fly(0))
+        compiled.append(_fly(0, tree))
+        best_pure, best_compiled = min(pure, key=lambda f: f["cpu"]), min(compiled, key=lambda f: f["cpu"])
+        rows.extend(_cpu_rows(best_pure, ""))
+        rows.extend(_cpu_rows(best_compiled, ", compiled core"))
+        each = {name: ", ".join(f"{f['cpu'] / 400.0 * 1e6:.0f}" for f in flights) for name, flights in (("pure", pure), ("compiled", compiled))}
+        rows.append(("  compiled core against pure, same run", f"{best_compiled['cpu'] / best_pure['cpu'] * 100:.0f} % of the CPU "
+                                                              f"(µs a tick, in turn: pure {each['pure']}; compiled {each['compiled']})"))
         if latency:
             rows.append(("  goal: IMU → actuator p50 ≤ 0.4 ms, p99 ≤ 1 ms",
                          "met" if float(latency.group(1)) <= 0.4 and float(latency.group(2)) <= 1.0 else "NOT met"))
