@@ -377,7 +377,7 @@ def test_install_script_rejects_bad_options(tmp_path: Path) -> None:
 def test_a_compiled_install_says_what_it_builds_and_with_what(tmp_path: Path) -> None:
     """--compiled: the pure install (for the dependencies), mypy beside it, then setup.py compiling
     companion/native.py's modules; a real compiled install takes about a minute here, several on a
-    Pi (it was run by hand: 'flight core: compiled by mypyc (9 of 9 modules)', before the list grew to 14)."""
+    Pi (it was run by hand: 'flight core: compiled by mypyc (14 of 14 modules)', 4.5 min beside a full make test)."""
     root = tmp_path / "r"
     dry = _run_install(root, "--dry-run", "--compiled")
     assert not root.exists()
