@@ -255,3 +255,24 @@ def test_input_ages_are_logged(lockstep_flight):
     # Mocap at 100 Hz with 10 ms latency: a pose is never older than ~20 ms; the IMU is each tick's.
     assert 0.0 <= flying.mocap_age_s.min() and flying.mocap_age_s.max() < 0.025
     assert flying.imu_age_s.max() < 0.003
+
+
+def test_a_daemon_whose_log_reader_is_gone_flies_on_and_stops_on_sigterm(tmp_path):
+    """Its stderr's reader goes (the parent that started it died; a journal that went away): the
+    lines are dropped and counted, the loop flies on. Before, the first line raised BrokenPipeError
+    on the loop thread (the actuator frames stopped: the board's watchdog would have cut the motors
+    in flight), and the process then hung on SIGTERM until killed with -9."""
+    port = free_udp_port()
+    sim = Sim(tmp_path, "realtime", 12.0, port)
+    daemon = start_daemon(daemon_config(tmp_path, "wall"), sim, port)
+    assert "mq-companion: up" in daemon.stderr.readline()
+    daemon.stderr.close()  # before "armed", "mission started", ...: every later line has no reader
+    time.sleep(8.0)
+    alive = daemon.poll() is None
+    daemon.send_signal(signal.SIGTERM)
+    code = daemon.wait(timeout=20)  # a hang fails here
+    sim.finish(timeout=20)
+    assert alive and code == 0
+    flight = pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv")
+    assert flight.time_s.iloc[-1] - flight.time_s.iloc[0] > 7.0  # it ticked all along
+    assert (flight["mode"] == "mission").any()  # and flew the mission it was given, silently

@@ -123,6 +123,8 @@ class StageClock:
 class Daemon:
     """The shell around one FlightCore. `run()` until `stop()` (or a signal)."""
 
+    log_lost = 0  # log lines that could not be written (`log`); a class default: `log` may run before __init__ ends
+
     def __init__(self, config: DaemonConfig, params: vm.VehicleParams, core: FlightCore, mission=None,
                  autostart: bool = False, serial_port: str | None = None, mocap_port: int | None = None) -> None:
         import serial  # pyserial: the shell's dependency, not the core's
@@ -245,7 +247,14 @@ class Daemon:
         tmp.replace(self.state_file)
 
     def log(self, text: str) -> None:
-        print(f"mq-companion: {text}", file=sys.stderr, flush=True)
+        """One line on stderr (the journal, under systemd). A line that cannot be written (its
+        reader gone: EPIPE; stderr closed) is counted in `log_lost` and dropped: a log line must
+        never stop the loop (before, the first line after the reader went raised BrokenPipeError
+        on the loop thread, the actuator frames stopped, and the daemon then hung on SIGTERM)."""
+        try:
+            print(f"mq-companion: {text}", file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            self.log_lost += 1
 
     def stop(self, *_args) -> None:
         self.stopped = True
