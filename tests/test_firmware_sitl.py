@@ -80,7 +80,7 @@ def test_circle_morph_through_the_emulated_firmware_flies_within_its_bounds_and_
         rel, floor_m = (0.20, 0.004) if key.startswith("rms") else (0.50, 0.005)
         assert measured[key] <= in_process[key] * (1.0 + rel) + floor_m, (key, measured, in_process)
         assert measured[key] >= in_process[key] * (1.0 - rel), (key, measured, in_process)
-    assert truth.on_ground.iloc[-1] == 1 and truth.armed.iloc[-1] == 0  # landed, and the pins say motors off
+    assert_at_rest(truth)  # landed, and the pins say motors off
 
 
 def test_the_firmware_run_reports_its_board(firmware_flight):
@@ -126,6 +126,14 @@ def test_kill_9_in_flight_every_esc_pulse_is_at_minimum_within_100_ms_and_a_rest
     assert len(second) > 100 and set(second["mode"]) == {"disarmed"}  # it ran, and sent the board disarmed commands
 
 
+def assert_at_rest(truth) -> None:
+    """On the floor and disarmed over the run's last second. Not its last sample alone: resting with
+    the motors off, the plant's contact flag flickers (hops of 9 µm with the servo's pulses), and
+    since the actuation prediction the hang test's run ends on one of them."""
+    rest = truth[truth.time_s > truth.time_s.iloc[-1] - 1.0]
+    assert (rest.armed == 0).all() and rest.z_m.max() < 0.04 and rest.on_ground.mean() > 0.5, rest.describe()
+
+
 HANG_FLIGHT_S = 9.0  # the Makefile's HANG_FLIGHT_MS: that test build's loop() stops this long after power-on
 
 
@@ -151,4 +159,4 @@ def test_a_firmware_hang_in_flight_is_reset_by_the_avr_watchdog_and_the_daemon_l
     assert landing and landing[0][1] < 1.0, touchdowns  # it came down on the landing, softly
     after = truth[truth.time_s > boots[1] + 0.5]
     assert after.z_m.max() < hung.z_m.max() + 0.2  # and never climbed away after the reset
-    assert truth.on_ground.iloc[-1] == 1 and truth.armed.iloc[-1] == 0
+    assert_at_rest(truth)
