@@ -66,7 +66,10 @@ def fly_mission(tmp: Path, experiment: str) -> Flight:
         flight.run = mq_gcs("run", str(DEPLOY / "missions" / f"{experiment}.yaml"), "--vehicle", "sim1",
                             "--connect", endpoint, timeout=900.0)
     finally:
-        flight.sim_out, flight.sim_err = sim.finish()
+        # Ctrl-C, then its summary ("N boots", TX overruns). In a full `make test` beside two CPU hogs
+        # all three runs had printed all but that summary when the default 60 s ran out (and the
+        # simulator was killed); alone beside the hogs they finish at once. More time, not less checked.
+        flight.sim_out, flight.sim_err = sim.finish(timeout=180.0)
         flight.daemon_err = stop_daemon(daemon)
     return flight
 
