@@ -30,6 +30,7 @@ class Flight:
     def __init__(self, tmp: Path, name: str) -> None:
         self.tmp, self.name = tmp, name
         self.sim_out = self.sim_err = self.daemon_err = ""
+        self.sim_code: int | None = None
         self.run = None
 
     @property
@@ -67,9 +68,11 @@ def fly_mission(tmp: Path, experiment: str) -> Flight:
                             "--connect", endpoint, timeout=900.0)
     finally:
         # Ctrl-C, then its summary ("N boots", TX overruns). In a full `make test` beside two CPU hogs
-        # all three runs had printed all but that summary when the default 60 s ran out (and the
-        # simulator was killed); alone beside the hogs they finish at once. More time, not less checked.
+        # all three runs ended without that summary, with 60 s and with 180 s to print it; alone
+        # beside the hogs, or three at once on two workers, they print it at once. Not understood
+        # yet: the failure says how the simulator ended (its exit code and stderr).
         flight.sim_out, flight.sim_err = sim.finish(timeout=180.0)
+        flight.sim_code = sim.proc.returncode
         flight.daemon_err = stop_daemon(daemon)
     return flight
 
@@ -89,7 +92,8 @@ def test_the_experiment_flies_through_the_firmware_within_its_bounds(mission_fli
     flown, complete, _ = f.daemon_err.partition(f"info: mission '{f.name}' complete")
     assert complete, f.daemon_err[-3000:]
     assert "failsafe" not in flown, flown[-3000:]
-    assert "board: BOOT (protocol 1)" in f.sim_out and "1 boots" in f.sim_out, f.sim_out  # the board never restarted
+    assert "board: BOOT (protocol 1)" in f.sim_out and "1 boots" in f.sim_out, \
+        f"{f.sim_out}\nsimulator exit code {f.sim_code}, stderr:\n{f.sim_err[-3000:]}"  # the board never restarted
     assert "0 TX overruns" in f.sim_out, f.sim_out
     log = f.log
     mission = log[(log["mode"] == "mission") & (log.step_index >= 0)]
