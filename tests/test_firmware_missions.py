@@ -68,10 +68,10 @@ def fly_mission(tmp: Path, experiment: str) -> Flight:
                             "--connect", endpoint, timeout=900.0)
     finally:
         # Ctrl-C, then its summary ("N boots", TX overruns). In a full `make test` beside two CPU hogs
-        # all three runs ended without that summary, with 60 s and with 180 s to print it; alone
-        # beside the hogs, or three at once on two workers, they print it at once. Not understood
-        # yet: the failure says how the simulator ended (its exit code and stderr).
-        flight.sim_out, flight.sim_err = sim.finish(timeout=180.0)
+        # the firmware simulator did not end on Ctrl-C in 60 s, nor in 180 s (each test's set-up then
+        # took 210-224 s), and was killed before its summary; alone beside the hogs, or three at once
+        # on two workers, it ends at once. Not understood yet: the failure says how it ended.
+        flight.sim_out, flight.sim_err = sim.finish(timeout=60.0)
         flight.sim_code = sim.proc.returncode
         flight.daemon_err = stop_daemon(daemon)
     return flight
