@@ -4,8 +4,8 @@ The flight core is pure Python and stays so: every test runs it as such. The sam
 also be compiled to C extensions by mypyc (part of mypy, which has aarch64 wheels on PyPI), from
 the type annotations they already carry: `sudo deploy/install.sh --compiled` on the Pi, or
 `make compiled` for a build beside the checkout. The compiled modules compute the same numbers
-(`tests/test_compiled.py` flies both and compares them) at about 1.7× the speed of the pure
-ones (`make bench`, "compiled"). Compiled code checks the declared types of what pure code hands
+(`tests/test_compiled.py` flies both and compares them): `FlightCore.step` 1.65× faster than the
+pure one, the daemon's `core` stage about 18 % cheaper (`make bench`, "compiled"). Compiled code checks the declared types of what pure code hands
 it at run time: a list where a tuple is declared is a TypeError, which the tests would find.
 
 This file is read by `setup.py` without importing the package: keep it free of imports.

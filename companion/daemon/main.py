@@ -166,7 +166,6 @@ class Daemon:
         self.profile = False  # --profile: print the stage table at the end
         self._cpu0 = time.process_time()
         self._loop_cpu_s = 0.0  # the loop thread's CPU time while it ran (--profile)
-        self._shell_cpu_s: dict[int, float] = {}  # --profile: each ground-link shell's CPU time
         self.stopped = False
         self.mission_started = False
         # --autostart: converge, arm once the arming checks pass, start the mission (it takes off itself)
@@ -209,6 +208,7 @@ class Daemon:
         self.shells: list = []
         self.zenoh_error = ""  # why the Zenoh shell did not open ("" : it did, or it is off)
         self._open_shells()
+        self._shell_cpu_s = [0.0] * len(self.shells)  # --profile: each ground-link shell's CPU time
         self._write_state(running=True)
 
     def _open_shells(self) -> None:
@@ -422,7 +422,7 @@ class Daemon:
             except Exception as exc:  # a ground link must never take the loop down
                 self.log(f"{type(shell).__name__} failed: {exc!r}")
             if self.profile:
-                self._shell_cpu_s[k] = self._shell_cpu_s.get(k, 0.0) + time.thread_time() - t0
+                self._shell_cpu_s[k] += time.thread_time() - t0
             if not self.sensor_clock:
                 yield_gil()
 
@@ -710,8 +710,7 @@ class Daemon:
                      f"{self.gate.deferred} ticks deferred some, {self.gate.withdrawn} withdrawn")
         if self.profile:
             n = max(self.stats.ticks, 1)
-            shells = ", ".join(f"{type(shell).__name__} {self._shell_cpu_s.get(k, 0.0) / n * 1e6:.1f}"
-                               for k, shell in enumerate(self.shells))
+            shells = ", ".join(f"{type(shell).__name__} {cpu_s / n * 1e6:.1f}" for shell, cpu_s in zip(self.shells, self._shell_cpu_s))
             self.log(self.stages.report(self.stats.ticks, time.process_time() - self._cpu0, g.busy_s,
                                         self._loop_cpu_s)
                      + f"\n  the ground thread's CPU per tick: flight log {g.log_s / n * 1e6:.1f} µs, {shells or 'no shells'} µs")
