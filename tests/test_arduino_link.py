@@ -222,6 +222,26 @@ def test_round_trip_is_within_half_a_count(throttle, fold, accel, gyro) -> None:
     assert encode(cmd_out, 0) == encode(cmd_in, 0)  # quantisation is idempotent
 
 
+@settings(max_examples=examples(3000), deadline=None)
+@given(throttle=st.tuples(*[st.floats(-0.5, 1.5) | st.floats()] * 4), fold=st.floats(-10.0, 100.0) | st.floats(),
+       armed=st.booleans())
+def test_the_actuator_commands_fast_path_gives_what_the_checked_one_gives(throttle, fold, armed) -> None:
+    """The daemon's every frame takes ActuatorCommand.to_wire's float fast path: the same wire
+    integers as the field-by-field check, and the same refusal (NaN, inf, out of range)."""
+    cmd = ActuatorCommand(throttle, fold, armed)
+    try:
+        expected = cmd.checked_wire()
+    except ValueError:
+        with pytest.raises(ValueError):
+            cmd.to_wire()
+        with pytest.raises(ValueError):
+            encode(cmd, 0)
+    else:
+        assert cmd.to_wire() == expected
+        (back,) = Decoder(Direction.DOWN).feed(encode(cmd, 0))
+        assert back.to_wire() == expected
+
+
 def test_encoder_owns_a_wrapping_sequence_counter() -> None:
     enc = Encoder(first_seq=254)
     frames = [enc.encode(Ping(i)) for i in range(3)]

@@ -387,9 +387,10 @@ class Daemon:
         stages.mark(0)
         out = self.core.step(now, inputs)
         stages.mark(1)
-        act = out.actuators
+        act, params, throttle = out.actuators, self.params, vm.throttle_from_speed
+        w0, w1, w2, w3 = act.rotor_speed_rad_s
         frame = self.downlink.encode(wire.ActuatorCommand(
-            tuple(vm.throttle_from_speed(self.params, w) for w in act.rotor_speed_rad_s),
+            (throttle(params, w0), throttle(params, w1), throttle(params, w2), throttle(params, w3)),
             min(max(math.degrees(act.fold_servo_rad), 0.0), wire.FOLD_MAX_DEG), act.armed))
         # A plain write on the non-blocking fd (pyserial's write waits in select for its timeout:
         # ~70 µs a tick here). A full buffer or a vanished port must not hold or kill the loop: the

@@ -164,6 +164,20 @@ class ActuatorCommand:
 
     def to_wire(self) -> tuple[int, ...]:
         """Wire integers: four throttle counts, fold centi-degrees, flags."""
+        # The daemon's every tick: plain floats in range take two comparisons each (NaN fails
+        # them); anything else goes the checked way below, which names what is wrong.
+        t, fold_deg, armed = self.throttle, self.fold_servo_deg, self.armed
+        if type(t) is tuple and len(t) == 4 and type(fold_deg) is float and 0.0 <= fold_deg <= FOLD_MAX_DEG \
+                and (armed is True or armed is False):
+            t0, t1, t2, t3 = t
+            if type(t0) is float and type(t1) is float and type(t2) is float and type(t3) is float \
+                    and 0.0 <= t0 <= 1.0 and 0.0 <= t1 <= 1.0 and 0.0 <= t2 <= 1.0 and 0.0 <= t3 <= 1.0:
+                return (round(t0 * THROTTLE_SCALE), round(t1 * THROTTLE_SCALE), round(t2 * THROTTLE_SCALE),
+                        round(t3 * THROTTLE_SCALE), round(fold_deg * CENTI), 1 if armed else 0)
+        return self.checked_wire()
+
+    def checked_wire(self) -> tuple[int, ...]:
+        """``to_wire`` field by field, for any field types: ``ValueError`` names the bad one."""
         throttle = _vector("throttle", self.throttle, 4)
         counts = [_counts(f"throttle[{i}]", t, THROTTLE_SCALE, 0, THROTTLE_SCALE) for i, t in enumerate(throttle)]
         fold = _counts("fold_servo_deg", self.fold_servo_deg, CENTI, 0, round(FOLD_MAX_DEG * CENTI))
@@ -382,6 +396,7 @@ UpMessage = ImuSample | Battery | Status | Error | Pong
 Message = DownMessage | UpMessage
 MESSAGE_TYPES: tuple[type[Message], ...] = (ActuatorCommand, Ping, ImuSample, Battery, Status, Error, Pong)
 _BY_ID: dict[int, type[Message]] = {cls.ID: cls for cls in MESSAGE_TYPES}  # MsgId is an int: any id byte looks up
+_TYPES = frozenset(MESSAGE_TYPES)
 
 
 # --------------------------------------------------------------------------- framing
@@ -394,7 +409,7 @@ def crc16(data: bytes | bytearray) -> int:
 
 def to_wire(msg: Message) -> tuple[MsgId, tuple[int, ...]]:
     """The message id and wire integers of ``msg`` (validated; ``ValueError`` names a bad field)."""
-    if type(msg) not in _BY_ID.values():
+    if type(msg) not in _TYPES:
         raise TypeError(f"not an Arduino link message: {msg!r}")
     return msg.ID, msg.to_wire()
 
@@ -411,11 +426,12 @@ def encode(msg: Message, seq: int) -> bytes:
     Raises ``ValueError`` naming the field when a value is out of range, ``TypeError`` when
     ``msg`` is not a link message.
     """
-    seq = _integer("seq", seq, 0, 0xFF)
+    if type(seq) is not int or not 0 <= seq <= 0xFF:
+        seq = _integer("seq", seq, 0, 0xFF)
     msg_id, raw = to_wire(msg)
     payload = msg.FORMAT.pack(*raw)
     body = bytes((len(payload), msg_id, seq)) + payload
-    return SOF + body + crc16(body).to_bytes(2, "little")
+    return SOF + body + binascii.crc_hqx(body, 0xFFFF).to_bytes(2, "little")
 
 
 class Encoder:
