@@ -27,13 +27,14 @@ class FoldProfile:
     fold `fold_rad`; all start stretched at `fold_min_rad`."""
 
     __slots__ = ("fold_rad", "command_rad", "command_rate_rad_s", "command_accel_rad_s2", "target_rad",
-                 "target_rate_rad_s", "_history")
+                 "target_rate_rad_s", "_history", "_span_rad")
 
     def __init__(self, fold_min_rad: float) -> None:
         self.fold_rad = self.command_rad = self.target_rad = fold_min_rad
         self.target_rate_rad_s: float | None = None  # None: the default fold rate
         self.command_rate_rad_s = self.command_accel_rad_s2 = 0.0
         self._history: deque[tuple[float, float]] = deque()
+        self._span_rad = 0.0  # max - min of the fold over `_history`
 
     def aim(self, target_rad: float, rate_rad_s: float | None) -> None:
         """Fold toward `target_rad` at `rate_rad_s` (None: the default rate)."""
@@ -91,7 +92,7 @@ class FoldProfile:
             history.append((now, self.fold_rad))
             while history and now - history[0][0] > FOLD_FEEDBACK_WINDOW_S:
                 history.popleft()
-        lo = min(f for _, f in history)
-        hi = max(f for _, f in history)
-        tol = FOLD_FEEDBACK_TOL_RAD + (hi - lo)
+            # The window's span, only when it changes (one tick in eight at 400 Hz).
+            self._span_rad = max(f for _, f in history) - min(f for _, f in history)
+        tol = FOLD_FEEDBACK_TOL_RAD + self._span_rad
         self.fold_rad = min(max(self.fold_rad, measured_rad - tol), measured_rad + tol)
