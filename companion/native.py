@@ -14,6 +14,9 @@ This file is read by `setup.py` without importing the package: keep it free of i
 #: The modules a compiled build compiles (paths from the repository root): what the loop thread
 #: runs every tick, measured by `make bench`. Their classes carry `mypyc_attr(serializable=True)`,
 #: so that a compiled core deep-copies (the margins tool and the command-table test copy one).
+#: The messages (companion/messages.py) and the controller's types (companion/control/types.py)
+#: are frozen dataclasses built several times a tick: compiled, they are native classes, and the
+#: step ran 55 µs instead of 59 (the median of a circle-morph, two runs each in turn).
 #: Pure Python stay: the daemon's shells (companion/daemon/), the MAVLink code (pymavlink is
 #: untyped), the Arduino link (mypyc takes its messages' ClassVar constants for dataclass fields),
 #: the mission package (the ground station imports it: stdlib, numpy and PyYAML only), and the
@@ -21,6 +24,8 @@ This file is read by `setup.py` without importing the package: keep it free of i
 #: vehicle, gains), which compiled classes do not expose as it reads them.
 COMPILED_MODULES: tuple[str, ...] = (
     "companion/quaternion.py",
+    "companion/messages.py",
+    "companion/control/types.py",
     "companion/estimation.py",
     "companion/reference.py",
     "companion/cog_frame.py",
