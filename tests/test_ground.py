@@ -151,6 +151,43 @@ def test_a_ground_thread_that_falls_behind_loses_the_oldest_rows_counted_and_nev
     assert publish_s < 1.0  # 1300 hand-overs while the ground thread hung: none waited for it
 
 
+def test_the_mocap_tlog_is_written_on_the_ground_thread_every_frame_in_order_and_a_backlog_is_counted() -> None:
+    """The loop hands each mocap datagram over (`frame`) instead of writing the tlog itself: a
+    file write, its flush once a second (an fsync if configured) is I/O the loop must not wait for."""
+    frames, rows = [], []
+    release = threading.Event()
+
+    def write_frame(t, data):
+        release.wait(10)
+        frames.append((t, data, threading.get_ident()))
+
+    worker = GroundWorker(lambda t, ev: rows.append(t), lambda now, out: None, log=lambda text: None,
+                          inline=False, write_frame=write_frame)
+    worker.start()
+    for k in range(300):
+        worker.frame(k * 0.01, bytes([k % 256]))
+        worker.publish(k * 0.01, Out(k, ()))
+    release.set()
+    worker.stop()
+    assert [(t, d) for t, d, _ in frames] == [(k * 0.01, bytes([k % 256])) for k in range(300)]
+    writers = {ident for *_, ident in frames}
+    assert len(writers) == 1 and threading.get_ident() not in writers  # the ground thread, not the loop's
+    assert rows == list(range(300)) and worker.stats.dropped_frames == 0
+    # A ground thread stuck in a write: the loop's hand-overs never wait, the excess is counted.
+    release.clear()
+    worker = GroundWorker(lambda t, ev: None, lambda now, out: None, log=lambda text: None, inline=False,
+                          write_frame=write_frame)
+    worker.start()
+    worker.frame(0.0, b"x")
+    worker.publish(0.0, Out(0, ()))
+    time.sleep(0.1)
+    for k in range(QUEUE_TICKS * 4 + 100):
+        worker.frame(k * 0.001, b"y")
+    release.set()
+    worker.stop()
+    assert worker.stats.dropped_frames == 100
+
+
 def test_inline_mode_works_in_place_on_the_calling_thread() -> None:
     seen = []
     worker = GroundWorker(lambda t, ev: seen.append(("row", t, threading.get_ident())),

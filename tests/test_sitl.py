@@ -151,8 +151,14 @@ def test_realtime_flight_holds_the_loop_rate(tmp_path):
     _, err = daemon.communicate(timeout=20)
     sim.finish(timeout=20)
     assert daemon.returncode == 0, err
-    assert_holds_its_rate(err, pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv"))
+    flight = pd.read_csv(run_dirs(tmp_path)[-1] / "flight.csv")
+    assert_holds_its_rate(err, flight)
     assert "step 3/9: circle" in err or "step 2/9: hover" in err  # it was flying the mission
+    # The mocap tlog, written on the ground thread on the wall clock: every pose that came in.
+    dump = subprocess.run([sys.executable, str(BIN / "mavlogdump.py"), "--types", "ODOMETRY", "--source-component", "197",
+                           str(run_dirs(tmp_path)[-1] / "mavlink.tlog")], capture_output=True, text=True, check=True)
+    poses = int(re.search(r"mocap: poses=(\d+)", err).group(1))
+    assert poses > 500 and sum("ODOMETRY" in line for line in dump.stdout.splitlines()) == poses
 
 
 def test_kill_9_in_flight_the_arduino_watchdog_stops_the_motors_and_a_restart_stays_disarmed(tmp_path):

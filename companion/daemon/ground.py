@@ -209,6 +209,7 @@ class GroundStats:
     batches: int = 0
     rows: int = 0
     dropped_rows: int = 0  # outputs the ground thread never saw (it fell behind by QUEUE_TICKS)
+    dropped_frames: int = 0  # mocap datagrams not logged (the ground thread fell behind by 4 × QUEUE_TICKS)
     errors: int = 0
     busy_s: float = 0.0  # CPU time of the ground thread's work
     log_s: float = 0.0  # of which the flight log's rows
@@ -218,9 +219,12 @@ class GroundWorker:
     """Runs ``work(now, outputs)`` for every tick's outputs; on its own thread, or ``inline``."""
 
     def __init__(self, write_row: Callable[[Any, tuple], None], service: Callable[[float, Any], None],
-                 log: Callable[[str], None], inline: bool, nice: int = 0) -> None:
+                 log: Callable[[str], None], inline: bool, nice: int = 0,
+                 write_frame: Callable[[float, bytes], None] | None = None) -> None:
         self._write_row = write_row
         self._service = service
+        self._write_frame = write_frame  # the mocap tlog: each datagram the loop took (`frame`)
+        self._frames: deque = deque()
         self._log = log
         self.inline = inline
         self.nice = nice
@@ -242,6 +246,15 @@ class GroundWorker:
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         self._thread = threading.Thread(target=self._run, name="mq-ground", daemon=True)
         self._thread.start()
+
+    def frame(self, time_s: float, data: bytes) -> None:
+        """The loop thread's hand-over of a datagram it took, to be logged here with the next
+        outputs: a file write (and its flush once a second, an fsync if configured) is I/O the
+        loop must not wait for."""
+        if len(self._frames) < QUEUE_TICKS * 4:
+            self._frames.append((time_s, data))
+        else:
+            self.stats.dropped_frames += 1
 
     def publish(self, now: float, outputs) -> None:
         """The loop thread's hand-over: O(1), never blocks on the ground thread."""
@@ -299,8 +312,19 @@ class GroundWorker:
                 except OSError:  # BlockingIOError after a timeout: nothing to drain
                     pass
 
+    def _write_frames(self) -> None:
+        frames, write_frame = self._frames, self._write_frame
+        while frames:
+            time_s, data = frames.popleft()
+            if write_frame is not None:
+                try:
+                    write_frame(time_s, data)
+                except Exception as exc:
+                    self._error("the mocap tlog", exc)
+
     def _do(self, items: list) -> None:
         t0 = time.thread_time()
+        self._write_frames()
         events: list = []
         for now, out in items:
             try:
@@ -338,6 +362,8 @@ class GroundWorker:
         while self._thread.is_alive() and time.monotonic() < deadline:
             pump()
             self._thread.join(timeout=0.002)
+        if not self._thread.is_alive():
+            self._write_frames()  # any handed over after the last outputs
         self._thread = None
         for fd in (self._wake_r, self._wake_w):
             try:

@@ -203,7 +203,8 @@ class Daemon:
         self.gate = CoreGate()
         self.shell_core = core if self.sensor_clock else CoreProxy(core, self.gate)
         self.ground = GroundWorker(self._write_row, self._service_shells, self.log, inline=self.sensor_clock,
-                                   nice=OTHER_THREADS_NICE if config.loop.realtime_priority > 0 else 0)
+                                   nice=OTHER_THREADS_NICE if config.loop.realtime_priority > 0 else 0,
+                                   write_frame=self.tlog.write)
         # The ground-link shells (MAVLink, Zenoh): each is serviced with every tick's outputs
         # (`service(now, outputs)`) and says when it last heard a ground station
         # (`last_ground_s`, on the daemon's clock; −inf: never).
@@ -373,7 +374,7 @@ class Daemon:
             if k >= MOCAP_DATAGRAMS_PER_TICK:
                 self.mocap_flood += 1
                 continue
-            self.tlog.write(arrival_s + self.tlog_epoch_s, data)
+            self.ground.frame(arrival_s + self.tlog_epoch_s, data)  # the tlog is written on the ground thread
             self._pending_mocap.extend(self.mocap.feed(data, arrival_s))
 
     # --- the tick -------------------------------------------------------------------------
@@ -711,7 +712,8 @@ class Daemon:
         g = self.ground.stats
         if not self.ground.inline:
             self.log(f"ground thread: {g.rows} ticks in {g.batches} batches, {g.busy_s:.2f} s CPU, "
-                     f"{g.dropped_rows} ticks dropped, {g.errors} errors; core requests: {self.gate.calls} run, "
+                     f"{g.dropped_rows} ticks dropped{f', {g.dropped_frames} mocap frames not logged' if g.dropped_frames else ''}, "
+                     f"{g.errors} errors; core requests: {self.gate.calls} run, "
                      f"{self.gate.deferred} ticks deferred some, {self.gate.withdrawn} withdrawn")
         if self.profile:
             n = max(self.stats.ticks, 1)
