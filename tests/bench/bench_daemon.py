@@ -49,9 +49,10 @@ def _hog(stop_at: float) -> None:
         pass
 
 
-def _fly(hogs: int, tree: Path | None = None) -> dict:
+def _fly(hogs: int, tree: Path | None = None, profile: bool = True) -> dict:
     """The daemon flying circle-morph in real-time SITL, with `hogs` busy processes beside it; with
-    `tree`, the daemon runs the compiled flight core built there (tests/compiled.py)."""
+    `tree`, the daemon runs the compiled flight core built there (tests/compiled.py); with
+    `profile`, with --profile (its stage clocks cost CPU of their own: thread_time is a system call)."""
     with tempfile.TemporaryDirectory() as tmp, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -69,7 +70,7 @@ def _fly(hogs: int, tree: Path | None = None) -> dict:
         pty = sim.stdout.readline().split(": ", 1)[1].strip()
         daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(config), "--serial-port", pty,
                                    "--mocap-port", str(port), "--mission", str(ROOT / "deploy/missions/circle-morph-flight.yaml"),
-                                   "--autostart", "--profile"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   "--autostart", *(["--profile"] if profile else [])], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                   env={**os.environ, "PYTHONPATH": str(tree)} if tree else None)
         import multiprocessing
         hog_procs = [multiprocessing.Process(target=_hog, args=(time.monotonic() + SECONDS + 1.0,)) for _ in range(hogs)]
@@ -102,19 +103,23 @@ def _hardware_priority() -> None:
         pass
 
 
-def _cpu_rows(r: dict, label: str) -> list[tuple[str, str]]:
+def _cpu_rows(r: dict, label: str, profiled: dict) -> list[tuple[str, str]]:
+    """The CPU figures of `r` (a flight without --profile), the breakdown of `profiled` (one with it)."""
     per_tick_us = r["cpu"] / 400.0 * 1e6
     rows = [(f"daemon CPU, every thread{label}", f"{r['cpu'] * 100:5.1f} % of one core = {per_tick_us:.0f} µs per 2.5 ms tick "
                                                  f"(MAVLink to two links, Zenoh, flight log on; flight core: {r['build']})"),
             (f"Pi budget (× {PI_FACTOR:.0f}, README){label}",
              f"{per_tick_us * PI_FACTOR:.0f} µs of each 2500 µs tick = {per_tick_us * PI_FACTOR / 25.0:.0f} % of a Pi 4 core "
              f"(goal ≤ 20 %: {'met' if per_tick_us * PI_FACTOR / 25.0 <= 20.0 else 'NOT met'})")]
-    t = r["threads"]
+    t = profiled["threads"]
     if t:
         rows.append((f"  where it goes (--profile, CPU µs a tick){label}",
-                     f"loop thread {t.group(2)} (its stages {t.group(3)}, waiting and waking {t.group(4)}), "
+                     f"{t.group(1)} with --profile = loop thread {t.group(2)} (its stages {t.group(3)}, waiting and waking {t.group(4)}), "
                      f"ground thread {t.group(5)}, other threads {t.group(6)}"))
-    for name, wall_us, cpu_us, worst_ms in r["stages"]:
+    ground = re.search(r"the ground thread's CPU per tick: ([^\n]*)", profiled["err"])
+    if ground:
+        rows.append((f"  the ground thread's work (--profile, CPU a tick){label}", ground.group(1)))
+    for name, wall_us, cpu_us, worst_ms in profiled["stages"]:
         rows.append((f"  loop thread, stage '{name}'{label}", f"CPU {float(cpu_us):6.1f} µs, wall {float(wall_us):6.1f} µs (mean), "
                                                                f"worst wall {float(worst_ms):.2f} ms"))
     return rows
@@ -167,14 +172,17 @@ def run() -> list[tuple[str, str]]:
             ok = abs(rate - 400.0) <= 4.0 and latency is not None and float(latency.group(2)) <= 1.5
             rows.append(("  goal (issue 13): 400 Hz within 1 %, p99 ≤ 1.5 ms with two hogs", "met" if ok else "NOT met"))
             continue
-        # The pure and the compiled core in turn, the least CPU of two flights each: the machine's
-        # speed drifts by tens of per cent from one minute to the next.
-        pure, compiled = [r], [_fly(0, tree)]
-        pure.append(_fly(0))
-        compiled.append(_fly(0, tree))
+        # The pure and the compiled core in turn, the least CPU of two flights each without
+        # --profile (the machine's speed drifts by tens of per cent from one minute to the next);
+        # the breakdown from a flight with it (this first one for the pure core).
+        profiled_compiled = _fly(0, tree)
+        pure, compiled = [], []
+        for _ in range(2):
+            pure.append(_fly(0, profile=False))
+            compiled.append(_fly(0, tree, profile=False))
         best_pure, best_compiled = min(pure, key=lambda f: f["cpu"]), min(compiled, key=lambda f: f["cpu"])
-        rows.extend(_cpu_rows(best_pure, ""))
-        rows.extend(_cpu_rows(best_compiled, ", compiled core"))
+        rows.extend(_cpu_rows(best_pure, "", r))
+        rows.extend(_cpu_rows(best_compiled, ", compiled core", profiled_compiled))
         each = {name: ", ".join(f"{f['cpu'] / 400.0 * 1e6:.0f}" for f in flights) for name, flights in (("pure", pure), ("compiled", compiled))}
         wake = fresh_process(_WAKE)
         rows.append(("  FlightCore.step's CPU, back to back / after a 2 ms sleep",
