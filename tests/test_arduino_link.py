@@ -5,6 +5,7 @@ shared vectors (tests/vectors/arduino_frames.json) and the sketch's C++ frame co
 
 from __future__ import annotations
 
+import binascii
 import dataclasses
 import json
 import math
@@ -240,6 +241,37 @@ def test_the_actuator_commands_fast_path_gives_what_the_checked_one_gives(thrott
         assert cmd.to_wire() == expected
         (back,) = Decoder(Direction.DOWN).feed(encode(cmd, 0))
         assert back.to_wire() == expected
+
+
+def _imu_frame(seq: int, t: int, raw: tuple[int, ...], fault: int) -> bytes:
+    """An IMU frame from wire integers (-32768 allowed: the invalid axis), spoiled by `fault`:
+    0 none, 1 a bad CRC, 2 a Battery id in the IMU's place, 3 a downlink id, 4 a wrong length byte."""
+    payload = ImuSample.FORMAT.pack(t, *raw)
+    msg_id = {2: 0x82, 3: 0x01}.get(fault, 0x81)
+    body = bytearray((len(payload), msg_id, seq)) + payload
+    if fault == 4:
+        body[0] = 12
+    crc = binascii.crc_hqx(bytes(body), 0xFFFF) ^ (1 if fault == 1 else 0)
+    return b"\xa5\x5a" + bytes(body) + crc.to_bytes(2, "little")
+
+
+@settings(max_examples=examples(1500), deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 255), st.integers(0, 2**32 - 1),
+                          st.tuples(*[st.integers(-32768, 32767)] * 6), st.sampled_from([0, 0, 0, 1, 2, 3, 4]),
+                          st.booleans()), min_size=1, max_size=30))
+def test_one_imu_frame_a_read_decodes_as_the_same_bytes_in_one_stream(frames) -> None:
+    """The uplink decoder's fast path (a read that is exactly one IMU frame, the daemon's every
+    tick) gives the messages and counters that the general path gives for the same bytes."""
+    chunks = []
+    for seq, t, raw, fault, tail in frames:
+        frame = _imu_frame(seq, t, raw, fault)
+        chunks += [frame[:5], frame[5:]] if tail else [frame]  # some split: the general path mid-stream
+    one_by_one = Decoder(Direction.UP)
+    msgs = [m for chunk in chunks for m in one_by_one.feed(chunk)]
+    at_once = Decoder(Direction.UP)
+    assert msgs == at_once.feed(b"".join(chunks))
+    assert one_by_one.stats == at_once.stats and one_by_one.pending_bytes == at_once.pending_bytes
+    assert one_by_one.stats.frames_ok == sum(1 for _, _, raw, fault, _ in frames if fault == 0 and min(raw) > -32768)
 
 
 def test_encoder_owns_a_wrapping_sequence_counter() -> None:

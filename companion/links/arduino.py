@@ -397,6 +397,10 @@ Message = DownMessage | UpMessage
 MESSAGE_TYPES: tuple[type[Message], ...] = (ActuatorCommand, Ping, ImuSample, Battery, Status, Error, Pong)
 _BY_ID: dict[int, type[Message]] = {cls.ID: cls for cls in MESSAGE_TYPES}  # MsgId is an int: any id byte looks up
 _TYPES = frozenset(MESSAGE_TYPES)
+_IMU_FORMAT = ImuSample.FORMAT
+_IMU_PAYLOAD = _IMU_FORMAT.size
+_IMU_FRAME_SIZE = OVERHEAD + _IMU_PAYLOAD
+_SOF0, _SOF1 = SOF
 
 
 # --------------------------------------------------------------------------- framing
@@ -509,6 +513,21 @@ class Decoder:
         """Append ``data`` (any bytes-like object) to the stream; return the messages it
         completes, in order. Never raises on the content of the bytes."""
         buf, n = self._buf, self._n
+        if not buf and len(data) == _IMU_FRAME_SIZE and self._direction is Direction.UP:
+            # The daemon's every tick: one whole IMU frame read on its own. The same checks and
+            # counts as below, in fewer steps (the general path costs it ~4× as much after the
+            # loop's sleep); anything else about it takes the general path.
+            if data[0] == _SOF0 and data[1] == _SOF1 and data[2] == _IMU_PAYLOAD and data[3] == MsgId.IMU_SAMPLE \
+                    and binascii.crc_hqx(data[2:-2], 0xFFFF) == data[-2] | data[-1] << 8:
+                time_us, ax, ay, az, gx, gy, gz = _IMU_FORMAT.unpack_from(data, 5)
+                if ax > -32768 and ay > -32768 and az > -32768 and gx > -32768 and gy > -32768 and gz > -32768:
+                    seq, last = data[4], self._last_seq
+                    if last is not None and seq != (last + 1) & 0xFF:
+                        n["seq_gaps"] += 1
+                    self._last_seq = seq
+                    n["frames_ok"] += 1
+                    return [ImuSample(time_us, (ax / ACCEL_SCALE, ay / ACCEL_SCALE, az / ACCEL_SCALE),
+                                      (gx / GYRO_SCALE, gy / GYRO_SCALE, gz / GYRO_SCALE))]
         buf += data
         out: list[Message] = []
         i, size = 0, len(buf)
