@@ -170,5 +170,5 @@ def test_floods_a_long_mission_and_spoofed_poses_do_not_move_the_hovering_vehicl
 
     # The loop thread's own work per tick stayed bounded through it all.
     stages = {m.group(1): float(m.group(2)) for m in re.finditer(r"^\s+(\w+)\s+wall\s+[\d.]+ µs\s+CPU\s+[\d.]+ µs\s+worst wall\s+([\d.]+) ms", err, re.M)}
-    assert set(stages) >= {"inputs", "core", "actuators", "ground"}, err
+    assert set(stages) >= {"inputs", "core", "actuators", "mocap", "ground"}, err
     assert max(stages.values()) < 10.0, stages

@@ -64,7 +64,7 @@ class LoopStats:
     imu_samples: int = 0  # IMU samples taken (time-stamped and not dropped)
 
 
-STAGES = ("inputs", "core", "actuators", "ground")  # what a tick's work is made of (--profile)
+STAGES = ("inputs", "core", "actuators", "mocap", "ground")  # what a tick's work is made of (--profile)
 
 
 class StageClock:
@@ -408,11 +408,16 @@ class Daemon:
             if self._write_errors in (1, 10, 100, 1000, 10000):
                 self.log(f"serial write failed: {error} ({self._write_errors} times)")
         stages.mark(2)
+        # The mocap socket once the frame is out: a pose that came in is fused on the next tick
+        # (2.5 ms later; the estimator fuses it at its capture time, from its history), and the
+        # IMU sample's way to the actuators does not wait for the decode of one.
+        self._drain_udp(now)
+        stages.mark(3)
         self.gate.run_pending(now)  # what the ground links asked of the core, between two ticks
         self.ground.publish(now, out)
         if self.autostart and not self.mission_started and self.mission is not None:
             self._autostart(now, out.telemetry)
-        stages.mark(3)
+        stages.mark(4)
         self.stats.ticks += 1
 
     # --- the ground side (its own thread on the wall clock) -------------------------------------
@@ -565,7 +570,6 @@ class Daemon:
                 next_slot = now + period
             self.stats.worst_late_s = max(self.stats.worst_late_s, now - last_tick - period)
             worst_gap = max(worst_gap, now - last_tick)
-            self._drain_udp(now)
             self.tick(now)
             last_tick = now
             interval = self.notifier.watchdog_interval_s or 0.5
@@ -661,13 +665,11 @@ class Daemon:
                 # the gap and the failsafes see it. Then the sample's own tick.
                 while next_tick < t - 1e-9:
                     self.stages.start()
-                    self._drain_udp(next_tick)
                     self.tick(next_tick)
                     next_tick += self.period
                 self._take_imu(msg, t, 0.0)
                 if t + 1e-9 >= next_tick:
                     self.stages.start()
-                    self._drain_udp(t)
                     self.tick(t)
                     self._wall_check(t, backlog)
                     next_tick += self.period
