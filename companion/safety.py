@@ -36,7 +36,10 @@ class Action(enum.IntEnum):
 
     @property
     def label(self) -> str:
-        return self.name.lower()
+        return _ACTION_LABELS[self]  # every tick's telemetry: an enum's name is a slow descriptor
+
+
+_ACTION_LABELS = {action: action.name.lower() for action in Action}
 
 
 @dataclass(frozen=True, slots=True)
