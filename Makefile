@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 # the ones on the wall clock (real-time SITL, the browser) then run alone, as they would fly.
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: setup lint test test-fast fuzz demo figures bench compiled robustness attack browser clean firmware firmware-tools
+.PHONY: setup lint test test-fast fuzz demo figures bench bench-tools compiled robustness attack browser clean firmware firmware-tools
 
 # The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
 CHROMIUM := /usr/bin/chromium
@@ -66,8 +66,15 @@ demo: $(STAMP)
 figures: $(STAMP)
 	$(BIN)/mq-sim demo
 
-bench: $(STAMP) firmware
+# valgrind counts the daemon's instructions a tick (tests/bench/bench_daemon.py): a figure that
+# repeats under load, where the CPU times drift by tens of per cent.
+bench: $(STAMP) firmware bench-tools
 	$(BIN)/python tests/bench/run.py
+
+bench-tools:
+	@command -v valgrind >/dev/null 2>&1 || { echo "installing Debian's valgrind for make bench"; \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get update -q && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q valgrind; }
 
 # The flight core compiled by mypyc beside the checkout (build/compiled/<hash>/, companion/native.py
 # lists the modules); run anything against it with PYTHONPATH=<the folder it prints>. On the Pi:

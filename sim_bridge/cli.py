@@ -256,9 +256,13 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"mq-sim: {exc}", file=sys.stderr)
         return 2
+    if not args.reply_timeout > 0.0:
+        print(f"mq-sim: --reply-timeout must be positive seconds, not {args.reply_timeout!r}", file=sys.stderr)
+        return 2
     master, _slave, path = open_pty()
     config = SitlConfig(lockstep=args.lockstep, mocap_port=args.mocap_port, mocap_kind=args.mocap_kind,
-                        loop_rate_hz=args.loop_rate_hz, duration_s=args.duration, seed=args.seed)
+                        loop_rate_hz=args.loop_rate_hz, duration_s=args.duration, seed=args.seed,
+                        reply_timeout_s=args.reply_timeout)
     if args.daemon_loss is not None and not (args.firmware and args.lockstep):
         print("mq-sim: --daemon-loss needs --firmware and --lockstep", file=sys.stderr)
         return 2
@@ -414,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     sitl.add_argument("--loop-rate-hz", type=float, default=400.0, help="the daemon's loop rate (lockstep)")
     sitl.add_argument("--duration", type=float, default=60.0, help="simulated seconds")
     sitl.add_argument("--seed", type=int, default=0)
+    sitl.add_argument("--reply-timeout", type=float, default=30.0, metavar="S",
+                      help="lockstep: wall seconds without an actuator frame before the daemon counts as gone "
+                           "(default 30; longer for a daemon under a debugger or valgrind)")
     sitl.add_argument("--truth-log", help="CSV of the true pose at 100 Hz")
     sitl.add_argument("--faults", metavar="FILE", help="a fault schedule: [[faults]] tables (sim_bridge/faults.py)")
     sitl.add_argument("--firmware", nargs="?", const=str(FIRMWARE_ELF), metavar="ELF",

@@ -218,7 +218,7 @@ class Sitl:
                 if got >= wait_for:
                     return
                 if time.monotonic() >= deadline:
-                    raise TimeoutError(f"no actuator frame from the daemon for {self.config.reply_timeout_s:.0f} s "
+                    raise TimeoutError(f"no actuator frame from the daemon for {self.config.reply_timeout_s:g} s "
                                        f"(simulated time {now_s:.3f} s)")
                 if self.arduino.last_command is None and last_out:
                     self._write(last_out)

@@ -307,3 +307,20 @@ def test_ctrl_c_ends_a_simulator_started_with_sigint_ignored_and_it_says_what_th
     assert "latency: no samples" in out, out  # the summary a run ends with
     truth = pd.read_csv(tmp_path / "truth.csv")
     assert 0.5 < truth.time_s.iloc[-1] < 60.0  # it flew, and stopped when told
+
+
+def test_a_lockstep_simulator_waits_as_long_as_it_is_told_for_a_daemon_and_says_so_when_none_comes(tmp_path):
+    """`--reply-timeout`: a daemon under valgrind or a debugger takes minutes to open the port, and
+    the default 30 s ended the run under it (`make bench` counts the daemon's instructions so)."""
+    port = free_udp_port()
+    start = time.monotonic()
+    run = subprocess.run([str(BIN / "mq-sim"), "sitl", "--lockstep", "--world", str(WORLD), "--duration", "5",
+                          "--mocap-port", str(port), "--reply-timeout", "1.5"], capture_output=True, text=True, cwd=ROOT,
+                         timeout=60)
+    waited = time.monotonic() - start
+    assert run.returncode == 1, run.stderr
+    assert "no actuator frame from the daemon for 1.5 s (simulated time 0.000 s)" in run.stderr
+    assert waited >= 1.5  # it waited the time it was given (no upper bound: the machine may be busy)
+    bad = subprocess.run([str(BIN / "mq-sim"), "sitl", "--lockstep", "--reply-timeout", "0"], capture_output=True,
+                         text=True, cwd=ROOT, timeout=60)
+    assert bad.returncode == 2 and "--reply-timeout must be positive seconds, not 0.0" in bad.stderr

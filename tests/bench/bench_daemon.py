@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -94,6 +95,51 @@ def _fly(hogs: int, tree: Path | None = None, profile: bool = True) -> dict:
     return {"times": times, "cpu": cpu, "err": err, "threads": threads, "build": build.group(1) if build else "?", "sim_out": sim_out, "stages": stages,
             "overruns": re.search(r"stopped after (\d+) ticks, (\d+) overruns", err),
             "latency": re.search(r"p50 ([\d.]+) ms p99 ([\d.]+) ms over (\d+)", sim_out)}
+
+
+def _instructions(seconds: float, tree: Path | None = None) -> tuple[int, int]:
+    """(ticks, instructions) of the whole daemon under callgrind, flying circle-morph in lockstep
+    SITL for `seconds` (the sensor clock: the ground links and the flight log run in place, so
+    every instruction of a tick is counted, whatever else the machine is doing)."""
+    env = {**os.environ, "PYTHONPATH": str(tree)} if tree else None
+    with tempfile.TemporaryDirectory() as tmp, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+        probe.close()
+        config = Path(tmp) / "companion.toml"
+        text = (ROOT / "deploy" / "config" / "sitl.toml").read_text()
+        text = re.sub(r'directory = "[^"]*"', f'directory = "{tmp}/logs"', text)
+        text = text.replace('"../vehicle.toml"', f'"{ROOT}/deploy/vehicle.toml"').replace('"../gains.toml"', f'"{ROOT}/deploy/gains.toml"')
+        config.write_text(text)
+        sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--lockstep", "--duration", str(seconds), "--mocap-port", str(port),
+                                "--reply-timeout", "1500"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        pty = sim.stdout.readline().split(": ", 1)[1].strip()
+        out = Path(tmp) / "callgrind.out"
+        daemon = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", "--cache-sim=no",
+                                 str(BIN / "python"), str(BIN / "mq-companion"), "--config", str(config), "--serial-port", pty,
+                                 "--mocap-port", str(port), "--mission", str(ROOT / "deploy/missions/circle-morph-flight.yaml"),
+                                 "--autostart"], capture_output=True, text=True, env=env, timeout=3000)
+        sim.communicate(timeout=120)
+        ticks = re.search(r"stopped after (\d+) ticks", daemon.stderr)
+        total = re.search(r"^(?:summary|totals): (\d+)", out.read_text(errors="replace"), re.M) if out.exists() else None
+        if not ticks or not total:
+            raise RuntimeError(f"the daemon under callgrind did not finish its flight:\n{daemon.stderr[-2000:]}")
+        return int(ticks.group(1)), int(total.group(1))
+
+
+def _instruction_rows(tree: Path) -> list[tuple[str, str]]:
+    """Instructions per tick, pure and compiled core: two flights each (2 and 4 s), the difference
+    per tick (start-up cancels). The CPU figures drift by tens of per cent with the machine; this one
+    repeats within a few per cent, so it is the figure to compare two versions of the code by."""
+    if shutil.which("valgrind") is None:
+        return [("daemon instructions a tick (callgrind)", "valgrind is not installed (apt-get install valgrind; make bench does)")]
+    rows = []
+    for label, build in (("", None), (", compiled core", tree)):
+        (t1, i1), (t2, i2) = _instructions(2.0, build), _instructions(4.0, build)
+        rows.append((f"daemon instructions a tick (callgrind, lockstep SITL){label}",
+                     f"{(i2 - i1) / (t2 - t1) / 1e3:.0f} k (every thread: the ground links and the flight log run in "
+                     f"place on the sensor clock; the flights' difference over {t2 - t1} ticks)"))
+    return rows
 
 
 def _hardware_priority() -> None:
@@ -194,6 +240,7 @@ def run() -> list[tuple[str, str]]:
         if latency:
             rows.append(("  goal: IMU → actuator p50 ≤ 0.4 ms, p99 ≤ 1 ms",
                          "met" if float(latency.group(1)) <= 0.4 and float(latency.group(2)) <= 1.0 else "NOT met"))
+        rows.extend(_instruction_rows(tree))
         base = _sleep_loop_jitter(400.0, 4.0) * 1e3
         rows.append(("baseline: a bare 400 Hz sleep loop, lateness", f"p50 {np.percentile(base, 50):.3f} ms, "
                                                                      f"p99 {np.percentile(base, 99):.3f} ms, max {base.max():.3f} ms"))
