@@ -106,6 +106,8 @@ class CoreGate:
         """On the loop thread, after a tick: up to ``max_per_tick`` requests, oldest first."""
         self.now = now
         queue = self._queue
+        if not queue:  # most ticks (an empty popleft raises, and an exception costs the loop more)
+            return
         for _ in range(self.max_per_tick):
             try:
                 request = queue.popleft()
@@ -215,13 +217,20 @@ class GroundStats:
     log_s: float = 0.0  # of which the flight log's rows
 
 
+def _no_clock() -> float:
+    return 0.0
+
+
 class GroundWorker:
     """Runs ``work(now, outputs)`` for every tick's outputs; on its own thread, or ``inline``."""
 
     def __init__(self, write_row: Callable[[Any, tuple], None], service: Callable[[float, Any], None],
                  log: Callable[[str], None], inline: bool, nice: int = 0,
-                 write_frame: Callable[[float, bytes], None] | None = None) -> None:
+                 write_frame: Callable[[float, bytes], None] | None = None, cpu_clock: bool = True) -> None:
         self._write_row = write_row
+        # `stats.busy_s` and `log_s` from the thread's CPU clock (thread_time is a system call,
+        # several µs each on a virtual machine): the daemon asks for them with --profile only.
+        self._cpu_clock = time.thread_time if cpu_clock else _no_clock
         self._service = service
         self._write_frame = write_frame  # the mocap tlog: each datagram the loop took (`frame`)
         self._frames: deque = deque()
@@ -238,6 +247,10 @@ class GroundWorker:
         os.set_blocking(self._wake_w, False)
         os.set_blocking(self._wake_r, False)  # drained after select: a timeout must not block in read
         self._thread: threading.Thread | None = None
+
+    def cpu_clock(self, on: bool) -> None:
+        """Measure `stats.busy_s` and `log_s` (on) or not (they stay 0), before `start`."""
+        self._cpu_clock = time.thread_time if on else _no_clock
 
     def start(self) -> None:
         """Before the loop thread takes SCHED_FIFO: a thread inherits its creator's policy."""
@@ -323,7 +336,8 @@ class GroundWorker:
                     self._error("the mocap tlog", exc)
 
     def _do(self, items: list) -> None:
-        t0 = time.thread_time()
+        clock = self._cpu_clock
+        t0 = clock()
         self._write_frames()
         events: list = []
         for now, out in items:
@@ -332,7 +346,7 @@ class GroundWorker:
             except Exception as exc:
                 self._error("the flight log", exc)
             events.extend(out.events)
-        self.stats.log_s += time.thread_time() - t0
+        self.stats.log_s += clock() - t0
         if not self.inline:
             yield_gil()
         for event in events:
@@ -345,7 +359,7 @@ class GroundWorker:
             self._error("a ground link", exc)
         self.stats.batches += 1
         self.stats.rows += len(items)
-        self.stats.busy_s += time.thread_time() - t0
+        self.stats.busy_s += clock() - t0
 
     def _error(self, what: str, exc: Exception) -> None:
         self.stats.errors += 1

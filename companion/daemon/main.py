@@ -204,7 +204,7 @@ class Daemon:
         self.shell_core = core if self.sensor_clock else CoreProxy(core, self.gate)
         self.ground = GroundWorker(self._write_row, self._service_shells, self.log, inline=self.sensor_clock,
                                    nice=OTHER_THREADS_NICE if config.loop.realtime_priority > 0 else 0,
-                                   write_frame=self.tlog.write)
+                                   write_frame=self.tlog.write, cpu_clock=False)
         # The ground-link shells (MAVLink, Zenoh): each is serviced with every tick's outputs
         # (`service(now, outputs)`) and says when it last heard a ground station
         # (`last_ground_s`, on the daemon's clock; −inf: never).
@@ -713,7 +713,8 @@ class Daemon:
                  f"foreign_systems={foreign_frames} flood_dropped={self.mocap_flood}")
         g = self.ground.stats
         if not self.ground.inline:
-            self.log(f"ground thread: {g.rows} ticks in {g.batches} batches, {g.busy_s:.2f} s CPU, "
+            self.log(f"ground thread: {g.rows} ticks in {g.batches} batches, "
+                     f"{f'{g.busy_s:.2f} s CPU, ' if self.profile else ''}"
                      f"{g.dropped_rows} ticks dropped{f', {g.dropped_frames} mocap frames not logged' if g.dropped_frames else ''}, "
                      f"{g.errors} errors; core requests: {self.gate.calls} run, "
                      f"{self.gate.deferred} ticks deferred some, {self.gate.withdrawn} withdrawn")
@@ -780,6 +781,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     daemon.profile = args.profile
     daemon.stages.cpu = args.profile  # the CPU time of each stage too (~1 µs a mark)
+    daemon.ground.cpu_clock(args.profile)  # and the ground thread's
     daemon.run(args.max_ticks)
     return 0
 
