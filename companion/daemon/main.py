@@ -376,6 +376,8 @@ class Daemon:
                 continue
             self.ground.frame(arrival_s + self.tlog_epoch_s, data)  # the tlog is written on the ground thread
             self._pending_mocap.extend(self.mocap.feed(data, arrival_s))
+            if not self._udp_poll.poll(0):  # the usual one datagram: an empty recvfrom would raise (2× the cost)
+                return
 
     # --- the tick -------------------------------------------------------------------------
 
@@ -408,10 +410,14 @@ class Daemon:
             if self._write_errors in (1, 10, 100, 1000, 10000):
                 self.log(f"serial write failed: {error} ({self._write_errors} times)")
         stages.mark(2)
-        # The mocap socket once the frame is out: a pose that came in is fused on the next tick
-        # (2.5 ms later; the estimator fuses it at its capture time, from its history), and the
-        # IMU sample's way to the actuators does not wait for the decode of one.
-        self._drain_udp(now)
+        # On the wall clock the mocap socket is read once the frame is out: a pose that came in
+        # is fused on the next tick (2.5 ms later; the estimator fuses it at its capture time,
+        # from its history), and the IMU sample's way to the actuators does not wait for the
+        # decode of one. In lockstep it is read before the tick (_run_sensor_clock): once the
+        # frame is out the simulator runs on and sends the next poses, and which of them a read
+        # after the write would find depends on the machine's timing, not on the flight.
+        if not self.sensor_clock:
+            self._drain_udp(now)
         stages.mark(3)
         self.gate.run_pending(now)  # what the ground links asked of the core, between two ticks
         self.ground.publish(now, out)
@@ -665,11 +671,13 @@ class Daemon:
                 # the gap and the failsafes see it. Then the sample's own tick.
                 while next_tick < t - 1e-9:
                     self.stages.start()
+                    self._drain_udp(next_tick)
                     self.tick(next_tick)
                     next_tick += self.period
                 self._take_imu(msg, t, 0.0)
                 if t + 1e-9 >= next_tick:
                     self.stages.start()
+                    self._drain_udp(t)
                     self.tick(t)
                     self._wall_check(t, backlog)
                     next_tick += self.period
