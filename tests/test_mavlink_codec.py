@@ -275,7 +275,7 @@ def test_streams_follow_interval_requests() -> None:
 # --- the rule -------------------------------------------------------------------------------------
 
 #: The sans-IO MAVLink modules that never see a vehicle, and what they must not import to stay so.
-CODEC_MODULES = ("mavlink_wire", "mavlink_codec", "mavlink_telemetry", "mavlink_mission")
+CODEC_MODULES = ("mavlink_wire", "mavlink_pack", "mavlink_codec", "mavlink_telemetry", "mavlink_mission")
 VEHICLE_SIDE = ("companion.commands", "companion.flight", "companion.links.mavlink_gcs",
                 "companion.links.mavlink_commands", "companion.daemon")
 

@@ -8,10 +8,18 @@ caller passes ``now`` (``tick``). Nothing raises on any input bytes: what is bad
 (``LinkStats``) and dropped. The codec is pymavlink's generated dialect
 ``pymavlink.dialects.v20.common`` (never ``mavutil``).
 
+Outgoing frames are framed here (``emit_payload``: header, sequence number, checksum with the
+message's CRC_EXTRA, signature) from a payload packed once for every link
+(companion/links/mavlink_pack.py); ``emit`` takes a pymavlink message (the answers, a few a
+second) and frames its payload the same way, so one link's frames share one sequence and one
+signing clock. tests/test_mavlink_pack.py holds every frame to pymavlink's own.
+
 Signing (https://mavlink.io/en/guide/message_signing.html): per link, from a 32-byte key.
-Outgoing frames are signed by pymavlink's own signing on the link's transmit ``MAVLink``
-object. Incoming signatures are checked here, not by pymavlink's ``decode``: pymavlink records
-a stream's timestamp *before* it checks the signature (``check_signature``), so one forged frame
+An outgoing frame is signed as pymavlink signs (``MAVLink_message.sign_packet``): incompat flag
+1, then the link id, a 6-byte timestamp that goes up by one every frame and never falls behind
+the link's clock, and the first 6 bytes of SHA-256(key + frame + link id + timestamp).
+Incoming signatures are checked here, not by pymavlink's ``decode``: pymavlink records a
+stream's timestamp *before* it checks the signature (``check_signature``), so one forged frame
 with a far-future timestamp would lock the real ground station out as "replayed". Here a
 timestamp is recorded only for a frame whose signature is good. On a signed link, unsigned
 frames are accepted only for reading (HEARTBEAT, parameter reads, MAV_CMD_REQUEST_MESSAGE), so
@@ -26,6 +34,8 @@ from dataclasses import dataclass, fields
 from typing import Iterator, cast
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from companion.links.mavlink_pack import x25_crc
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1: MAVSDK only finds an autopilot on component 1
 MAX_QUEUE = 2000  # frames queued for one link at most (older ones are dropped, counted)
@@ -44,6 +54,8 @@ MAX_SIGNING_STREAMS = 256  # streams whose last timestamp is remembered (a flood
 _V1, _V2 = 0xFE, 0xFD
 _SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _SIG_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+_TIMESTAMP_MASK = (1 << 48) - 1  # a signature's timestamp is 6 bytes (pymavlink keeps the low 6 of 8)
+_BYTE = [bytes((i,)) for i in range(256)]
 
 
 def load_signing_key(path: str) -> bytes:
@@ -124,13 +136,16 @@ class MavlinkWire:
         self.system_id = system_id
         self.stats = stats if stats is not None else LinkStats()
         self._rx = mavlink.MAVLink(file=None)  # never given the key: signatures are checked here
-        self._tx = mavlink.MAVLink(file=None, srcSystem=system_id, srcComponent=COMPONENT_ID)
+        self._payloads = mavlink.MAVLink(file=None)  # packs an answer's payload (``emit``); never signs
         self.signing_key = signing_key
-        if signing_key is not None:
-            s = self._tx.signing
-            s.secret_key, s.sign_outgoing, s.link_id = signing_key, True, signing_link_id
+        self.signing_link_id = signing_link_id
+        self.seq = 0  # the next outgoing frame's sequence number
+        # the bytes of an outgoing header after the magic that do not change: length, flags, seq come first
+        self._flags = _BYTE[_SIGNED if signing_key is not None else 0] + b"\x00"
+        self._source = _BYTE[system_id & 0xFF] + _BYTE[COMPONENT_ID]
         self.unix_offset_s = unix_offset_s  # daemon clock → Unix time, for signing timestamps
         self._sign_ts = 0
+        self._tx_ts = 0  # the next outgoing signature's timestamp
         self._streams_ts: dict[tuple[int, int, int], int] = {}
         self._queue: list[bytes] = []
 
@@ -141,24 +156,46 @@ class MavlinkWire:
         ts = signing_timestamp(now + self.unix_offset_s)
         if ts > self._sign_ts:
             self._sign_ts = ts
-        if self.signing_key is not None and self._tx.signing.timestamp < self._sign_ts:
-            self._tx.signing.timestamp = self._sign_ts
+        if self._tx_ts < self._sign_ts:
+            self._tx_ts = self._sign_ts
 
     # --- sending ----------------------------------------------------------------------------
 
-    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        frame = cast(bytes, msg.pack(self._tx))
-        self._tx.seq = (self._tx.seq + 1) & 0xFF  # pymavlink's pack() does not advance it
-        self.stats.frames_out += 1
-        self.stats.bytes_out += len(frame)
+    def frame(self, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
+        """The next frame of this link around ``payload`` (already truncated), signed when the link has a key."""
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
+        head = b"".join((b"\xfd", _BYTE[len(payload)], self._flags, _BYTE[seq], self._source,
+                         (msg_id & 0xFFFFFF).to_bytes(3, "little")))
+        body = head + payload
+        frame = body + x25_crc(body[1:] + _BYTE[crc_extra]).to_bytes(2, "little")
+        key = self.signing_key
+        if key is not None:
+            ts = self._tx_ts
+            self._tx_ts = ts + 1
+            frame += _BYTE[self.signing_link_id] + (ts & _TIMESTAMP_MASK).to_bytes(6, "little")
+            frame += hashlib.sha256(key + frame).digest()[:6]
+        stats = self.stats
+        stats.frames_out += 1
+        stats.bytes_out += len(frame)
         return frame
 
-    def emit(self, msg: mavlink.MAVLink_message) -> None:
-        """Pack ``msg`` into the queue (the oldest frame dropped, counted, when it is full)."""
+    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        """The next frame of this link carrying ``msg`` (its payload as pymavlink packs it)."""
+        msg.pack(self._payloads)
+        return self.frame(msg.get_msgId(), msg.crc_extra, cast(bytes, msg.get_payload()))  # msg.id: a field of some
+
+    def emit_payload(self, msg_id: int, crc_extra: int, payload: bytes) -> None:
+        """Frame ``payload`` into the queue (the oldest frame dropped, counted, when it is full)."""
         if len(self._queue) >= MAX_QUEUE:
             self._queue.pop(0)
             self.stats.queue_dropped += 1
-        self._queue.append(self.pack(msg))
+        self._queue.append(self.frame(msg_id, crc_extra, payload))
+
+    def emit(self, msg: mavlink.MAVLink_message) -> None:
+        """Pack ``msg`` into the queue (the oldest frame dropped, counted, when it is full)."""
+        msg.pack(self._payloads)
+        self.emit_payload(msg.get_msgId(), msg.crc_extra, cast(bytes, msg.get_payload()))
 
     def take(self) -> list[bytes]:
         out, self._queue = self._queue, []
