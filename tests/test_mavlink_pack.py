@@ -6,6 +6,7 @@ truncation, the checksum or its CRC_EXTRA, the signature) fails these."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from typing import Any
@@ -15,9 +16,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.flight import FlightCore, FlightInputs
+from companion.links import mavlink_telemetry as telem
+from companion.links.geodesy import GeoOrigin
+from companion.links.mavlink_gcs import GcsLink, MavlinkGcs
 from companion.links.mavlink_pack import PayloadPacker, packer, x25_crc
 from companion.links.mavlink_telemetry import DEFAULT_RATES_HZ
 from companion.links.mavlink_wire import COMPONENT_ID, MavlinkWire, signing_timestamp
+from companion.messages import ImuSample, LinkStatus, MocapPose
+from companion.params import build_registry
+from companion.vehicle import VehicleParams
 from tests.fuzzing import examples
 
 C = mavlink
@@ -223,3 +231,116 @@ def test_each_packer_is_built_from_pymavlinks_tables(msg_id: int) -> None:
     p = packer(msg_id)
     assert isinstance(p, PayloadPacker) and packer(msg_id) is p  # made once
     assert (p.msg_id, p.crc_extra, p.name) == (msg_id, cls.crc_extra, cls.msgname)
+
+
+# --- what a link sends: every stream against pymavlink's encoding of the same telemetry ------------
+
+ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+
+
+def _vehicle() -> tuple[FlightCore, MavlinkGcs, list[GcsLink]]:
+    core = FlightCore(VehicleParams())
+    gcs = MavlinkGcs(build_registry(core.settings), origin=ORIGIN)
+    links = [gcs.link("a", unix_offset_s=UNIX_OFFSET_S),
+             gcs.link("b", signing_key=KEY, signing_link_id=2, unix_offset_s=UNIX_OFFSET_S)]
+    return core, gcs, links
+
+
+def _step(core: FlightCore, k: int) -> Any:
+    t = k * 0.0025
+    mocap = (MocapPose(t - 0.01, (0.3, -0.2, 0.05), (0.9659258, 0.0, 0.0, 0.2588190)),) if k % 4 == 0 else ()
+    imu = (ImuSample(t, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.01)),)
+    return core.step(t, FlightInputs(mocap, imu, LinkStatus(0.0, False, 12.4, None, 0.0, True)))
+
+
+def _expected(link: GcsLink, gcs: MavlinkGcs, now: float, telemetry: Any, frame: bytes) -> bytes | None:
+    """pymavlink's frame of the stream ``frame`` carries, made from the same telemetry with the same
+    sequence number (and signature block): None for a message that is not one of the shared streams."""
+    [msg] = mavlink.MAVLink(None).parse_buffer(frame)
+    mid = msg.get_msgId()
+    if mid not in telem.SHARED_PAYLOADS and mid != C.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+        return None
+    ms = link.boot_ms(now)
+    if mid == C.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+        [ref] = [m for m in telem.fold_messages(ms, telemetry) if m.name == msg.name]
+    else:
+        ref = telem.telemetry_message(mid, telemetry, telem.StreamContext(now, ms, UNIX_OFFSET_S, gcs.home_w_m,
+                                                                         gcs.origin))
+    signed = link.signing_key is not None
+    mav = _pymavlink(1, link.signing_key, frame[-13], int.from_bytes(frame[-12:-6], "little")) if signed \
+        else _pymavlink(1)
+    mav.seq = msg.get_seq()
+    return bytes(ref.pack(mav))
+
+
+def test_every_stream_a_link_sends_is_pymavlinks_frame_of_the_same_telemetry() -> None:
+    """Three links, one signed, 3 s of a converged vehicle: each telemetry frame is the one pymavlink
+    packs from ``telemetry_message`` — though a payload is packed once for the links that share it."""
+    core, gcs, links = _vehicle()
+    links.append(gcs.link("c", unix_offset_s=UNIX_OFFSET_S))
+    links[2].boot_ms(-0.1)  # c's boot time is 100 ms ahead of a's and b's: a payload of theirs is not c's
+    seen: dict[str, set[int]] = {link.name: set() for link in links}
+    for k in range(1200):
+        out = _step(core, k)
+        gcs.observe(out.telemetry, core)
+        now = k * 0.0025
+        for link in links:
+            for frame in link.service(now, out.telemetry, out.events, core):
+                expected = _expected(link, gcs, now, out.telemetry, frame)
+                if expected is not None:
+                    assert frame == expected
+                    seen[link.name].add(frame[7] | frame[8] << 8 | frame[9] << 16)
+    assert out.telemetry.estimate.converged and gcs.home_w_m is not None
+    shared = {mid for mid in telem.SHARED_PAYLOADS if links[0].streams.interval_us(mid) > 0}
+    assert seen["a"] == seen["b"] == seen["c"] == shared | {C.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT}  # HOME, GPI too
+    assert all(link.stats.unencodable == 0 for link in links)
+
+
+_ODD = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e3, 1e3), st.just(math.nan),
+                 st.just(1e30), st.just(0.0))
+_VEC = st.tuples(_ODD, _ODD, _ODD)
+
+
+@settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(position=_VEC, velocity=_VEC, rate=_VEC, quat=st.tuples(_ODD, _ODD, _ODD, _ODD), fold=_ODD,
+       battery=_ODD, remaining=st.one_of(_ODD, st.floats(0.0, 1.0)), home=st.one_of(st.none(), _VEC))
+def test_odd_telemetry_is_sent_as_pymavlink_would_or_counted(position, velocity, rate, quat, fold, battery, remaining,
+                                                             home) -> None:
+    """NaN, inf and huge values: each stream is pymavlink's frame of the same values, or — where
+    encoding them fails (an int field from NaN, a float past float32) — not sent and counted."""
+    core, gcs, links = _vehicle()
+    out = _step(core, 0)
+    t = out.telemetry
+    est = dataclasses.replace(t.estimate, position_w_m=position, velocity_w_m_s=velocity, rate_b_rad_s=rate,
+                              attitude_wxyz=quat, converged=True)
+    t = dataclasses.replace(t, estimate=est, fold_rad=fold, fold_command_rad=fold, battery_v=battery,
+                            battery_remaining=remaining)
+    gcs.home_w_m = home
+    for link in links:
+        frames = link.service(0.0, t, (), core)  # the first service: every stream is due
+        sent = set()
+        all_sent = {frame[7] | frame[8] << 8 | frame[9] << 16 for frame in frames}
+        for frame in frames:
+            expected = _expected(link, gcs, 0.0, t, frame)
+            if expected is not None:
+                assert frame == expected
+                sent.add(frame[7] | frame[8] << 8 | frame[9] << 16)
+        refused = 0
+        for mid in telem.SHARED_PAYLOADS | {C.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT}:
+            if link.streams.interval_us(mid) <= 0:
+                continue
+            try:  # what pymavlink makes of the same values
+                if mid == C.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+                    [m.pack(_pymavlink()) for m in telem.fold_messages(0, t)]
+                    ok = True
+                else:
+                    msg = telem.telemetry_message(mid, t, telem.StreamContext(0.0, 0, UNIX_OFFSET_S, home, ORIGIN))
+                    ok = msg is not None and bool(msg.pack(_pymavlink()))
+                    if msg is None:
+                        continue
+            except (struct.error, ValueError, OverflowError):
+                ok = False
+            assert (mid in sent) == ok, mid
+            refused += not ok
+        # SYS_STATUS is the link's own (its counters): a battery voltage below 0 V cannot be carried either
+        assert link.stats.unencodable == refused + (C.MAVLINK_MSG_ID_SYS_STATUS not in all_sent)

@@ -24,6 +24,7 @@ sockets, no clock, no threads; neither call raises on any input bytes: what is b
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -36,11 +37,17 @@ from companion.links.geodesy import GeoOrigin
 from companion.links.mavlink_codec import MISSION_ID_PREFIX, REPOSITION_ID
 from companion.links.mavlink_commands import CommandHandler, MissionCommands
 from companion.links.mavlink_mission import MissionItem, MissionTransfer, Plan, Site, items_from_mission
+from companion.links.mavlink_pack import packer
 from companion.links.mavlink_wire import LinkStats, MavlinkWire
 from companion.messages import Event, Mode
 from companion.params import INT32, GroundParams, ParamError, ParamRegistry
 
 PARAMS_PER_SERVICE = 2  # parameter list pacing: at a 400 Hz loop, the whole list in ~0.2 s
+_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+#: The streams packed once for every link (companion/links/mavlink_pack.py), the fold state's too.
+_SHARED = telem.SHARED_PAYLOADS | {_NAMED_VALUE_FLOAT}
+#: What encoding a value a message cannot carry raises (pymavlink's struct, int() of NaN or inf).
+_UNENCODABLE = (struct.error, ValueError, OverflowError, TypeError)
 
 
 class Vehicle(Protocol):
@@ -102,6 +109,9 @@ class MavlinkGcs:
         self._reached_seq = -1
         self._mapped: tuple[Any, Plan, Site] | None = None
         self.vehicle_fold: tuple[float, float, float] = (0.0, math.radians(70.0), math.radians(50.0))
+        # The streams' payloads last packed, for the next link due at the same moment (GcsLink._payloads):
+        # message id → ((telemetry, boot ms, now, home, origin), payloads).
+        self.payloads: dict[int, tuple[tuple[Any, int, float, Any, Any], tuple[bytes, ...] | None]] = {}
 
     def link(self, name: str = "gcs", *, signing_key: bytes | None = None, signing_link_id: int = 0,
              unix_offset_s: float = 0.0) -> GcsLink:
@@ -470,13 +480,46 @@ class GcsLink:
         return self.wire.take()
 
     def _stream(self, now: float, mid: int, telemetry: Any, vehicle: Vehicle) -> bool:
-        if mid == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            for msg in telem.fold_messages(self.boot_ms(now), telemetry):
-                self.send(msg)
-            return True
-        msg = self.encode(now, mid, telemetry, vehicle)
-        self.send(msg)
-        return msg is not None
+        """Queue stream ``mid``; False if it has nothing to send yet. A value the message cannot
+        carry drops that message (counted: ``unencodable``), never the link's other streams."""
+        try:
+            if mid in _SHARED:
+                payloads = self._payloads(now, mid, telemetry)
+                if payloads is None:
+                    return False
+                crc_extra = packer(mid).crc_extra
+                for payload in payloads:
+                    self.wire.emit_payload(mid, crc_extra, payload)
+                return True
+            msg = self.encode(now, mid, telemetry, vehicle)  # SYS_STATUS, MISSION_CURRENT: this link's own
+            self.send(msg)
+            return msg is not None
+        except _UNENCODABLE:
+            self.stats.unencodable += 1
+            return True  # the stream's next period tries again
+
+    def _payloads(self, now: float, mid: int, t: Any) -> tuple[bytes, ...] | None:
+        """Stream ``mid``'s payloads at ``now``: packed once for every link that sends it with the same
+        telemetry, boot time, home and origin (the links of one round, whose boot times agree)."""
+        self.last_telemetry = t
+        ms = self.boot_ms(now)
+        gcs = self.gcs
+        home, origin = gcs.home_w_m, gcs.origin
+        last = gcs.payloads.get(mid)
+        if last is not None:
+            key = last[0]
+            if key[0] is t and key[1] == ms and key[2] == now and key[3] is home and key[4] is origin:
+                return last[1]
+        payloads: tuple[bytes, ...] | None
+        if mid == _NAMED_VALUE_FLOAT:
+            nvf = packer(mid)
+            payloads = tuple(nvf.pack(fields) for fields in telem.fold_fields(ms, t))
+        else:
+            ctx = telem.StreamContext(now, ms, self.wire.unix_offset_s, home, origin)
+            payload = telem.telemetry_payload(mid, t, ctx)
+            payloads = (payload,) if payload is not None else None
+        gcs.payloads[mid] = ((t, ms, now, home, origin), payloads)
+        return payloads
 
     def requested(self, now: float, mid: int, vehicle: Vehicle) -> mavlink.MAVLink_message | None:
         """MAV_CMD_REQUEST_MESSAGE's answer: the message ``mid`` now (None: this vehicle has none)."""

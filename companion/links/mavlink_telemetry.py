@@ -1,9 +1,12 @@
 """MAVLink telemetry for ground tools, sans-IO and vehicle-free: the streams and their schedule.
 
-``telemetry_message(mid, telemetry, ctx)`` encodes one telemetry stream from the core's
-``Telemetry`` and a ``StreamContext`` (the times, home and the geodetic origin); SYS_STATUS comes
-from the core's ``Health`` (``sys_status_message``), the fold state as NAMED_VALUE_FLOAT
-(``fold_messages``). ``Streams`` is one link's schedule of them, which SET_MESSAGE_INTERVAL
+``telemetry_fields(mid, telemetry, ctx)`` gives one telemetry message's fields (in the order of
+pymavlink's constructor) from the core's ``Telemetry`` and a ``StreamContext`` (the times, home
+and the geodetic origin); SYS_STATUS comes from the core's ``Health`` (``sys_status_fields``),
+the fold state as NAMED_VALUE_FLOAT (``fold_fields``). ``telemetry_payload`` packs them without
+a pymavlink object (companion/links/mavlink_pack.py: a payload the link frames for every ground
+link), ``telemetry_message`` makes pymavlink's message of them (an answer to
+MAV_CMD_REQUEST_MESSAGE; the tests). ``Streams`` is one link's schedule of them, which SET_MESSAGE_INTERVAL
 changes. Every position, velocity, attitude and rate goes through companion/links/frames.py
 (ENU/FLU inside, NED/FRD on the wire), every latitude and longitude through
 companion/links/geodesy.py. The requests and the other messages are companion/links/mavlink_codec.py's.
@@ -13,13 +16,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.links.frames import enu_flu_to_ned_frd, enu_to_ned, euler_ned_frd_from_attitude, flu_to_frd
 from companion.links.geodesy import GeoOrigin, geodetic_from_ned, to_deg_e7
 from companion.links.mavlink_codec import UINT16_MAX
+from companion.links.mavlink_pack import packer
 from companion.links.mavlink_wire import LinkStats
 from companion.messages import Mode
 from companion.quaternion import quat_rotate
@@ -27,6 +31,8 @@ from companion.safety import (check_battery, check_estimator, check_geofence, ch
                               check_mocap_fresh, check_serial_link)
 
 _UINT64 = 0xFFFFFFFFFFFFFFFF
+
+Fields = Sequence[Any]  # one message's field values, in the order of pymavlink's constructor
 
 # --- streams ----------------------------------------------------------------------
 
@@ -54,21 +60,31 @@ MAX_RATE_HZ = 100.0  # a faster request is clamped to this
 HEARTBEAT_PERIOD_S = 1.0
 
 
-def origin_message(origin: GeoOrigin | None, now: float) -> mavlink.MAVLink_message | None:
+def origin_fields(origin: GeoOrigin | None, now: float) -> Fields | None:
     if origin is None:
         return None
-    return mavlink.MAVLink_gps_global_origin_message(to_deg_e7(origin.latitude_deg), to_deg_e7(origin.longitude_deg),
-                                                     int(round(origin.altitude_m * 1000.0)),
-                                                     int(now * 1e6) & _UINT64)
+    return (to_deg_e7(origin.latitude_deg), to_deg_e7(origin.longitude_deg), int(round(origin.altitude_m * 1000.0)),
+            int(now * 1e6) & _UINT64)
+
+
+def origin_message(origin: GeoOrigin | None, now: float) -> mavlink.MAVLink_message | None:
+    fields = origin_fields(origin, now)
+    return mavlink.MAVLink_gps_global_origin_message(*fields) if fields is not None else None
+
+
+_FOLD_NAME, _FOLD_COMMAND_NAME = FOLD_NAME.encode(), FOLD_COMMAND_NAME.encode()
+
+
+def fold_fields(boot_ms: int, t: Any, command_too: bool = True) -> list[Fields]:
+    """NAMED_VALUE_FLOAT FOLD_DEG (and FOLD_CMD) from ``Telemetry`` ``t``."""
+    out: list[Fields] = [(boot_ms, _FOLD_NAME, math.degrees(t.fold_rad))]
+    if command_too:
+        out.append((boot_ms, _FOLD_COMMAND_NAME, math.degrees(t.fold_command_rad)))
+    return out
 
 
 def fold_messages(boot_ms: int, t: Any, command_too: bool = True) -> list[mavlink.MAVLink_message]:
-    """NAMED_VALUE_FLOAT FOLD_DEG (and FOLD_CMD) from ``Telemetry`` ``t``."""
-    out = [mavlink.MAVLink_named_value_float_message(boot_ms, FOLD_NAME.encode(), math.degrees(t.fold_rad))]
-    if command_too:
-        out.append(mavlink.MAVLink_named_value_float_message(boot_ms, FOLD_COMMAND_NAME.encode(),
-                                                             math.degrees(t.fold_command_rad)))
-    return out
+    return [mavlink.MAVLink_named_value_float_message(*f) for f in fold_fields(boot_ms, t, command_too)]
 
 
 # --- telemetry ------------------------------------------------------------------------------
@@ -96,42 +112,43 @@ def geodetic(origin: GeoOrigin | None, p_w_m: tuple[float, float, float]) -> tup
     return to_deg_e7(lat), to_deg_e7(lon), int(round(alt * 1000.0))
 
 
-def _attitude(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
+def _attitude(t: Any, ctx: StreamContext) -> Fields:
     est = t.estimate
     roll, pitch, yaw = euler_ned_frd_from_attitude(est.attitude_wxyz)
     p, q, r = flu_to_frd(est.rate_b_rad_s)
-    return mavlink.MAVLink_attitude_message(ctx.boot_ms, roll, pitch, yaw, p, q, r)
+    return (ctx.boot_ms, roll, pitch, yaw, p, q, r)
 
 
-def _attitude_quaternion(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
+def _attitude_quaternion(t: Any, ctx: StreamContext) -> Fields:
     est = t.estimate
     qn = enu_flu_to_ned_frd(est.attitude_wxyz)
     p, q, r = flu_to_frd(est.rate_b_rad_s)
-    return mavlink.MAVLink_attitude_quaternion_message(ctx.boot_ms, qn[0], qn[1], qn[2], qn[3], p, q, r,
-                                                       (0.0, 0.0, 0.0, 0.0))
+    return (ctx.boot_ms, qn[0], qn[1], qn[2], qn[3], p, q, r, (0.0, 0.0, 0.0, 0.0))
 
 
-def _local_position_ned(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
+def _local_position_ned(t: Any, ctx: StreamContext) -> Fields:
     est = t.estimate
     x, y, z = enu_to_ned(est.position_w_m)
     vx, vy, vz = enu_to_ned(est.velocity_w_m_s)
-    return mavlink.MAVLink_local_position_ned_message(ctx.boot_ms, x, y, z, vx, vy, vz)
+    return (ctx.boot_ms, x, y, z, vx, vy, vz)
 
 
-def _odometry(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
+_UNKNOWN_COVARIANCE = (math.nan,) + (0.0,) * 20  # ODOMETRY: NaN first means "unknown"
+
+
+def _odometry(t: Any, ctx: StreamContext) -> Fields:
     c, est = mavlink, t.estimate
     x, y, z = enu_to_ned(est.position_w_m)
     q_wb = est.attitude_wxyz
     v_b = quat_rotate((q_wb[0], -q_wb[1], -q_wb[2], -q_wb[3]), est.velocity_w_m_s)  # world → body (FLU)
     vx, vy, vz = flu_to_frd(v_b)
     p, q, r = flu_to_frd(est.rate_b_rad_s)
-    unknown = (math.nan,) + (0.0,) * 20
-    return c.MAVLink_odometry_message(ctx.now_us, c.MAV_FRAME_LOCAL_NED, c.MAV_FRAME_BODY_FRD, x, y, z,
-                                      enu_flu_to_ned_frd(q_wb), vx, vy, vz, p, q, r, unknown, unknown, 0,
-                                      c.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if est.converged else 0)
+    unknown = _UNKNOWN_COVARIANCE
+    return (ctx.now_us, c.MAV_FRAME_LOCAL_NED, c.MAV_FRAME_BODY_FRD, x, y, z, enu_flu_to_ned_frd(q_wb), vx, vy, vz,
+            p, q, r, unknown, unknown, 0, c.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if est.converged else 0)
 
 
-def _battery_status(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
+def _battery_status(t: Any, ctx: StreamContext) -> Fields:
     c = mavlink
     volts = t.battery_v
     cells = [UINT16_MAX] * 10
@@ -139,15 +156,15 @@ def _battery_status(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
         cells[0] = min(int(volts * 1000.0), UINT16_MAX - 1)
     remaining = _remaining_percent(t)
     state = c.MAV_BATTERY_CHARGE_STATE_UNDEFINED if remaining < 0 else c.MAV_BATTERY_CHARGE_STATE_OK
-    return c.MAVLink_battery_status_message(0, c.MAV_BATTERY_FUNCTION_ALL, c.MAV_BATTERY_TYPE_LIPO, 0x7FFF,
-                                            cells, -1, -1, -1, remaining, 0, state, [0, 0, 0, 0], 0, 0)
+    return (0, c.MAV_BATTERY_FUNCTION_ALL, c.MAV_BATTERY_TYPE_LIPO, 0x7FFF, cells, -1, -1, -1, remaining, 0, state,
+            (0, 0, 0, 0), 0, 0)
 
 
 def _remaining_percent(t: Any) -> int:
     return int(round(t.battery_remaining * 100.0)) if math.isfinite(t.battery_remaining) else -1
 
 
-def _extended_sys_state(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
+def _extended_sys_state(t: Any, ctx: StreamContext) -> Fields:
     c = mavlink
     if t.mode == Mode.TAKEOFF:
         landed = c.MAV_LANDED_STATE_TAKEOFF
@@ -157,26 +174,25 @@ def _extended_sys_state(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
         landed = c.MAV_LANDED_STATE_ON_GROUND
     else:
         landed = c.MAV_LANDED_STATE_IN_AIR
-    return c.MAVLink_extended_sys_state_message(c.MAV_VTOL_STATE_UNDEFINED, landed)
+    return (c.MAV_VTOL_STATE_UNDEFINED, landed)
 
 
-def _home_position(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message | None:
+def _home_position(t: Any, ctx: StreamContext) -> Fields | None:
     home = ctx.home_w_m
     if home is None:
         return None
     x, y, z = enu_to_ned(home)
     lat, lon, alt = geodetic(ctx.origin, home)
-    return mavlink.MAVLink_home_position_message(lat, lon, alt, x, y, z, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
-                                                 ctx.now_us)
+    return (lat, lon, alt, x, y, z, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, ctx.now_us)
 
 
-def _actuator_output_status(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
+def _actuator_output_status(t: Any, ctx: StreamContext) -> Fields:
     outputs = list(t.rotor_speed_rad_s) + [math.degrees(t.fold_rad), math.degrees(t.fold_command_rad)]
     outputs += [0.0] * (32 - len(outputs))
-    return mavlink.MAVLink_actuator_output_status_message(ctx.now_us, 0b111111, outputs)
+    return (ctx.now_us, 0b111111, outputs)
 
 
-def _global_position_int(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message | None:
+def _global_position_int(t: Any, ctx: StreamContext) -> Fields | None:
     if ctx.origin is None:
         return None
     est = t.estimate
@@ -185,9 +201,8 @@ def _global_position_int(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message 
     vn, ve, vd = enu_to_ned(est.velocity_w_m_s)
     yaw = euler_ned_frd_from_attitude(est.attitude_wxyz)[2]
     heading = int(math.degrees(yaw) % 360.0 * 100.0) % 36000
-    return mavlink.MAVLink_global_position_int_message(ctx.boot_ms, lat, lon, alt,
-                                                       int((est.position_w_m[2] - home_z) * 1000.0),
-                                                       _cm_s(vn), _cm_s(ve), _cm_s(vd), heading)
+    return (ctx.boot_ms, lat, lon, alt, int((est.position_w_m[2] - home_z) * 1000.0), _cm_s(vn), _cm_s(ve), _cm_s(vd),
+            heading)
 
 
 def _cm_s(v_m_s: float) -> int:
@@ -195,13 +210,14 @@ def _cm_s(v_m_s: float) -> int:
     return max(-32767, min(32767, int(v_m_s * 100.0)))
 
 
-def _system_time(t: Any, ctx: StreamContext) -> mavlink.MAVLink_message:
+def _system_time(t: Any, ctx: StreamContext) -> Fields:
     unix_us = int((ctx.now_s + ctx.unix_offset_s) * 1e6)
-    return mavlink.MAVLink_system_time_message(max(0, unix_us) & _UINT64, ctx.boot_ms)
+    return (max(0, unix_us) & _UINT64, ctx.boot_ms)
 
 
-#: The telemetry messages made from ``Telemetry`` alone (SYS_STATUS and MISSION_CURRENT need more).
-TELEMETRY_ENCODERS: dict[int, Callable[[Any, StreamContext], mavlink.MAVLink_message | None]] = {
+#: The telemetry messages made from ``Telemetry`` alone (SYS_STATUS and MISSION_CURRENT need more):
+#: each gives the message's fields, or None when there is nothing to send (no home, no origin yet).
+TELEMETRY_FIELDS: dict[int, Callable[[Any, StreamContext], Fields | None]] = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE: _attitude,
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _attitude_quaternion,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position_ned,
@@ -211,19 +227,44 @@ TELEMETRY_ENCODERS: dict[int, Callable[[Any, StreamContext], mavlink.MAVLink_mes
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
     mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: _actuator_output_status,
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position_int,
-    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: lambda t, ctx: origin_message(ctx.origin, ctx.now_s),
+    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: lambda t, ctx: origin_fields(ctx.origin, ctx.now_s),
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
 }
 
 
-def telemetry_message(mid: int, t: Any, ctx: StreamContext) -> mavlink.MAVLink_message | None:
-    """One telemetry message from ``Telemetry`` ``t`` (None if there is none for ``mid``, or not yet)."""
-    encoder = TELEMETRY_ENCODERS.get(mid)
+#: The streams whose payload depends on the link only through its boot time (``StreamContext``'s
+#: other fields are the vehicle's): one payload serves every link that sends it at that moment.
+#: SYSTEM_TIME carries the link's own Unix offset.
+SHARED_PAYLOADS = frozenset(TELEMETRY_FIELDS) - {mavlink.MAVLINK_MSG_ID_SYSTEM_TIME}
+
+
+def telemetry_fields(mid: int, t: Any, ctx: StreamContext) -> Fields | None:
+    """One telemetry message's fields from ``Telemetry`` ``t`` (None if there is none for ``mid``, or not yet)."""
+    encoder = TELEMETRY_FIELDS.get(mid)
     return encoder(t, ctx) if encoder is not None else None
+
+
+def telemetry_message(mid: int, t: Any, ctx: StreamContext) -> mavlink.MAVLink_message | None:
+    """pymavlink's message of ``telemetry_fields`` (None as there)."""
+    fields = telemetry_fields(mid, t, ctx)
+    return mavlink.mavlink_map[mid](*fields) if fields is not None else None
+
+
+def telemetry_payload(mid: int, t: Any, ctx: StreamContext) -> bytes | None:
+    """The packed payload of ``telemetry_fields`` (None as there); raises what packing them raises
+    (``struct.error``, ValueError or OverflowError on a value the message cannot carry)."""
+    fields = telemetry_fields(mid, t, ctx)
+    return packer(mid).pack(fields) if fields is not None else None
 
 
 def sys_status_message(t: Any, health: Any, safety: Any, arming_failures: tuple[str, ...], origin_set: bool,
                        stats: LinkStats) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_sys_status_message(*sys_status_fields(t, health, safety, arming_failures, origin_set,
+                                                                 stats))
+
+
+def sys_status_fields(t: Any, health: Any, safety: Any, arming_failures: tuple[str, ...], origin_set: bool,
+                      stats: LinkStats) -> Fields:
     """Present / enabled / healthy bits that are true (deploy/MAVLINK.md, "Health"): each health bit
     is the arming check of that part (``health`` the core's ``Health``, ``safety`` its ``SafetyConfig``),
     so PREARM_CHECK is healthy exactly when the vehicle may arm (``arming_failures`` empty; read only
@@ -249,8 +290,8 @@ def sys_status_message(t: Any, health: Any, safety: Any, arming_failures: tuple[
     bad = stats.bad_frames + stats.bad_signature + stats.replayed + stats.unsigned_rejected
     total = max(1, stats.frames_in + stats.bad_frames)
     drop = min(10000, int(10000 * stats.bad_frames / total))
-    return c.MAVLink_sys_status_message(present, present, healthy, 0, millivolts, -1, _remaining_percent(t), drop,
-                                        min(bad, UINT16_MAX), 0, 0, 0, 0, 0, 0, 0)
+    return (present, present, healthy, 0, millivolts, -1, _remaining_percent(t), drop, min(bad, UINT16_MAX), 0, 0, 0, 0,
+            0, 0, 0)
 
 
 def _health_bits(t: Any, h: Any, cfg: Any, imu: int, gps: int, control: int) -> int:
@@ -354,6 +395,7 @@ class Streams:
         self._next_due = min((s.due_s for s in self._streams.values() if s.interval_s > 0.0), default=math.inf)
 
 
-__all__ = ["DEFAULT_RATES_HZ", "FOLD_COMMAND_NAME", "FOLD_NAME", "GLOBAL_RATE_HZ", "HEARTBEAT_PERIOD_S", "MAX_RATE_HZ",
-           "StreamContext", "Streams", "TELEMETRY_ENCODERS", "fold_messages", "geodetic", "origin_message",
-           "sys_status_message", "telemetry_message"]
+__all__ = ["DEFAULT_RATES_HZ", "FOLD_COMMAND_NAME", "FOLD_NAME", "Fields", "GLOBAL_RATE_HZ", "HEARTBEAT_PERIOD_S",
+           "MAX_RATE_HZ", "SHARED_PAYLOADS", "StreamContext", "Streams", "TELEMETRY_FIELDS", "fold_fields",
+           "fold_messages", "geodetic", "origin_fields", "origin_message", "sys_status_fields", "sys_status_message",
+           "telemetry_fields", "telemetry_message", "telemetry_payload"]

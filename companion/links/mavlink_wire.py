@@ -105,6 +105,7 @@ class LinkStats:
     frames_out: int = 0
     bytes_out: int = 0
     queue_dropped: int = 0
+    unencodable: int = 0  # telemetry messages not sent: a value their fields cannot carry (NaN in an int, …)
 
     def summary(self) -> str:
         return " ".join(f"{f.name}={getattr(self, f.name)}" for f in fields(self))
