@@ -7,8 +7,9 @@ One non-blocking UDP socket per ``[[mavlink.links]]`` entry (deploy/MAVLINK.md):
 - ``udpin:HOST:PORT`` binds HOST:PORT and sends to every peer heard from in the last
   ``PEER_TIMEOUT_S`` (up to ``MAX_PEERS``), like ``mavutil``'s udpin but with several peers.
 
-Each tick (``service``, on the loop thread, after the core stepped) it drains every socket
-without blocking, hands each datagram to the link (``companion/links/mavlink_gcs.py``; its wire and
+Each tick (``service``, on the loop thread, after the core stepped) it drains every socket that
+has a datagram (one ``poll`` for all of them: ~1.2 µs, where a ``recvfrom`` per socket that finds
+nothing costs ~2.4 µs each, an exception included), hands each datagram to the link (``companion/links/mavlink_gcs.py``; its wire and
 codec decode, the link acts on the flight core), and sends what the link returns plus what is due. Every frame in and
 out of a link goes to that link's own tlog in the run's folder (``gcs-<name>.tlog``, deploy/LOGS.md),
 so each tlog is what a ground station on that link would have recorded: every vehicle frame once,
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import socket
 import time
 from dataclasses import dataclass, field
@@ -113,6 +115,8 @@ class MavlinkShell:
         self.config = config
         self.last_ground_s = -math.inf
         self.endpoints: list[_Endpoint] = []
+        self._poll = select.poll()  # every endpoint's socket, for datagrams waiting
+        self._fds: list[tuple[int, _Endpoint]] = []  # (socket's fd, endpoint), in the endpoints' order
         self._announced = False
         self.core = core = daemon.shell_core  # the core, or on the wall clock its proxy for the ground thread
         self.threaded = not daemon.sensor_clock
@@ -184,6 +188,8 @@ class MavlinkShell:
         sock, target = _socket(where, link_config.url, kind, host, port)
         endpoint = _Endpoint(link, sock, kind, target)
         self.endpoints.append(endpoint)
+        self._fds.append((sock.fileno(), endpoint))
+        self._poll.register(sock, select.POLLIN)
         try:
             endpoint.tlog = TlogWriter(Path(daemon.run_dir) / tlog_name(link_config.name), daemon.config.logs.flush_s)
         except OSError as exc:
@@ -226,11 +232,21 @@ class MavlinkShell:
         telemetry = outputs.telemetry
         gcs = self.gcs
         gcs.observe(telemetry, core)
-        for ep in self.endpoints:
-            self._receive(now, ep)
+        if self._fds:
+            # the endpoints with a datagram (or an error: _receive reads it and goes on), in their order
+            ready = self._poll.poll(0)
+            if ready:
+                fds = {fd for fd, _ in ready}
+                for fd, ep in self._fds:
+                    if fd in fds:
+                        self._receive(now, ep)
         for ep in self.endpoints:
             self._send(now, ep, ep.link.service(now, telemetry, outputs.events, core))
-        self.last_ground_s = max((ep.link.last_ground_s for ep in self.endpoints), default=-math.inf)
+        last = -math.inf
+        for ep in self.endpoints:
+            if ep.link.last_ground_s > last:
+                last = ep.link.last_ground_s
+        self.last_ground_s = last
         if gcs.overlay_dirty:
             gcs.overlay_dirty = False
             self._write_overlay()
@@ -277,11 +293,18 @@ class MavlinkShell:
         if not frames:
             return
         destinations = ep.destinations(now)
+        sendto = ep.sock.sendto
+        t = now + self.daemon.tlog_epoch_s  # as _tlog, once for the batch
+        tlog = ep.tlog if t >= 0.0 else None
         for frame in frames:
-            self._tlog(now, ep, frame)
+            if tlog is not None:
+                try:
+                    tlog.write(t, frame)
+                except (ValueError, OSError):
+                    pass
             for address in destinations:
                 try:
-                    ep.sock.sendto(frame, address)
+                    sendto(frame, address)
                 except OSError:  # nobody listening (ECONNREFUSED), a full buffer: UDP may drop
                     ep.send_errors += 1
 
@@ -309,6 +332,10 @@ class MavlinkShell:
     def close(self, quiet: bool = False) -> None:
         for ep in self.endpoints:
             try:
+                self._poll.unregister(ep.sock)
+            except (KeyError, ValueError, OSError):
+                pass
+            try:
                 ep.sock.close()
             except OSError:
                 pass
@@ -321,6 +348,7 @@ class MavlinkShell:
                 self.daemon.log(f"mavlink {ep.link.name}: {ep.link.stats.summary()} send_errors={ep.send_errors} "
                                 f"flood_dropped={ep.flood_dropped}")
         self.endpoints = []
+        self._fds = []
 
 
 def tlog_name(link_name: str) -> str:
