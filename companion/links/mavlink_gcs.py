@@ -59,6 +59,9 @@ class Vehicle(Protocol):
     def settings(self) -> Any: ...
 
     @property
+    def params(self) -> Any: ...  # the vehicle model (``settings.vehicle``, without making a Settings)
+
+    @property
     def mission(self) -> Any: ...
 
     def command(self, now: float, cmd: cmds.Command) -> CommandResult: ...
@@ -109,6 +112,7 @@ class MavlinkGcs:
         self._reached_seq = -1
         self._mapped: tuple[Any, Plan, Site] | None = None
         self.vehicle_fold: tuple[float, float, float] = (0.0, math.radians(70.0), math.radians(50.0))
+        self._fold_of: Any = None  # the vehicle model ``vehicle_fold`` was read from
         # The streams' payloads last packed, for the next link due at the same moment (GcsLink._payloads):
         # message id → ((telemetry, boot ms, now, home, origin), payloads).
         self.payloads: dict[int, tuple[tuple[Any, int, float, Any, Any], tuple[bytes, ...] | None]] = {}
@@ -129,8 +133,10 @@ class MavlinkGcs:
             self.home_w_m = est.position_w_m
         self._armed = armed
         if vehicle is not None:
-            params = vehicle.settings.vehicle
-            self.vehicle_fold = (params.frame.fold_min_rad, params.frame.fold_max_rad, params.servo.servo_max_rad)
+            params = vehicle.params
+            if params is not self._fold_of:  # a new model (parameters set): ~1 µs a tick saved otherwise
+                self._fold_of = params
+                self.vehicle_fold = (params.frame.fold_min_rad, params.frame.fold_max_rad, params.servo.servo_max_rad)
             self._progress(telemetry, vehicle)
 
     def site(self) -> Site:
@@ -142,10 +148,12 @@ class MavlinkGcs:
             return None
         if self.plan is not None and mission_id == MISSION_ID_PREFIX + str(self.plan_count):
             return self.plan
-        site = self.site()
-        if self._mapped is None or self._mapped[0] is not mission or (self._mapped[2] != site and not self._armed):
-            self._mapped = (mission, items_from_mission(mission, site), site)  # home is frozen once armed
-        return self._mapped[1]
+        mapped = self._mapped
+        # home is frozen once armed: the site is compared (and made) only while disarmed
+        if mapped is None or mapped[0] is not mission or (not self._armed and mapped[2] != self.site()):
+            site = self.site()
+            mapped = self._mapped = (mission, items_from_mission(mission, site), site)
+        return mapped[1]
 
     def _progress(self, t: Any, vehicle: Vehicle) -> None:
         """MISSION_CURRENT / MISSION_ITEM_REACHED from the core's mission step (telemetry.step_index)."""
@@ -476,7 +484,8 @@ class GcsLink:
             self.send(self.heartbeat(telemetry))
         if now >= self.streams.next_due:
             self.streams.service(now, lambda mid: self._stream(now, mid, telemetry, vehicle))
-        self._send_param_list(vehicle)
+        if self._param_cursor is not None:
+            self._send_param_list(vehicle)
         return self.wire.take()
 
     def _stream(self, now: float, mid: int, telemetry: Any, vehicle: Vehicle) -> bool:

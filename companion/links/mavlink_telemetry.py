@@ -384,15 +384,21 @@ class Streams:
         """Call ``send(mid)`` for every stream due at ``now``; one that sent nothing (False) is due again soon."""
         if now < self._next_due:
             return
+        next_due = math.inf  # found in the same pass (a second pass over the streams cost ~2 µs a round)
         for mid, stream in self._streams.items():
-            if stream.interval_s <= 0.0 or now < stream.due_s:
+            interval = stream.interval_s
+            if interval <= 0.0:
                 continue
-            if send(mid):
-                stream.due_s = stream.due_s + stream.interval_s if now - stream.due_s < stream.interval_s \
-                    else now + stream.interval_s
-            else:  # nothing to send yet (HOME_POSITION before the estimate converged): look again soon
-                stream.due_s = now + min(stream.interval_s, 0.1)
-        self._next_due = min((s.due_s for s in self._streams.values() if s.interval_s > 0.0), default=math.inf)
+            due = stream.due_s
+            if now >= due:
+                if send(mid):
+                    due = due + interval if now - due < interval else now + interval
+                else:  # nothing to send yet (HOME_POSITION before the estimate converged): look again soon
+                    due = now + min(interval, 0.1)
+                stream.due_s = due
+            if due < next_due:
+                next_due = due
+        self._next_due = next_due
 
 
 __all__ = ["DEFAULT_RATES_HZ", "FOLD_COMMAND_NAME", "FOLD_NAME", "Fields", "GLOBAL_RATE_HZ", "HEARTBEAT_PERIOD_S",

@@ -30,6 +30,7 @@ signed, and are rejected and counted otherwise (unsigned, bad signature, replaye
 from __future__ import annotations
 
 import hashlib
+import struct
 from dataclasses import dataclass, fields
 from typing import Iterator, cast
 
@@ -56,6 +57,8 @@ _SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _SIG_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 _TIMESTAMP_MASK = (1 << 48) - 1  # a signature's timestamp is 6 bytes (pymavlink keeps the low 6 of 8)
 _BYTE = [bytes((i,)) for i in range(256)]
+_HEADER = struct.Struct("<BBBBBBBHB")  # magic, length, incompat and compat flags, seq, system, component, id (3 bytes)
+_CRC = struct.Struct("<H")
 
 
 def load_signing_key(path: str) -> bytes:
@@ -141,9 +144,7 @@ class MavlinkWire:
         self.signing_key = signing_key
         self.signing_link_id = signing_link_id
         self.seq = 0  # the next outgoing frame's sequence number
-        # the bytes of an outgoing header after the magic that do not change: length, flags, seq come first
-        self._flags = _BYTE[_SIGNED if signing_key is not None else 0] + b"\x00"
-        self._source = _BYTE[system_id & 0xFF] + _BYTE[COMPONENT_ID]
+        self._flags = _SIGNED if signing_key is not None else 0  # an outgoing frame's incompat flags
         self.unix_offset_s = unix_offset_s  # daemon clock → Unix time, for signing timestamps
         self._sign_ts = 0
         self._tx_ts = 0  # the next outgoing signature's timestamp
@@ -154,6 +155,8 @@ class MavlinkWire:
 
     def tick(self, now: float) -> None:
         """Advance the signing clock to ``now`` (never backwards)."""
+        if self.signing_key is None:
+            return  # the signing clock serves signatures only
         ts = signing_timestamp(now + self.unix_offset_s)
         if ts > self._sign_ts:
             self._sign_ts = ts
@@ -166,10 +169,9 @@ class MavlinkWire:
         """The next frame of this link around ``payload`` (already truncated), signed when the link has a key."""
         seq = self.seq
         self.seq = (seq + 1) & 0xFF
-        head = b"".join((b"\xfd", _BYTE[len(payload)], self._flags, _BYTE[seq], self._source,
-                         (msg_id & 0xFFFFFF).to_bytes(3, "little")))
-        body = head + payload
-        frame = body + x25_crc(body[1:] + _BYTE[crc_extra]).to_bytes(2, "little")
+        body = _HEADER.pack(_V2, len(payload), self._flags, 0, seq, self.system_id, COMPONENT_ID, msg_id & 0xFFFF,
+                            msg_id >> 16) + payload
+        frame = body + _CRC.pack(x25_crc(body[1:] + _BYTE[crc_extra]))  # the checksum skips the magic
         key = self.signing_key
         if key is not None:
             ts = self._tx_ts
