@@ -46,6 +46,7 @@ PARAMS_PER_SERVICE = 2  # parameter list pacing: at a 400 Hz loop, the whole lis
 _NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
 #: The streams packed once for every link (companion/links/mavlink_pack.py), the fold state's too.
 _SHARED = telem.SHARED_PAYLOADS | {_NAMED_VALUE_FLOAT}
+_CRC_EXTRA = {mid: mavlink.mavlink_map[mid].crc_extra for mid in _SHARED}
 #: What encoding a value a message cannot carry raises (pymavlink's struct, int() of NaN or inf).
 _UNENCODABLE = (struct.error, ValueError, OverflowError, TypeError)
 
@@ -282,6 +283,7 @@ class GcsLink:
         self.last_mode, self.last_mission_id = "", ""
         self.last_telemetry: Any = None  # the telemetry the last heartbeat or stream was made from
         self._ctx: tuple[float, Any] = (0.0, None)  # (now, vehicle) of the message being handled
+        self._stream_ctx: telem.StreamContext | None = None  # the last streams' context (_payloads)
         self.plans = MissionCommands(self)  # mission commands and what a transfer's outcome asks of the vehicle
         self.commands = CommandHandler(self, self.plans)  # every other MAV_CMD
         self.missions = MissionTransfer(self.gcs.plan_items, self._plan_uploaded, self._plan_cleared,
@@ -496,9 +498,9 @@ class GcsLink:
                 payloads = self._payloads(now, mid, telemetry)
                 if payloads is None:
                     return False
-                crc_extra = packer(mid).crc_extra
+                emit, crc_extra = self.wire.emit_payload, _CRC_EXTRA[mid]
                 for payload in payloads:
-                    self.wire.emit_payload(mid, crc_extra, payload)
+                    emit(mid, crc_extra, payload)
                 return True
             msg = self.encode(now, mid, telemetry, vehicle)  # SYS_STATUS, MISSION_CURRENT: this link's own
             self.send(msg)
@@ -524,9 +526,12 @@ class GcsLink:
             nvf = packer(mid)
             payloads = tuple(nvf.pack(fields) for fields in telem.fold_fields(ms, t))
         else:
-            ctx = telem.StreamContext(now, ms, self.wire.unix_offset_s, home, origin)
-            payload = telem.telemetry_payload(mid, t, ctx)
-            payloads = (payload,) if payload is not None else None
+            ctx = self._stream_ctx  # one for the streams of a round (a frozen dataclass costs ~1 µs to make)
+            if ctx is None or ctx.now_s != now or ctx.boot_ms != ms or ctx.home_w_m is not home \
+                    or ctx.origin is not origin:
+                ctx = self._stream_ctx = telem.StreamContext(now, ms, self.wire.unix_offset_s, home, origin)
+            fields = telem.TELEMETRY_FIELDS[mid](t, ctx)  # telemetry_payload, one call less
+            payloads = (packer(mid).pack(fields),) if fields is not None else None
         gcs.payloads[mid] = ((t, ms, now, home, origin), payloads)
         return payloads
 
