@@ -114,6 +114,7 @@ class MavlinkGcs:
         self._mapped: tuple[Any, Plan, Site] | None = None
         self.vehicle_fold: tuple[float, float, float] = (0.0, math.radians(70.0), math.radians(50.0))
         self._fold_of: Any = None  # the vehicle model ``vehicle_fold`` was read from
+        self._health: tuple[float, Any, tuple[Any, tuple[str, ...]]] | None = None  # (now, telemetry, health())
         # The streams' payloads last packed, for the next link due at the same moment (GcsLink._payloads):
         # message id → ((telemetry, boot ms, now, home, origin), payloads).
         self.payloads: dict[int, tuple[tuple[Any, int, float, Any, Any], tuple[bytes, ...] | None]] = {}
@@ -139,6 +140,17 @@ class MavlinkGcs:
                 self._fold_of = params
                 self.vehicle_fold = (params.frame.fold_min_rad, params.frame.fold_max_rad, params.servo.servo_max_rad)
             self._progress(telemetry, vehicle)
+
+    def health(self, now: float, t: Any, vehicle: Vehicle) -> tuple[Any, tuple[str, ...]]:
+        """The core's ``Health`` and arming failures (read only while disarmed) for SYS_STATUS: asked
+        once for every link that sends it at ``now`` (on the wall clock each is a call through the
+        loop thread's gate, companion/daemon/ground.py)."""
+        last = self._health
+        if last is not None and last[0] == now and last[1] is t:
+            return last[2]
+        found = (vehicle.health(now), () if t.armed else tuple(vehicle.arming_report(now)))
+        self._health = (now, t, found)
+        return found
 
     def site(self) -> Site:
         return Site(self.origin, self.home_w_m, *self.vehicle_fold)
@@ -559,8 +571,7 @@ class GcsLink:
         self.last_telemetry = t
         ms = self.boot_ms(now)  # first: the link's boot time starts at its first message of any kind
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            health = vehicle.health(now)
-            failures = () if t.armed else tuple(vehicle.arming_report(now))
+            health, failures = self.gcs.health(now, t, vehicle)
             return telem.sys_status_message(t, health, vehicle.settings.flight.safety, failures,
                                             self.gcs.origin is not None, self.stats)
         if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
