@@ -47,7 +47,7 @@ def _telemetry() -> list[tuple[str, str]]:
     parser = mavlink.MAVLink(None)
     by_type: dict[str, int] = {}
     total = signed_total = 0
-    costs = []
+    costs, both = [], []
     ticks = 4000
     for k in range(ticks + 400):
         t = k * 0.0025
@@ -59,6 +59,7 @@ def _telemetry() -> list[tuple[str, str]]:
         frames = link.service(t, out.telemetry, out.events, core)
         costs.append(time.perf_counter() - start)
         sframes = signed.service(t, out.telemetry, out.events, core)
+        both.append(time.perf_counter() - start)
         if k < 400:  # the first second: convergence, events
             continue
         for f in frames:
@@ -68,6 +69,7 @@ def _telemetry() -> list[tuple[str, str]]:
         signed_total += sum(len(f) for f in sframes)
     seconds = ticks * 0.0025
     cost = np.array(costs[400:]) * 1e6
+    cost2 = np.array(both[400:]) * 1e6
     top = sorted(by_type.items(), key=lambda kv: -kv[1])[:5]
     return [
         ("telemetry at the default rates, one link", f"{total / seconds:7.0f} B/s ({total / seconds * 8 / 1000:.1f} kbit/s), "
@@ -76,6 +78,8 @@ def _telemetry() -> list[tuple[str, str]]:
         ("  the same link signed", f"{signed_total / seconds:7.0f} B/s (+13 B a frame)"),
         ("link.service() per 400 Hz tick (sans-IO, this machine)",
          f"p50 {np.percentile(cost, 50):.1f} µs, p99 {np.percentile(cost, 99):.1f} µs, max {cost.max():.0f} µs"),
+        ("  with the signed link too (a payload packed once for both)",
+         f"p50 {np.percentile(cost2, 50):.1f} µs, p99 {np.percentile(cost2, 99):.1f} µs"),
     ]
 
 
