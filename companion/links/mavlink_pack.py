@@ -1,14 +1,15 @@
 """Outgoing MAVLink 2 payloads and checksums without pymavlink's per-message objects, sans-IO.
 
-pymavlink's generated classes cost ~5 µs a frame here (a ``MAVLink_message`` and its header
-object, ``pack``, the checksum object); the telemetry streams send ~110 frames/s to each ground
-link, each built again per link. ``PayloadPacker`` packs a message's fields with the same
-``struct`` format pymavlink's class packs with (its ``unpacker``), in the class's wire order
-(``ordered_fieldnames``, arrays flattened by ``array_lengths``), and truncates the trailing zero
-bytes as pymavlink does (MAVLink 2 payload truncation, at least one byte stays:
-https://mavlink.io/en/guide/serialization.html#payload_truncation): ~1 µs for ATTITUDE. A
-payload is built once and framed for every link (companion/links/mavlink_wire.py
-``MavlinkWire.emit_payload``: each link's sequence number, checksum and signature).
+pymavlink's generated classes cost 5.0 µs an ATTITUDE frame here, 7.2 µs an ODOMETRY (a
+``MAVLink_message`` and its header object, ``pack``, the checksum object), and the telemetry
+streams send ~110 frames/s to each ground link, each made again per link. ``PayloadPacker``
+packs a message's fields with the same ``struct`` format pymavlink's class packs with (its
+``unpacker``), in the class's wire order (``ordered_fieldnames``, arrays flattened by
+``array_lengths``), and truncates the trailing zero bytes as pymavlink does (MAVLink 2 payload
+truncation, at least one byte stays: https://mavlink.io/en/guide/serialization.html#payload_truncation):
+0.3 µs for ATTITUDE's payload, 1.4 µs framed; ODOMETRY's 2.7 and 4.6 µs. A payload is packed once
+and framed for every link (companion/links/mavlink_wire.py ``MavlinkWire.emit_payload``: each
+link's sequence number, checksum and signature).
 
 ``x25_crc`` is the frame checksum (CRC-16/MCRF4XX, https://mavlink.io/en/guide/serialization.html#checksum):
 the reflected form of the CCITT polynomial that ``binascii.crc_hqx`` computes unreflected, so the
