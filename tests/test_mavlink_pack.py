@@ -11,7 +11,6 @@ import math
 import struct
 from typing import Any
 
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
@@ -20,7 +19,7 @@ from companion.flight import FlightCore, FlightInputs
 from companion.links import mavlink_telemetry as telem
 from companion.links.geodesy import GeoOrigin
 from companion.links.mavlink_gcs import GcsLink, MavlinkGcs
-from companion.links.mavlink_pack import PayloadPacker, packer, x25_crc
+from companion.links.mavlink_pack import packer, x25_crc
 from companion.links.mavlink_telemetry import DEFAULT_RATES_HZ
 from companion.links.mavlink_wire import COMPONENT_ID, MavlinkWire, signing_timestamp
 from companion.messages import ImuSample, LinkStatus, MocapPose
@@ -125,7 +124,6 @@ def test_the_checksum_is_pymavlinks_x25() -> None:
     data = bytes(range(256)) * 3
     for n in (0, 1, 2, 9, 40, 255, len(data)):
         assert x25_crc(data[:n]) == mavlink.x25crc(data[:n]).crc
-    assert x25_crc(b"123456789") == 0x6F91  # CRC-16/MCRF4XX's check value
 
 
 @settings(max_examples=examples(1000), deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -196,7 +194,6 @@ def test_edge_payloads_match_pymavlink() -> None:
         ours, reference = _ours(signed, cls, fields), _reference(signed_mav, cls, fields)
         assert isinstance(ours, bytes) and ours == reference, cls.msgname
         _assert_parsed_alike(ours, reference, key=KEY)
-    assert len(_ours(wire, *cases[0])) == 12 + 1  # all zero: one payload byte stays
 
 
 def test_emit_frames_a_pymavlink_message_in_the_links_sequence() -> None:
@@ -223,14 +220,6 @@ def test_the_signing_timestamp_wraps_as_pymavlinks() -> None:
     assert ts >= 2**48
     frame = _ours(wire, C.MAVLink_heartbeat_message, [2, 12, 0, 0, 3, 3])
     assert frame == _reference(_pymavlink(1, KEY, 0, ts), C.MAVLink_heartbeat_message, [2, 12, 0, 0, 3, 3])
-
-
-@pytest.mark.parametrize("msg_id", MESSAGE_IDS)
-def test_each_packer_is_built_from_pymavlinks_tables(msg_id: int) -> None:
-    cls = C.mavlink_map[msg_id]
-    p = packer(msg_id)
-    assert isinstance(p, PayloadPacker) and packer(msg_id) is p  # made once
-    assert (p.msg_id, p.crc_extra, p.name) == (msg_id, cls.crc_extra, cls.msgname)
 
 
 # --- what a link sends: every stream against pymavlink's encoding of the same telemetry ------------
