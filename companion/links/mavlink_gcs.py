@@ -24,6 +24,7 @@ sockets, no clock, no threads; neither call raises on any input bytes: what is b
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -36,11 +37,18 @@ from companion.links.geodesy import GeoOrigin
 from companion.links.mavlink_codec import MISSION_ID_PREFIX, REPOSITION_ID
 from companion.links.mavlink_commands import CommandHandler, MissionCommands
 from companion.links.mavlink_mission import MissionItem, MissionTransfer, Plan, Site, items_from_mission
+from companion.links.mavlink_pack import packer
 from companion.links.mavlink_wire import LinkStats, MavlinkWire
 from companion.messages import Event, Mode
 from companion.params import INT32, GroundParams, ParamError, ParamRegistry
 
 PARAMS_PER_SERVICE = 2  # parameter list pacing: at a 400 Hz loop, the whole list in ~0.2 s
+_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+#: The streams packed once for every link (companion/links/mavlink_pack.py), the fold state's too.
+_SHARED = telem.SHARED_PAYLOADS | {_NAMED_VALUE_FLOAT}
+_CRC_EXTRA = {mid: mavlink.mavlink_map[mid].crc_extra for mid in _SHARED}
+#: What encoding a value a message cannot carry raises (pymavlink's struct, int() of NaN or inf).
+_UNENCODABLE = (struct.error, ValueError, OverflowError, TypeError)
 
 
 class Vehicle(Protocol):
@@ -50,6 +58,9 @@ class Vehicle(Protocol):
 
     @property
     def settings(self) -> Any: ...
+
+    @property
+    def params(self) -> Any: ...  # the vehicle model (``settings.vehicle``, without making a Settings)
 
     @property
     def mission(self) -> Any: ...
@@ -102,6 +113,11 @@ class MavlinkGcs:
         self._reached_seq = -1
         self._mapped: tuple[Any, Plan, Site] | None = None
         self.vehicle_fold: tuple[float, float, float] = (0.0, math.radians(70.0), math.radians(50.0))
+        self._fold_of: Any = None  # the vehicle model ``vehicle_fold`` was read from
+        self._health: tuple[float, Any, tuple[Any, tuple[str, ...]]] | None = None  # (now, telemetry, health())
+        # The streams' payloads last packed, for the next link due at the same moment (GcsLink._payloads):
+        # message id → ((telemetry, boot ms, now, home, origin), payloads).
+        self.payloads: dict[int, tuple[tuple[Any, int, float, Any, Any], tuple[bytes, ...] | None]] = {}
 
     def link(self, name: str = "gcs", *, signing_key: bytes | None = None, signing_link_id: int = 0,
              unix_offset_s: float = 0.0) -> GcsLink:
@@ -119,9 +135,22 @@ class MavlinkGcs:
             self.home_w_m = est.position_w_m
         self._armed = armed
         if vehicle is not None:
-            params = vehicle.settings.vehicle
-            self.vehicle_fold = (params.frame.fold_min_rad, params.frame.fold_max_rad, params.servo.servo_max_rad)
+            params = vehicle.params
+            if params is not self._fold_of:  # a new model (parameters set): ~1 µs a tick saved otherwise
+                self._fold_of = params
+                self.vehicle_fold = (params.frame.fold_min_rad, params.frame.fold_max_rad, params.servo.servo_max_rad)
             self._progress(telemetry, vehicle)
+
+    def health(self, now: float, t: Any, vehicle: Vehicle) -> tuple[Any, tuple[str, ...]]:
+        """The core's ``Health`` and arming failures (read only while disarmed) for SYS_STATUS: asked
+        once for every link that sends it at ``now`` (on the wall clock each is a call through the
+        loop thread's gate, companion/daemon/ground.py)."""
+        last = self._health
+        if last is not None and last[0] == now and last[1] is t:
+            return last[2]
+        found = (vehicle.health(now), () if t.armed else tuple(vehicle.arming_report(now)))
+        self._health = (now, t, found)
+        return found
 
     def site(self) -> Site:
         return Site(self.origin, self.home_w_m, *self.vehicle_fold)
@@ -132,10 +161,12 @@ class MavlinkGcs:
             return None
         if self.plan is not None and mission_id == MISSION_ID_PREFIX + str(self.plan_count):
             return self.plan
-        site = self.site()
-        if self._mapped is None or self._mapped[0] is not mission or (self._mapped[2] != site and not self._armed):
-            self._mapped = (mission, items_from_mission(mission, site), site)  # home is frozen once armed
-        return self._mapped[1]
+        mapped = self._mapped
+        # home is frozen once armed: the site is compared (and made) only while disarmed
+        if mapped is None or mapped[0] is not mission or (not self._armed and mapped[2] != self.site()):
+            site = self.site()
+            mapped = self._mapped = (mission, items_from_mission(mission, site), site)
+        return mapped[1]
 
     def _progress(self, t: Any, vehicle: Vehicle) -> None:
         """MISSION_CURRENT / MISSION_ITEM_REACHED from the core's mission step (telemetry.step_index)."""
@@ -264,6 +295,7 @@ class GcsLink:
         self.last_mode, self.last_mission_id = "", ""
         self.last_telemetry: Any = None  # the telemetry the last heartbeat or stream was made from
         self._ctx: tuple[float, Any] = (0.0, None)  # (now, vehicle) of the message being handled
+        self._stream_ctx: telem.StreamContext | None = None  # the last streams' context (_payloads)
         self.plans = MissionCommands(self)  # mission commands and what a transfer's outcome asks of the vehicle
         self.commands = CommandHandler(self, self.plans)  # every other MAV_CMD
         self.missions = MissionTransfer(self.gcs.plan_items, self._plan_uploaded, self._plan_cleared,
@@ -466,17 +498,54 @@ class GcsLink:
             self.send(self.heartbeat(telemetry))
         if now >= self.streams.next_due:
             self.streams.service(now, lambda mid: self._stream(now, mid, telemetry, vehicle))
-        self._send_param_list(vehicle)
+        if self._param_cursor is not None:
+            self._send_param_list(vehicle)
         return self.wire.take()
 
     def _stream(self, now: float, mid: int, telemetry: Any, vehicle: Vehicle) -> bool:
-        if mid == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            for msg in telem.fold_messages(self.boot_ms(now), telemetry):
-                self.send(msg)
-            return True
-        msg = self.encode(now, mid, telemetry, vehicle)
-        self.send(msg)
-        return msg is not None
+        """Queue stream ``mid``; False if it has nothing to send yet. A value the message cannot
+        carry drops that message (counted: ``unencodable``), never the link's other streams."""
+        try:
+            if mid in _SHARED:
+                payloads = self._payloads(now, mid, telemetry)
+                if payloads is None:
+                    return False
+                emit, crc_extra = self.wire.emit_payload, _CRC_EXTRA[mid]
+                for payload in payloads:
+                    emit(mid, crc_extra, payload)
+                return True
+            msg = self.encode(now, mid, telemetry, vehicle)  # SYS_STATUS, MISSION_CURRENT: this link's own
+            self.send(msg)
+            return msg is not None
+        except _UNENCODABLE:
+            self.stats.unencodable += 1
+            return True  # the stream's next period tries again
+
+    def _payloads(self, now: float, mid: int, t: Any) -> tuple[bytes, ...] | None:
+        """Stream ``mid``'s payloads at ``now``: packed once for every link that sends it with the same
+        telemetry, boot time, home and origin (the links of one round, whose boot times agree)."""
+        self.last_telemetry = t
+        ms = self.boot_ms(now)
+        gcs = self.gcs
+        home, origin = gcs.home_w_m, gcs.origin
+        last = gcs.payloads.get(mid)
+        if last is not None:
+            key = last[0]
+            if key[0] is t and key[1] == ms and key[2] == now and key[3] is home and key[4] is origin:
+                return last[1]
+        payloads: tuple[bytes, ...] | None
+        if mid == _NAMED_VALUE_FLOAT:
+            nvf = packer(mid)
+            payloads = tuple(nvf.pack(fields) for fields in telem.fold_fields(ms, t))
+        else:
+            ctx = self._stream_ctx  # one for the streams of a round (a frozen dataclass costs ~1 µs to make)
+            if ctx is None or ctx.now_s != now or ctx.boot_ms != ms or ctx.home_w_m is not home \
+                    or ctx.origin is not origin:
+                ctx = self._stream_ctx = telem.StreamContext(now, ms, self.wire.unix_offset_s, home, origin)
+            fields = telem.TELEMETRY_FIELDS[mid](t, ctx)  # telemetry_payload, one call less
+            payloads = (packer(mid).pack(fields),) if fields is not None else None
+        gcs.payloads[mid] = ((t, ms, now, home, origin), payloads)
+        return payloads
 
     def requested(self, now: float, mid: int, vehicle: Vehicle) -> mavlink.MAVLink_message | None:
         """MAV_CMD_REQUEST_MESSAGE's answer: the message ``mid`` now (None: this vehicle has none)."""
@@ -502,8 +571,7 @@ class GcsLink:
         self.last_telemetry = t
         ms = self.boot_ms(now)  # first: the link's boot time starts at its first message of any kind
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            health = vehicle.health(now)
-            failures = () if t.armed else tuple(vehicle.arming_report(now))
+            health, failures = self.gcs.health(now, t, vehicle)
             return telem.sys_status_message(t, health, vehicle.settings.flight.safety, failures,
                                             self.gcs.origin is not None, self.stats)
         if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
