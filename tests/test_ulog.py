@@ -4,24 +4,30 @@ same ticks from a real FlightCore; the flush guarantee; the cost and size agains
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pyulog import ULog
 
 from companion.daemon.logs import (FAILSAFE_ACTIONS, FLIGHT_LOG_NAME, ULOG_NAME, ULOG_TOPICS, FlightLogWriter,
                                    UlogFlightWriter, open_run_logs)
 from companion.flight import MODES, FlightCore, FlightInputs
 from companion.links import frames
-from companion.links.ulog import Topic, UlogEncoder, UlogError, read_ulog
+from companion.links.ulog import LEVELS, Topic, UlogEncoder, UlogError, read_ulog
 from companion.messages import Event, ImuSample, LinkStatus, MocapPose
 from companion.vehicle import VehicleParams
+from tests import odd_telemetry as odd
+from tests.fuzzing import examples
 
 
 def _ticks(n: int, armed_at: int | None = 400):
@@ -136,3 +142,105 @@ def test_mq_sim_plot_reads_the_ulog_as_it_reads_the_csv(tmp_path) -> None:
                            str(tmp_path / "f.png")], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "f.png").stat().st_size > 10_000
+
+
+# --- odd values: every tick's row, as PX4's reader reads it -----------------------------------------
+
+
+def _f32(x: float) -> float:
+    """What a float32 field holds for `x` (IEEE rounding; beyond float32's range ±inf), by numpy's cast."""
+    with np.errstate(over="ignore"):
+        return float(np.float32(x))
+
+
+def _age32(x: float) -> float:
+    """deploy/LOGS.md: an age beyond float32 (≥ 3.4e38, the writer's bound) is written as +inf (−inf below)."""
+    return x if x != x else math.copysign(math.inf, x) if abs(x) >= 3.4e38 else _f32(x)
+
+
+def _same(got, expected) -> bool:
+    return all(float(g) == e or (g != g and e != e) for g, e in zip(got, expected, strict=True))
+
+
+@settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(odd.telemetry, odd.truths, odd.events), min_size=1, max_size=4))
+def test_odd_values_every_tick_reads_back_in_pyulog_as_float32_of_the_value(ticks) -> None:
+    """Any values the core could hand over (NaN, ±inf, beyond float32, any text): no tick is lost,
+    and pyulog reads each field as the float32 of the value (or the documented clamp)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, ULOG_NAME)
+        with UlogFlightWriter(path) as log:
+            for t, truth, events in ticks:
+                log.write(t, truth, events)
+        ulog = ULog(path)
+        own, own_texts, _ = read_ulog(open(path, "rb").read())
+    data = {d.name: d.data for d in ulog.data_list}
+    stamps = []
+    for t, _, _ in ticks:
+        x = t.time_s * 1e6 + 0.5  # µs, rounded; a NaN or negative time as 0, one past uint64 as its largest
+        stamps.append(int(x) if 0.0 < x < 2.0 ** 64 else (2 ** 64 - 1 if x >= 2.0 ** 64 else 0))
+    assert ulog.start_timestamp == stamps[0]
+    state, links = data["mq_state"], data["mq_links"]
+    assert list(state["timestamp"]) == list(data["vehicle_attitude"]["timestamp"]) == stamps
+    for k, (t, truth, events) in enumerate(ticks):
+        e = t.estimate
+        floats = (e.position_w_m + e.velocity_w_m_s + e.attitude_wxyz + e.rate_b_rad_s + t.setpoint_w_m
+                  + t.setpoint_velocity_w_m_s + (math.degrees(t.fold_rad), math.degrees(t.fold_command_rad)))
+        names = ["x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", *(f"q_wxyz[{i}]" for i in range(4)), "p_rad_s",
+                 "q_rad_s", "r_rad_s", "sp_x_m", "sp_y_m", "sp_z_m", "sp_vx_m_s", "sp_vy_m_s", "sp_vz_m_s", "fold_deg",
+                 "fold_cmd_deg"]
+        assert _same([state[n][k] for n in names], [_f32(x) for x in floats]), k
+        assert state["step_index"][k] == min(32767, max(-32768, t.step_index))
+        assert state["mode"][k] == (MODES.index(t.mode) if t.mode in MODES else 255)
+        assert state["armed"][k] == t.armed
+        assert state["failsafe"][k] == (FAILSAFE_ACTIONS.index(t.failsafe) if t.failsafe in FAILSAFE_ACTIONS else 255)
+        assert _same([links[n][k] for n in ("mocap_age_s", "imu_age_s", "serial_age_s", "ground_link_age_s", "battery_v")],
+                     [_age32(t.mocap_age_s), _age32(t.imu_age_s), _age32(t.serial_age_s), _age32(t.ground_link_age_s),
+                      _f32(t.battery_v)])
+        lp = data["vehicle_local_position"]
+        assert _same([lp[n][k] for n in ("x", "y", "z", "vx", "vy", "vz")],
+                     [_f32(x) for x in frames.enu_to_ned(e.position_w_m) + frames.enu_to_ned(e.velocity_w_m_s)])
+        assert _same([data["vehicle_attitude"][f"q[{i}]"][k] for i in range(4)],
+                     [_f32(x) for x in frames.enu_flu_to_ned_frd(e.attitude_wxyz)])
+    flying = [(s, t.control) for s, (t, _, _) in zip(stamps, ticks) if t.control is not None]
+    control = data.get("mq_control", {"timestamp": []})
+    assert list(control["timestamp"]) == [s for s, _ in flying]
+    for k, (_, c) in enumerate(flying):
+        names = ["mass_est_kg", *(f"fd_n[{i}]" for i in range(3)), *(f"td_nm[{i}]" for i in range(3)),
+                 *(f"rotor_rad_s[{i}]" for i in range(4)), *(f"thrust_n[{i}]" for i in range(4))]
+        values = ((c.mass_estimate_kg,) + c.force_disturbance_w_n + c.torque_disturbance_b_nm + c.rotor_speed_rad_s
+                  + c.rotor_thrust_n)
+        assert _same([control[n][k] for n in names], [_f32(x) for x in values]) and control["saturated"][k] == c.saturated
+    true = [(s, truth) for s, (_, truth, _) in zip(stamps, ticks) if truth is not None]
+    if true:
+        got = data["mq_truth"]
+        assert list(got["timestamp"]) == [s for s, _ in true]
+        for k, (_, (x, y, z, fold)) in enumerate(true):
+            assert _same([got[n][k] for n in ("x_m", "y_m", "z_m", "fold_deg")],
+                         [_f32(x), _f32(y), _f32(z), _f32(math.degrees(fold))])
+    else:
+        assert "mq_truth" not in data
+    expected = [(LEVELS.get(e.severity, b"6")[0], s, e.text) for s, (_, _, events) in zip(stamps, ticks) for e in events]
+    assert [(m.log_level, m.timestamp, m.message) for m in ulog.logged_messages] == expected
+    assert [(ts, text) for ts, _, text in own_texts] == [(s, text) for _, s, text in expected]
+    assert len(own["mq_state"]["timestamp"]) == len(ticks)  # our reader (mq-sim plot) sees every tick too
+
+
+@settings(max_examples=examples(300), deadline=None)
+@given(st.lists(odd.odd_floats, min_size=26, max_size=26), st.integers(0, 2 ** 64 - 1), st.integers(-32768, 32767),
+       st.integers(0, 255), st.booleans())
+def test_one_struct_for_several_topics_is_each_topics_data_message_joined(floats, time_us, step, mode, armed) -> None:
+    enc = UlogEncoder(ULOG_TOPICS)
+    packer = enc.packer(("mq_links", "mq_state", "vehicle_attitude"))
+    links, state, q = tuple(floats[:5]), tuple(floats[5:26]), tuple(floats[22:26])  # 21 floats of mq_state
+    state_values = state[:6] + (state[6:10],) + state[10:] + (step, mode, armed, 3)
+    try:
+        expected = (enc.data("mq_links", time_us, links) + enc.data("mq_state", time_us, state_values)
+                    + enc.data("vehicle_attitude", time_us, (q,)))
+    except OverflowError:  # a finite float beyond float32: neither packs it
+        with pytest.raises(OverflowError):
+            packer.struct.pack(packer.headers[0], time_us, *links, packer.headers[1], time_us, *state, step, mode,
+                               armed, 3, packer.headers[2], time_us, *q)
+        return
+    assert packer.struct.pack(packer.headers[0], time_us, *links, packer.headers[1], time_us, *state, step, mode, armed,
+                              3, packer.headers[2], time_us, *q) == expected

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from companion.flight import MODES, Telemetry
-from companion.links.frames import enu_flu_to_ned_frd, enu_to_ned
+from companion.links.frames import SQRT1_2
 from companion.links.ulog import Topic, UlogEncoder
 
 TLOG_NAME = "mavlink.tlog"
@@ -210,6 +210,9 @@ ULOG_TOPICS: tuple[Topic, ...] = (
 _MODE_INDEX = {m: i for i, m in enumerate(MODES)}
 _FAILSAFE_INDEX = {a: i for i, a in enumerate(FAILSAFE_ACTIONS)}
 _INF32 = 3.4e38
+_F32_OVERFLOW = 2.0 ** 128 - 2.0 ** 103  # the smallest double that float32 rounds to inf
+_MAX_US = 2.0 ** 64  # a timestamp past uint64 (only from a time of ~585 000 years) is written as the largest
+_S = SQRT1_2  # enu_flu_to_ned_frd written out in UlogFlightWriter.write (one call less per tick)
 
 
 def _f32(v: float) -> float:
@@ -217,11 +220,32 @@ def _f32(v: float) -> float:
     return v if -_INF32 < v < _INF32 or v != v else (math.inf if v > 0 else -math.inf)
 
 
+def _packable(v):
+    """A value of a tick ``struct`` refused, as float32 holds it: a finite float that rounds beyond
+    float32's largest (IEEE round to nearest: at or above 2¹²⁸ − 2¹⁰³) as ±inf, the rest as they are."""
+    if type(v) is float and not -_F32_OVERFLOW < v < _F32_OVERFLOW and v == v:
+        return math.inf if v > 0 else -math.inf
+    return v
+
+
+def _pack(packer: struct.Struct, values: tuple) -> bytes:
+    try:
+        return packer.pack(*values)
+    except (struct.error, OverflowError):  # a finite float beyond float32's range: ±inf, as for an age
+        return packer.pack(*map(_packable, values))
+
+
 class UlogFlightWriter(_LogFile):
     """The controller's internals per tick as ULog (`ULOG_TOPICS`), with the same flush guarantee as
     the CSV: whole messages reach the OS every `flush_s` of log time, so a killed run's file ends
     on a whole message. Events become ULog logged strings (their severity as the level). The header
-    and definitions go out with the first tick (ULog's start time is that tick's time)."""
+    and definitions go out with the first tick (ULog's start time is that tick's time).
+
+    The four topics of every tick are packed by one precompiled struct (`DataPacker`), mq_control
+    by another: 33 000 instructions a tick instead of 101 000 (4.2 µs instead of 11.6 µs of CPU on
+    the development machine, hover-morph ticks). A value struct cannot pack (a finite float beyond
+    float32's range, for which the per-topic packing lost the tick's row) is written as ±inf, and
+    a NaN or infinite time as 0 or the largest timestamp: every tick's row is kept."""
 
     def __init__(self, path: str | os.PathLike, flush_s: float = 1.0, *, fsync: bool = False,
                  info: dict[str, str] | None = None) -> None:
@@ -230,37 +254,49 @@ class UlogFlightWriter(_LogFile):
         self._info = {"sys_name": "morphquad", "ver_sw": "0.1.0",
                       "mq_modes": ",".join(MODES), "mq_failsafes": ",".join(FAILSAFE_ACTIONS)} | (info or {})
         self._started = False
+        tick, control, truth = (self._enc.packer(names) for names in (
+            ("mq_state", "mq_links", "vehicle_local_position", "vehicle_attitude"), ("mq_control",), ("mq_truth",)))
+        self._tick, self._tick_headers = tick.struct, tick.headers
+        self._control, self._control_header = control.struct, control.headers[0]
+        self._truth, self._truth_header = truth.struct, truth.headers[0]
 
     def write(self, telemetry: Telemetry, truth: tuple[float, float, float, float] | None = None,
               events: tuple = ()) -> None:
         """Log one tick (the arguments of `FlightLogWriter.write`)."""
         t, est, c = telemetry, telemetry.estimate, telemetry.control
-        us = max(0, int(t.time_s * 1e6 + 0.5))
-        enc = self._enc
-        p, v = est.position_w_m, est.velocity_w_m_s
+        x = t.time_s * 1e6 + 0.5
+        us = int(x) if 0.0 < x < _MAX_US else (0xFFFF_FFFF_FFFF_FFFF if x >= _MAX_US else 0)
         if not self._started:
             self._started = True
-            self._file.write(enc.start(us, self._info))
+            self._file.write(self._enc.start(us, self._info))
             self._file.flush()
-        parts = [
-            enc.data("mq_state", us, p + v + (est.attitude_wxyz,) + est.rate_b_rad_s + t.setpoint_w_m
-                     + t.setpoint_velocity_w_m_s + (t.fold_rad * _DEG, t.fold_command_rad * _DEG,
-                                                    max(-32768, min(32767, t.step_index)), _MODE_INDEX.get(t.mode, 255),
-                                                    bool(t.armed), _FAILSAFE_INDEX.get(t.failsafe, 255))),
-            enc.data("mq_links", us, (_f32(t.mocap_age_s), _f32(t.imu_age_s), _f32(t.serial_age_s),
-                                      _f32(t.ground_link_age_s), t.battery_v)),
-            enc.data("vehicle_local_position", us, enu_to_ned(p) + enu_to_ned(v)),
-            enc.data("vehicle_attitude", us, (enu_flu_to_ned_frd(est.attitude_wxyz),)),
-        ]
+        p, v, q, w = est.position_w_m, est.velocity_w_m_s, est.attitude_wxyz, est.rate_b_rad_s
+        sp, sv = t.setpoint_w_m, t.setpoint_velocity_w_m_s
+        hs, hl, hp, ha = self._tick_headers
+        step = t.step_index
+        # mq_state, mq_links, vehicle_local_position (NED: enu_to_ned), vehicle_attitude (enu_flu_to_ned_frd)
+        values = (hs, us, p[0], p[1], p[2], v[0], v[1], v[2], q[0], q[1], q[2], q[3], w[0], w[1], w[2],
+                  sp[0], sp[1], sp[2], sv[0], sv[1], sv[2], t.fold_rad * _DEG, t.fold_command_rad * _DEG,
+                  -32768 if step < -32768 else 32767 if step > 32767 else step, _MODE_INDEX.get(t.mode, 255),
+                  bool(t.armed), _FAILSAFE_INDEX.get(t.failsafe, 255),
+                  hl, us, _f32(t.mocap_age_s), _f32(t.imu_age_s), _f32(t.serial_age_s), _f32(t.ground_link_age_s),
+                  t.battery_v,
+                  hp, us, p[1], p[0], -p[2], v[1], v[0], -v[2],
+                  ha, us, _S * (q[0] + q[3]), _S * (q[1] + q[2]), _S * (q[1] - q[2]), _S * (q[0] - q[3]))
+        try:
+            data = self._tick.pack(*values)
+        except (struct.error, OverflowError):
+            data = _pack(self._tick, values)
         if c is not None:
-            parts.append(enc.data("mq_control", us, (c.mass_estimate_kg, c.force_disturbance_w_n,
-                                                     c.torque_disturbance_b_nm, c.rotor_speed_rad_s, c.rotor_thrust_n,
-                                                     bool(c.saturated))))
+            fd, td, n, f = c.force_disturbance_w_n, c.torque_disturbance_b_nm, c.rotor_speed_rad_s, c.rotor_thrust_n
+            data += _pack(self._control, (self._control_header, us, c.mass_estimate_kg, fd[0], fd[1], fd[2],
+                                          td[0], td[1], td[2], n[0], n[1], n[2], n[3], f[0], f[1], f[2], f[3],
+                                          bool(c.saturated)))
         if truth is not None:
-            parts.append(enc.data("mq_truth", us, (truth[0], truth[1], truth[2], truth[3] * _DEG)))
+            data += _pack(self._truth, (self._truth_header, us, truth[0], truth[1], truth[2], truth[3] * _DEG))
         for e in events:
-            parts.append(enc.text(e.severity, us, e.text))
-        self._append(t.time_s, b"".join(parts))
+            data += self._enc.text(e.severity, us, e.text)
+        self._append(t.time_s, data)
 
 
 class FlightLogs:

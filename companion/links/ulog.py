@@ -111,6 +111,12 @@ class UlogEncoder:
                 flat.append(v)
         return _message(b"D", struct.pack("<H", msg_id) + packer.pack(time_us, *flat))
 
+    def packer(self, names: tuple[str, ...]) -> "DataPacker":
+        """One precompiled ``struct.Struct`` for a data message of each of ``names``, back to back
+        (a writer's per-tick set: one ``pack`` call instead of one call, a flatten and two joins per
+        message)."""
+        return DataPacker(self, names)
+
     @staticmethod
     def text(level: str, time_us: int, text: str) -> bytes:
         return _message(b"L", LEVELS.get(level, b"6") + struct.pack("<Q", time_us) + text.encode("utf-8", "replace"))
@@ -118,6 +124,27 @@ class UlogEncoder:
     @staticmethod
     def sync() -> bytes:
         return _message(b"S", SYNC)
+
+
+class DataPacker:
+    """Data messages of several topics packed by one ``struct.Struct``: each message is its 5-byte
+    header (``uint16 size, uint8 'D', uint16 msg_id``, the constant ``headers[k]``, packed as ``5s``)
+    then the timestamp and the topic's fields, scalars and array elements flattened in order. So
+    ``struct.pack(headers[0], t, *fields0, headers[1], t, *fields1, …)`` gives the same bytes as
+    ``UlogEncoder.data`` of each topic, joined (tests/test_ulog.py checks it byte for byte)."""
+
+    def __init__(self, encoder: UlogEncoder, names: tuple[str, ...]) -> None:
+        fmt, headers = "<", []
+        for name in names:
+            msg_id, packer = encoder._packers[name]
+            size = 2 + packer.size  # msg_id + timestamp and fields
+            if size > 0xFFFF:
+                raise UlogError(f"topic {name}: a ULog message holds at most 65535 bytes, got {size}")
+            headers.append(struct.pack("<HBH", size, ord("D"), msg_id))
+            fmt += "5s" + packer.format[1:]  # the topic's struct without its '<'
+        self.names = names
+        self.headers: tuple[bytes, ...] = tuple(headers)
+        self.struct = struct.Struct(fmt)
 
 
 def read_ulog(data: bytes) -> tuple[dict[str, dict[str, list[Any]]], list[tuple[int, str, str]], dict[str, str]]:
@@ -175,4 +202,4 @@ def read_ulog(data: bytes) -> tuple[dict[str, dict[str, list[Any]]], list[tuple[
     return columns, texts, info
 
 
-__all__ = ["LEVELS", "MAGIC", "Topic", "UlogEncoder", "UlogError", "read_ulog"]
+__all__ = ["LEVELS", "MAGIC", "DataPacker", "Topic", "UlogEncoder", "UlogError", "read_ulog"]
