@@ -5,6 +5,7 @@ per run, and the paper-style plot (sim_bridge/logplot.py) of a flight flown in l
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import math
 import os
@@ -12,13 +13,17 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
+from decimal import ROUND_HALF_EVEN, Context, Decimal
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common
 
 from companion import vehicle as vm
@@ -34,6 +39,8 @@ from sim_bridge.config import PlantConfig
 from sim_bridge.lockstep import LockstepSim
 from sim_bridge.logplot import fold_instants, load_flight_log, plot_flight_log
 from sim_bridge.plant import Plant
+from tests import odd_telemetry as odd
+from tests.fuzzing import examples
 
 ROOT = Path(__file__).resolve().parents[1]
 MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
@@ -231,6 +238,70 @@ def test_a_row_costs_a_few_microseconds(tmp_path):
             costs.append((time.perf_counter() - start) / len(flying) * 1e6)
     print(f"flight log: {min(costs):.1f} µs per row")
     assert min(costs) < 100.0  # 4 % of the 2.5 ms tick at the very worst
+
+
+def _nine_digits(x: float) -> Decimal:
+    """`x` rounded to 9 significant digits, exactly (decimal arithmetic on the float's exact value)."""
+    return Context(prec=9, rounding=ROUND_HALF_EVEN).plus(Decimal(x))
+
+
+def _plain_text(text: str) -> str:
+    """deploy/LOGS.md: text without commas or quotes (and on one line)."""
+    return text.replace(",", ";").replace('"', "'").replace("\n", " ").replace("\r", " ")
+
+
+def _check_number(field: str, x: float, column: str) -> None:
+    if x != x:
+        assert field == "nan", column
+    elif x in (math.inf, -math.inf):
+        assert field == ("inf" if x > 0 else "-inf"), column
+    else:
+        assert "." in field, (column, field)  # always a decimal point: readers see a float, even for 0 or 35
+        assert Decimal(field) == _nine_digits(x), (column, field, x)
+
+
+@settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(odd.telemetry, odd.truths, odd.events), min_size=1, max_size=4))
+def test_odd_values_every_row_reads_back_in_the_csv_module_as_documented(ticks):
+    """Any values (NaN, ±inf, huge, any text): one row per tick, every field in its column as deploy/LOGS.md says."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / FLIGHT_LOG_NAME
+        with FlightLogWriter(path) as log:
+            for t, truth, events in ticks:
+                log.write(t, truth, events)
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+    assert rows[0] == list(FLIGHT_LOG_COLUMNS) and len(rows) == len(ticks) + 1
+    for row, (t, truth, events) in zip(rows[1:], ticks):
+        assert len(row) == len(FLIGHT_LOG_COLUMNS)
+        got = dict(zip(FLIGHT_LOG_COLUMNS, row))
+        if t.time_s - t.time_s == 0.0:
+            assert float(got["time_s"]) == round(t.time_s, 6)  # microseconds
+        else:
+            assert got["time_s"] == repr(t.time_s)  # nan, inf, -inf
+        assert (got["mode"], got["phase"], got["failsafe"]) == (_plain_text(t.mode), _plain_text(t.phase),
+                                                                _plain_text(t.failsafe))
+        assert got["armed"] == str(int(t.armed)) and got["step_index"] == str(t.step_index)
+        e = t.estimate
+        numbers = dict(zip(FLIGHT_LOG_COLUMNS[5:31], e.position_w_m + e.velocity_w_m_s + e.attitude_wxyz + e.rate_b_rad_s
+                           + t.setpoint_w_m + t.setpoint_velocity_w_m_s
+                           + (math.degrees(t.fold_rad), math.degrees(t.fold_command_rad), t.mocap_age_s, t.imu_age_s,
+                              t.serial_age_s, t.ground_link_age_s, t.battery_v), strict=True))
+        c = t.control
+        controller = FLIGHT_LOG_COLUMNS[31:46]
+        if c is None:
+            assert all(got[n] == "" for n in controller + ("saturated",))
+        else:
+            numbers |= dict(zip(controller, (c.mass_estimate_kg,) + c.force_disturbance_w_n + c.torque_disturbance_b_nm
+                                + c.rotor_speed_rad_s + c.rotor_thrust_n, strict=True))
+            assert got["saturated"] == str(int(c.saturated))
+        if truth is None:
+            assert all(got[n] == "" for n in FLIGHT_LOG_COLUMNS[47:51])
+        else:
+            numbers |= dict(zip(FLIGHT_LOG_COLUMNS[47:51], truth[:3] + (math.degrees(truth[3]),), strict=True))
+        for column, x in numbers.items():
+            _check_number(got[column], x, column)
+        assert got["events"] == _plain_text(" | ".join(f"{ev.severity}: {ev.text}" for ev in events))
 
 
 # --- the flush guarantee ----------------------------------------------------------------------

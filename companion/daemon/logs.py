@@ -175,18 +175,22 @@ class FlightLogWriter(_LogFile):
         """Log one tick. `truth` (simulation only): the true (x_m, y_m, z_m, fold_rad) of the centre frame;
         `events`: the tick's `companion.messages.Event`s (the `events` column: "severity: text", " | " between)."""
         t, est, c = telemetry, telemetry.estimate, telemetry.control
-        values = ((t.time_s, self._name(t.mode), t.armed, t.step_index, self._name(t.phase))
-                  + est.position_w_m + est.velocity_w_m_s + est.attitude_wxyz + est.rate_b_rad_s
-                  + t.setpoint_w_m + t.setpoint_velocity_w_m_s
-                  + (t.fold_rad * _DEG, t.fold_command_rad * _DEG, t.mocap_age_s, t.imu_age_s,
-                     t.serial_age_s, t.ground_link_age_s, t.battery_v))
+        names = self._names
+        p, v, q, w = est.position_w_m, est.velocity_w_m_s, est.attitude_wxyz, est.rate_b_rad_s
+        sp, sv = t.setpoint_w_m, t.setpoint_velocity_w_m_s
+        values = (t.time_s, names.get(t.mode) or self._name(t.mode), t.armed, t.step_index,
+                  names.get(t.phase) or self._name(t.phase), p[0], p[1], p[2], v[0], v[1], v[2], q[0], q[1], q[2], q[3],
+                  w[0], w[1], w[2], sp[0], sp[1], sp[2], sv[0], sv[1], sv[2], t.fold_rad * _DEG,
+                  t.fold_command_rad * _DEG, t.mocap_age_s, t.imu_age_s, t.serial_age_s, t.ground_link_age_s,
+                  t.battery_v)
         if c is not None:
-            values += ((c.mass_estimate_kg,) + c.force_disturbance_w_n + c.torque_disturbance_b_nm
-                       + c.rotor_speed_rad_s + c.rotor_thrust_n + (c.saturated,))
+            fd, td, n, f = c.force_disturbance_w_n, c.torque_disturbance_b_nm, c.rotor_speed_rad_s, c.rotor_thrust_n
+            values += (c.mass_estimate_kg, fd[0], fd[1], fd[2], td[0], td[1], td[2], n[0], n[1], n[2], n[3],
+                       f[0], f[1], f[2], f[3], c.saturated)
         if truth is not None:
             values += (truth[0], truth[1], truth[2], truth[3] * _DEG)
         text = _plain(" | ".join(f"{e.severity}: {e.text}" for e in events)).encode() if events else b""
-        values += (self._name(t.failsafe), text)
+        values += (names.get(t.failsafe) or self._name(t.failsafe), text)
         self._append(t.time_s, _TEMPLATES[c is not None, truth is not None] % values)
 
 
