@@ -26,30 +26,40 @@ odd_floats = st.one_of(
 odd_text = st.text(max_size=12) | st.sampled_from(["", "climb, then hold", 'say "x"', "a\nb\r", "tilted 25°", "🚁"])
 
 
-def vec(n: int):
-    return st.tuples(*([odd_floats] * n))
+finite_floats = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.sampled_from([0.0, -0.0, 1.0, 35.0, 1e-45, 5e-324, 3.4e38, 3.5e38, 1.7976931348623157e308, -3.5e38]),
+    st.floats(-1e4, 1e4),
+)
 
 
-controls = st.builds(
-    ControlOutput, rotor_thrust_n=vec(4), rotor_speed_rad_s=vec(4), force_w_n=vec(3), torque_b_nm=vec(3),
-    attitude_setpoint=vec(3), saturated=st.booleans(), mass_estimate_kg=odd_floats, inertia_estimate_kgm2=vec(3),
-    force_disturbance_w_n=vec(3), torque_disturbance_b_nm=vec(3), adapting=st.booleans())
+def core_telemetry(numbers):
+    """The core's Telemetry with every float drawn from `numbers`."""
+    def vec(n: int):
+        return st.tuples(*([numbers] * n))
 
-estimates = st.builds(
-    Estimate, time_s=odd_floats, position_w_m=vec(3), velocity_w_m_s=vec(3), attitude_wxyz=vec(4),
-    rate_b_rad_s=vec(3), gyro_bias_b_rad_s=vec(3), converged=st.booleans(), last_innovation_m=odd_floats)
+    controls = st.builds(
+        ControlOutput, rotor_thrust_n=vec(4), rotor_speed_rad_s=vec(4), force_w_n=vec(3), torque_b_nm=vec(3),
+        attitude_setpoint=vec(3), saturated=st.booleans(), mass_estimate_kg=numbers, inertia_estimate_kgm2=vec(3),
+        force_disturbance_w_n=vec(3), torque_disturbance_b_nm=vec(3), adapting=st.booleans())
+    estimates = st.builds(
+        Estimate, time_s=numbers, position_w_m=vec(3), velocity_w_m_s=vec(3), attitude_wxyz=vec(4),
+        rate_b_rad_s=vec(3), gyro_bias_b_rad_s=vec(3), converged=st.booleans(), last_innovation_m=numbers)
+    return st.builds(
+        Telemetry, time_s=numbers, mode=st.sampled_from(MODES) | odd_text, armed=st.booleans(), estimate=estimates,
+        setpoint_w_m=vec(3), setpoint_velocity_w_m_s=vec(3), fold_rad=numbers, fold_command_rad=numbers,
+        step_index=st.integers(-(1 << 40), 1 << 40) | st.integers(-2, 40), step_kind=odd_text, phase=odd_text,
+        mission_finished=st.booleans(), control=st.none() | controls, mocap_age_s=numbers, imu_age_s=numbers,
+        landed=st.booleans(), failsafe=st.sampled_from(FAILSAFES) | odd_text,
+        failsafe_reasons=st.lists(odd_text, max_size=3).map(tuple), battery_v=numbers, battery_remaining=numbers,
+        serial_age_s=numbers, ground_link_age_s=numbers, mission_name=odd_text, mission_id=odd_text,
+        step_count=st.integers(0, 1 << 40), rotor_speed_rad_s=vec(4), failsafe_rules=st.just(()), target_w_m=vec(3))
 
-telemetry = st.builds(
-    Telemetry, time_s=odd_floats, mode=st.sampled_from(MODES) | odd_text, armed=st.booleans(), estimate=estimates,
-    setpoint_w_m=vec(3), setpoint_velocity_w_m_s=vec(3), fold_rad=odd_floats, fold_command_rad=odd_floats,
-    step_index=st.integers(-(1 << 40), 1 << 40) | st.integers(-2, 40), step_kind=odd_text, phase=odd_text,
-    mission_finished=st.booleans(), control=st.none() | controls, mocap_age_s=odd_floats, imu_age_s=odd_floats,
-    landed=st.booleans(), failsafe=st.sampled_from(FAILSAFES) | odd_text,
-    failsafe_reasons=st.lists(odd_text, max_size=3).map(tuple), battery_v=odd_floats, battery_remaining=odd_floats,
-    serial_age_s=odd_floats, ground_link_age_s=odd_floats, mission_name=odd_text, mission_id=odd_text,
-    step_count=st.integers(0, 1 << 40), rotor_speed_rad_s=vec(4), failsafe_rules=st.just(()), target_w_m=vec(3))
+
+telemetry = core_telemetry(odd_floats)
+finite_telemetry = core_telemetry(finite_floats)  # every float finite (huge, subnormal, −0.0 still)
 
 events = st.lists(st.builds(Event, time_s=odd_floats, severity=st.sampled_from(SEVERITIES) | odd_text, text=odd_text),
                   max_size=3).map(tuple)
 
-truths = st.none() | vec(4)
+truths = st.none() | st.tuples(odd_floats, odd_floats, odd_floats, odd_floats)

@@ -3,6 +3,7 @@ raise only PayloadError, whatever the bytes."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -11,9 +12,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from companion import vehicle as vm
-from companion.daemon.zenoh_shell import model_table, vehicle_info
+from companion.daemon.zenoh_shell import model_table, telemetry_message, vehicle_info
 from companion.flight import FlightConfig
 from companion.links import zenoh_contract as zc
+from tests import odd_telemetry as odd
 from tests.fuzzing import examples
 
 # 1 000 examples of 10 payloads each: 10 000 bad inputs per decoder (batched: Hypothesis' own
@@ -64,6 +66,59 @@ def test_telemetry_round_trips_with_unknowns_as_null():
     assert math.isnan(back.battery_v) and math.isnan(back.mass_estimate_kg) and math.isinf(back.mocap_age_s)
     assert all(math.isnan(x) for x in back.force_disturbance_w_n)
     assert back.mode == "idle"
+
+
+_FLOAT_FIELDS = [n for n, k in zc.TELEMETRY_SPEC.items() if k in ("float", "vec3", "vec4", "quat")]
+
+
+@settings(max_examples=examples(1_000), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(odd.telemetry | odd.finite_telemetry, odd.odd_text)
+def test_telemetry_of_odd_values_is_the_specs_json_and_the_ground_station_decodes_it(core, vehicle_id):
+    """The daemon's telemetry (telemetry_message of any core values) encodes to the bytes of the spec-driven
+    encoder every other message uses, and the ground station's decoder reads back what the contract says:
+    unknowns (NaN, ±inf) as null → NaN, a never-seen age → +inf; a non-finite required number is refused
+    by both (the shell counts a send error)."""
+    msg = telemetry_message(vehicle_id, core)
+    required = [getattr(msg, n) for n in _FLOAT_FIELDS]
+    if not all(math.isfinite(x) for v in required for x in (v if isinstance(v, tuple) else (v,))):
+        for encode in (zc.encode_telemetry, lambda m: zc._encode(m, zc.TELEMETRY_SPEC)):
+            with pytest.raises(ValueError, match="not JSON compliant"):
+                encode(msg)
+        return
+    data = zc.encode_telemetry(msg)
+    assert data == zc._encode(msg, zc.TELEMETRY_SPEC)
+    assert list(json.loads(data)) == ["v"] + list(zc.TELEMETRY_SPEC)  # the dataclass's order
+    ages = ("mocap_age_s", "imu_age_s", "serial_age_s", "ground_link_age_s")
+    if any(-math.inf < getattr(msg, a) < 0.0 for a in ages):  # a finite negative age (−inf travels as null)
+        with pytest.raises(zc.PayloadError, match="age cannot be negative"):
+            zc.decode_telemetry(data)
+        return
+    nan, inf = math.nan, math.inf
+
+    def known(x, unknown):
+        return x if math.isfinite(x) else unknown
+
+    def vec(v):
+        return v if all(math.isfinite(x) for x in v) else (nan,) * 3
+    expected = dataclasses.replace(
+        msg, battery_v=known(msg.battery_v, nan), battery_remaining=known(msg.battery_remaining, nan),
+        mass_estimate_kg=known(msg.mass_estimate_kg, nan), force_disturbance_w_n=vec(msg.force_disturbance_w_n),
+        torque_disturbance_b_nm=vec(msg.torque_disturbance_b_nm), **{a: known(getattr(msg, a), inf) for a in ages})
+    back = zc.decode_telemetry(data)
+    assert back == expected  # NaNs compare equal as the one math.nan both use
+
+    def exact(m):  # -0.0 and 0.0 are equal but not the same value
+        return {n: str(v) if isinstance(v := getattr(m, n), str) else repr(v) for n in zc.TELEMETRY_SPEC}
+    assert exact(back) == exact(expected)
+
+
+def test_telemetry_with_ints_and_bools_where_floats_are_declared_is_the_specs_json():
+    """Python lets an int (or a bool) stand for a float: the written-out encoder converts as the spec's does."""
+    ints = telemetry(time_s=12, position_w_m=(0, 1, True), fold_rad=1, fold_command_rad=False, battery_v=12,
+                     mocap_age_s=0, mass_estimate_kg=True, force_disturbance_w_n=(0, 0, 1), rotor_speed_rad_s=(1, 2, 3, 4),
+                     step_index=True, armed=1)
+    assert zc.encode_telemetry(ints) == zc._encode(ints, zc.TELEMETRY_SPEC)
+    assert b'"time_s":12.0,' in zc.encode_telemetry(ints) and b'"battery_v":12,' in zc.encode_telemetry(ints)
 
 
 def test_every_request_and_reply_round_trips():

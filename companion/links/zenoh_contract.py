@@ -325,19 +325,35 @@ KIND: dict[str, tuple[_Decoder, _Encoder]] = {
 }
 
 
+# json.dumps with arguments builds a JSONEncoder per call; one, made once, writes the same text.
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_to_json = _JSON.encode
+# Per message class: its spec and (field name, encoder) in field order, made at its first message
+# (dataclasses.fields() and the kind lookups per message were a fifth of a telemetry message's cost).
+_PLANS: dict[type, tuple[dict[str, str], tuple[tuple[str, _Encoder], ...]]] = {}
+
+
+def _plan(cls: type, spec: dict[str, str]) -> tuple[tuple[str, _Encoder], ...]:
+    known = _PLANS.get(cls)
+    if known is not None and known[0] is spec:
+        return known[1]
+    plan = tuple((f.name, _field_encoder(spec[f.name])) for f in fields(cls))
+    _PLANS[cls] = (spec, plan)
+    return plan
+
+
 def _encode(msg: Any, spec: dict[str, str]) -> bytes:
     obj: dict[str, Any] = {"v": VERSION}
-    for f in fields(msg):
-        kind = spec[f.name]
-        obj[f.name] = _enc_field(kind, getattr(msg, f.name))
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    for name, enc in _plan(type(msg), spec):
+        obj[name] = enc(getattr(msg, name))
+    return _to_json(obj).encode("utf-8")
 
 
-def _enc_field(kind: str, value: Any) -> Any:
+def _field_encoder(kind: str) -> _Encoder:
     if kind in KIND:
-        return KIND[kind][1](value)
+        return KIND[kind][1]
     if kind.startswith("one:"):
-        return str(value)
+        return str
     raise AssertionError(kind)
 
 
@@ -468,7 +484,34 @@ TELEMETRY_SPEC = {
 
 
 def encode_telemetry(msg: Telemetry) -> bytes:
-    return _encode(msg, TELEMETRY_SPEC)
+    """``_encode(msg, TELEMETRY_SPEC)`` written out (the same bytes, tests/test_zenoh_contract.py checks it
+    on odd values): 38 µs a message instead of 51 µs on the development machine. Most of what is
+    left is JSON's shortest round-trip text of its 39 floats (``float.__repr__``, 26 µs)."""
+    m, fin = msg, math.isfinite
+    fd, td = list(map(float, m.force_disturbance_w_n)), list(map(float, m.torque_disturbance_b_nm))
+    return _to_json({
+        "v": VERSION, "vehicle_id": str(m.vehicle_id), "time_s": float(m.time_s), "mode": str(m.mode),
+        "armed": bool(m.armed), "landed": bool(m.landed), "position_w_m": list(map(float, m.position_w_m)),
+        "velocity_w_m_s": list(map(float, m.velocity_w_m_s)), "attitude_wxyz": list(map(float, m.attitude_wxyz)),
+        "rate_b_rad_s": list(map(float, m.rate_b_rad_s)), "estimate_converged": bool(m.estimate_converged),
+        "setpoint_w_m": list(map(float, m.setpoint_w_m)),
+        "setpoint_velocity_w_m_s": list(map(float, m.setpoint_velocity_w_m_s)), "fold_rad": float(m.fold_rad),
+        "fold_command_rad": float(m.fold_command_rad), "failsafe": str(m.failsafe),
+        "failsafe_reasons": list(m.failsafe_reasons),
+        "battery_v": m.battery_v if fin(m.battery_v) else None,
+        "battery_remaining": m.battery_remaining if fin(m.battery_remaining) else None,
+        "mocap_age_s": m.mocap_age_s if fin(m.mocap_age_s) else None,
+        "imu_age_s": m.imu_age_s if fin(m.imu_age_s) else None,
+        "serial_age_s": m.serial_age_s if fin(m.serial_age_s) else None,
+        "ground_link_age_s": m.ground_link_age_s if fin(m.ground_link_age_s) else None,
+        "mass_estimate_kg": m.mass_estimate_kg if fin(m.mass_estimate_kg) else None,
+        "force_disturbance_w_n": fd if all(map(fin, fd)) else None,
+        "torque_disturbance_b_nm": td if all(map(fin, td)) else None,
+        "saturated": bool(m.saturated), "rotor_speed_rad_s": list(map(float, m.rotor_speed_rad_s)),
+        "mission_id": str(m.mission_id), "mission_name": str(m.mission_name), "step_index": int(m.step_index),
+        "step_count": int(m.step_count), "step_kind": str(m.step_kind), "phase": str(m.phase),
+        "mission_finished": bool(m.mission_finished),
+    }).encode("utf-8")
 
 
 def decode_telemetry(data: bytes) -> Telemetry:
@@ -701,12 +744,15 @@ class ErrorReply:
     error: str
 
 
+ERROR_SPEC = {"error": "str"}
+
+
 def encode_error(msg: ErrorReply) -> bytes:
-    return _encode(msg, {"error": "str"})
+    return _encode(msg, ERROR_SPEC)
 
 
 def decode_error(data: bytes) -> ErrorReply:
-    return _decode(ErrorReply, data, "error reply", {"error": "str"})
+    return _decode(ErrorReply, data, "error reply", ERROR_SPEC)
 
 
 # --------------------------------------------------------------------------- ground heartbeat
@@ -858,7 +904,7 @@ def encode_info(msg: VehicleInfo) -> bytes:
                        "cog_c_m": list(p.cog_c_m)} for p in m.poses],
         },
     }
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    return _to_json(obj).encode("utf-8")
 
 
 def decode_info(data: bytes) -> VehicleInfo:
