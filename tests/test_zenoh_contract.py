@@ -112,6 +112,28 @@ def test_telemetry_of_odd_values_is_the_specs_json_and_the_ground_station_decode
     assert exact(back) == exact(expected)
 
 
+@settings(max_examples=examples(300), deadline=None)
+@given(odd.telemetry, odd.odd_text)
+def test_the_shells_telemetry_message_carries_each_core_field(core, vehicle_id):
+    """telemetry_message (positional, in the contract's order) against the core's fields by name."""
+    msg, est, c = telemetry_message(vehicle_id, core), core.estimate, core.control
+    expected = dict(
+        vehicle_id=vehicle_id, time_s=core.time_s, mode=core.mode, armed=core.armed, landed=core.landed,
+        position_w_m=est.position_w_m, velocity_w_m_s=est.velocity_w_m_s, attitude_wxyz=est.attitude_wxyz,
+        rate_b_rad_s=est.rate_b_rad_s, estimate_converged=est.converged, setpoint_w_m=core.setpoint_w_m,
+        setpoint_velocity_w_m_s=core.setpoint_velocity_w_m_s, fold_rad=core.fold_rad,
+        fold_command_rad=core.fold_command_rad, failsafe=core.failsafe, failsafe_reasons=core.failsafe_reasons,
+        battery_v=core.battery_v, battery_remaining=core.battery_remaining, mocap_age_s=core.mocap_age_s,
+        imu_age_s=core.imu_age_s, serial_age_s=core.serial_age_s, ground_link_age_s=core.ground_link_age_s,
+        mass_estimate_kg=c.mass_estimate_kg if c else math.nan,
+        force_disturbance_w_n=c.force_disturbance_w_n if c else (math.nan,) * 3,
+        torque_disturbance_b_nm=c.torque_disturbance_b_nm if c else (math.nan,) * 3,
+        saturated=c.saturated if c else False, rotor_speed_rad_s=core.rotor_speed_rad_s, mission_id=core.mission_id,
+        mission_name=core.mission_name, step_index=core.step_index, step_count=core.step_count,
+        step_kind=core.step_kind, phase=core.phase, mission_finished=core.mission_finished)
+    assert {n: repr(getattr(msg, n)) for n in zc.TELEMETRY_SPEC} == {n: repr(v) for n, v in expected.items()}
+
+
 def test_telemetry_with_ints_and_bools_where_floats_are_declared_is_the_specs_json():
     """Python lets an int (or a bool) stand for a float: the written-out encoder converts as the spec's does."""
     ints = telemetry(time_s=12, position_w_m=(0, 1, True), fold_rad=1, fold_command_rad=False, battery_v=12,

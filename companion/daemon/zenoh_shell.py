@@ -108,22 +108,19 @@ _NAN3 = (math.nan, math.nan, math.nan)
 
 
 def telemetry_message(vehicle_id: str, t) -> zc.Telemetry:
-    """The contract's telemetry from the core's (companion.flight.Telemetry)."""
+    """The contract's telemetry from the core's (companion.flight.Telemetry). Positional, in the
+    contract's field order (keywords cost a third more: 7.4 against 10.7 µs on the development
+    machine); tests/test_zenoh_contract.py checks every field against the core's."""
     est, c = t.estimate, t.control
     return zc.Telemetry(
-        vehicle_id=vehicle_id, time_s=t.time_s, mode=t.mode, armed=t.armed, landed=t.landed,
-        position_w_m=est.position_w_m, velocity_w_m_s=est.velocity_w_m_s, attitude_wxyz=est.attitude_wxyz,
-        rate_b_rad_s=est.rate_b_rad_s, estimate_converged=est.converged, setpoint_w_m=t.setpoint_w_m,
-        setpoint_velocity_w_m_s=t.setpoint_velocity_w_m_s, fold_rad=t.fold_rad, fold_command_rad=t.fold_command_rad,
-        failsafe=t.failsafe, failsafe_reasons=tuple(t.failsafe_reasons), battery_v=t.battery_v,
-        battery_remaining=t.battery_remaining, mocap_age_s=t.mocap_age_s, imu_age_s=t.imu_age_s,
-        serial_age_s=t.serial_age_s, ground_link_age_s=t.ground_link_age_s,
-        mass_estimate_kg=c.mass_estimate_kg if c else math.nan,
-        force_disturbance_w_n=c.force_disturbance_w_n if c else _NAN3,
-        torque_disturbance_b_nm=c.torque_disturbance_b_nm if c else _NAN3, saturated=bool(c.saturated) if c else False,
-        rotor_speed_rad_s=t.rotor_speed_rad_s, mission_id=t.mission_id, mission_name=t.mission_name,
-        step_index=t.step_index, step_count=t.step_count, step_kind=t.step_kind, phase=t.phase,
-        mission_finished=t.mission_finished)
+        vehicle_id, t.time_s, t.mode, t.armed, t.landed,
+        est.position_w_m, est.velocity_w_m_s, est.attitude_wxyz, est.rate_b_rad_s, est.converged,
+        t.setpoint_w_m, t.setpoint_velocity_w_m_s, t.fold_rad, t.fold_command_rad,
+        t.failsafe, tuple(t.failsafe_reasons), t.battery_v, t.battery_remaining,
+        t.mocap_age_s, t.imu_age_s, t.serial_age_s, t.ground_link_age_s,
+        c.mass_estimate_kg if c else math.nan, c.force_disturbance_w_n if c else _NAN3,
+        c.torque_disturbance_b_nm if c else _NAN3, bool(c.saturated) if c else False, t.rotor_speed_rad_s,
+        t.mission_id, t.mission_name, t.step_index, t.step_count, t.step_kind, t.phase, t.mission_finished)
 
 
 FAILSAFE_CHECK = "no failsafe active"
@@ -236,9 +233,10 @@ class ZenohShell:
         if heard != self._ground_seen:
             self._ground_seen = heard
             self.last_ground_s = now
-        for _ in range(MAX_QUERIES_PER_TICK):
+        queries = self._queries
+        for _ in range(MAX_QUERIES_PER_TICK if not queries.empty() else 0):  # raising Empty every tick cost 0.5 µs
             try:
-                kind, query = self._queries.get_nowait()
+                kind, query = queries.get_nowait()
             except queue.Empty:
                 break
             self._answer(now, kind, query)
