@@ -3,6 +3,7 @@ raise only PayloadError, whatever the bytes."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -11,9 +12,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from companion import vehicle as vm
-from companion.daemon.zenoh_shell import model_table, vehicle_info
+from companion.daemon.zenoh_shell import model_table, telemetry_message, vehicle_info
 from companion.flight import FlightConfig
 from companion.links import zenoh_contract as zc
+from tests import odd_telemetry as odd
 from tests.fuzzing import examples
 
 # 1 000 examples of 10 payloads each: 10 000 bad inputs per decoder (batched: Hypothesis' own
@@ -64,6 +66,81 @@ def test_telemetry_round_trips_with_unknowns_as_null():
     assert math.isnan(back.battery_v) and math.isnan(back.mass_estimate_kg) and math.isinf(back.mocap_age_s)
     assert all(math.isnan(x) for x in back.force_disturbance_w_n)
     assert back.mode == "idle"
+
+
+_FLOAT_FIELDS = [n for n, k in zc.TELEMETRY_SPEC.items() if k in ("float", "vec3", "vec4", "quat")]
+
+
+@settings(max_examples=examples(1_000), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(odd.telemetry | odd.finite_telemetry, odd.odd_text)
+def test_telemetry_of_odd_values_is_the_specs_json_and_the_ground_station_decodes_it(core, vehicle_id):
+    """The daemon's telemetry (telemetry_message of any core values) encodes to the bytes of the spec-driven
+    encoder every other message uses, and the ground station's decoder reads back what the contract says:
+    unknowns (NaN, ±inf) as null → NaN, a never-seen age → +inf; a non-finite required number is refused
+    by both (the shell counts a send error)."""
+    msg = telemetry_message(vehicle_id, core)
+    required = [getattr(msg, n) for n in _FLOAT_FIELDS]
+    if not all(math.isfinite(x) for v in required for x in (v if isinstance(v, tuple) else (v,))):
+        for encode in (zc.encode_telemetry, lambda m: zc._encode(m, zc.TELEMETRY_SPEC)):
+            with pytest.raises(ValueError, match="not JSON compliant"):
+                encode(msg)
+        return
+    data = zc.encode_telemetry(msg)
+    assert data == zc._encode(msg, zc.TELEMETRY_SPEC)
+    assert list(json.loads(data)) == ["v"] + list(zc.TELEMETRY_SPEC)  # the dataclass's order
+    ages = ("mocap_age_s", "imu_age_s", "serial_age_s", "ground_link_age_s")
+    if any(-math.inf < getattr(msg, a) < 0.0 for a in ages):  # a finite negative age (−inf travels as null)
+        with pytest.raises(zc.PayloadError, match="age cannot be negative"):
+            zc.decode_telemetry(data)
+        return
+    nan, inf = math.nan, math.inf
+
+    def known(x, unknown):
+        return x if math.isfinite(x) else unknown
+
+    def vec(v):
+        return v if all(math.isfinite(x) for x in v) else (nan,) * 3
+    expected = dataclasses.replace(
+        msg, battery_v=known(msg.battery_v, nan), battery_remaining=known(msg.battery_remaining, nan),
+        mass_estimate_kg=known(msg.mass_estimate_kg, nan), force_disturbance_w_n=vec(msg.force_disturbance_w_n),
+        torque_disturbance_b_nm=vec(msg.torque_disturbance_b_nm), **{a: known(getattr(msg, a), inf) for a in ages})
+    back = zc.decode_telemetry(data)
+    assert back == expected  # NaNs compare equal as the one math.nan both use
+
+    def exact(m):  # -0.0 and 0.0 are equal but not the same value
+        return {n: str(v) if isinstance(v := getattr(m, n), str) else repr(v) for n in zc.TELEMETRY_SPEC}
+    assert exact(back) == exact(expected)
+
+
+@settings(max_examples=examples(300), deadline=None)
+@given(odd.telemetry, odd.odd_text)
+def test_the_shells_telemetry_message_carries_each_core_field(core, vehicle_id):
+    """telemetry_message (positional, in the contract's order) against the core's fields by name."""
+    msg, est, c = telemetry_message(vehicle_id, core), core.estimate, core.control
+    expected = dict(
+        vehicle_id=vehicle_id, time_s=core.time_s, mode=core.mode, armed=core.armed, landed=core.landed,
+        position_w_m=est.position_w_m, velocity_w_m_s=est.velocity_w_m_s, attitude_wxyz=est.attitude_wxyz,
+        rate_b_rad_s=est.rate_b_rad_s, estimate_converged=est.converged, setpoint_w_m=core.setpoint_w_m,
+        setpoint_velocity_w_m_s=core.setpoint_velocity_w_m_s, fold_rad=core.fold_rad,
+        fold_command_rad=core.fold_command_rad, failsafe=core.failsafe, failsafe_reasons=core.failsafe_reasons,
+        battery_v=core.battery_v, battery_remaining=core.battery_remaining, mocap_age_s=core.mocap_age_s,
+        imu_age_s=core.imu_age_s, serial_age_s=core.serial_age_s, ground_link_age_s=core.ground_link_age_s,
+        mass_estimate_kg=c.mass_estimate_kg if c else math.nan,
+        force_disturbance_w_n=c.force_disturbance_w_n if c else (math.nan,) * 3,
+        torque_disturbance_b_nm=c.torque_disturbance_b_nm if c else (math.nan,) * 3,
+        saturated=c.saturated if c else False, rotor_speed_rad_s=core.rotor_speed_rad_s, mission_id=core.mission_id,
+        mission_name=core.mission_name, step_index=core.step_index, step_count=core.step_count,
+        step_kind=core.step_kind, phase=core.phase, mission_finished=core.mission_finished)
+    assert {n: repr(getattr(msg, n)) for n in zc.TELEMETRY_SPEC} == {n: repr(v) for n, v in expected.items()}
+
+
+def test_telemetry_with_ints_and_bools_where_floats_are_declared_is_the_specs_json():
+    """Python lets an int (or a bool) stand for a float: the written-out encoder converts as the spec's does."""
+    ints = telemetry(time_s=12, position_w_m=(0, 1, True), fold_rad=1, fold_command_rad=False, battery_v=12,
+                     mocap_age_s=0, mass_estimate_kg=True, force_disturbance_w_n=(0, 0, 1), rotor_speed_rad_s=(1, 2, 3, 4),
+                     step_index=True, armed=1)
+    assert zc.encode_telemetry(ints) == zc._encode(ints, zc.TELEMETRY_SPEC)
+    assert b'"time_s":12.0,' in zc.encode_telemetry(ints) and b'"battery_v":12,' in zc.encode_telemetry(ints)
 
 
 def test_every_request_and_reply_round_trips():
