@@ -156,6 +156,21 @@ def zenoh_peer(port: int) -> str:
     return f'listen = ["tcp/127.0.0.1:{port}"]\n'
 
 
+def first_line(proc: subprocess.Popen) -> str:
+    """The first line `proc` prints (text mode), read byte by byte from its pipe: a buffered
+    `proc.stdout.readline()` may also take the lines after it into the file object's buffer, and
+    `communicate()` reads the pipe itself, so those lines were lost. Under load the simulator's
+    "board: BOOT" came in the same read as its first line, and a test saw no BOOT."""
+    assert proc.stdout is not None
+    fd, line = proc.stdout.fileno(), bytearray()
+    while not line.endswith(b"\n"):
+        chunk = os.read(fd, 1)
+        if not chunk:
+            break
+        line += chunk
+    return line.decode()
+
+
 class Sim:
     """`mq-sim sitl` as a child process; its first line is the pty path."""
 
@@ -168,7 +183,7 @@ class Sim:
              "--duration", str(duration_s), "--mocap-port", str(self.mocap_port), "--truth-log", str(self.truth),
              *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
             preexec_fn=hardware_priority if mode == "realtime" else None)
-        line = self.proc.stdout.readline()
+        line = first_line(self.proc)
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()
 

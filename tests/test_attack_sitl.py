@@ -27,7 +27,7 @@ from companion.daemon.config import ZenohConfig
 from companion.links import zenoh_contract as zc
 from companion.links.mavlink_mocap import MocapEncoder
 from companion.messages import MocapPose
-from tests.helpers import BIN, DEPLOY, ROOT, daemon_config, free_port, hardware_priority, zenoh_peer
+from tests.helpers import BIN, daemon_config, DEPLOY, first_line, free_port, hardware_priority, ROOT, zenoh_peer
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
@@ -115,7 +115,7 @@ def test_floods_a_long_mission_and_spoofed_poses_do_not_move_the_hovering_vehicl
                             "--duration", "60", "--mocap-port", str(mocap_port), "--truth-log", str(truth_path)],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
                            preexec_fn=hardware_priority)
-    line = sim.stdout.readline()
+    line = first_line(sim)
     assert line.startswith("serial: "), line + sim.stderr.read()
     sim_t0 = time.monotonic()
     daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(config), "--serial-port", line.split(": ", 1)[1].strip(),

@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from tests.helpers import free_udp_port, hardware_priority
+from tests.helpers import first_line, free_udp_port, hardware_priority
 from tests.test_sitl import BIN, MISSION, ROOT, WORLD, daemon_config, run_dirs
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # on the wall clock: make test runs these alone
@@ -31,7 +31,7 @@ def fly(tmp: Path, faults: str, seconds: float) -> tuple[str, str, pd.DataFrame]
     sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--world", str(WORLD), "--duration", str(seconds),
                             "--mocap-port", str(port), "--faults", str(tmp / "faults.toml")],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=hardware_priority)
-    line = sim.stdout.readline()
+    line = first_line(sim)
     assert line.startswith("serial: "), line + sim.stderr.read()
     daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(daemon_config(tmp, "wall")), "--serial-port",
                                line.split(": ", 1)[1].strip(), "--mocap-port", str(port), "--mission", str(MISSION),

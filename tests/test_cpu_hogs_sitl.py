@@ -19,7 +19,7 @@ import time
 import pandas as pd
 import pytest
 
-from tests.helpers import free_udp_port, hardware_priority
+from tests.helpers import first_line, free_udp_port, hardware_priority
 from tests.test_sitl import BIN, ROOT, daemon_config, run_dirs
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
@@ -51,7 +51,7 @@ def test_take_off_hover_and_land_with_two_cpu_hogs_beside_the_daemon(tmp_path):
                                 str(ROOT / "deploy" / "worlds" / "hover-morph.toml"), "--duration", "30",
                                 "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                cwd=ROOT, preexec_fn=hardware_priority)
-        line = sim.stdout.readline()
+        line = first_line(sim)
         assert line.startswith("serial: "), line + sim.stderr.read()
         daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(daemon_config(tmp_path, "wall")),
                                    "--serial-port", line.split(": ", 1)[1].strip(), "--mocap-port", str(port),

@@ -31,7 +31,7 @@ from sim_bridge.config import PlantConfig
 from sim_bridge.lockstep import LockstepSim, hold_command
 from sim_bridge.plant import Plant
 from sim_bridge.worldfile import parse_world
-from tests.helpers import free_udp_port
+from tests.helpers import first_line, free_udp_port
 
 pytestmark = pytest.mark.xdist_group("faults")  # its tests share one module fixture: one worker builds it (make test: --dist loadgroup)
 
@@ -296,7 +296,7 @@ def sitl_flight(tmp: Path, faults: str, duration_s: float = 14.0) -> dict:
     sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--lockstep", "--world", str(ROOT / "deploy" / "worlds" / "hover-morph.toml"),
                             "--duration", str(duration_s), "--mocap-port", str(port), "--faults", str(tmp / "faults.toml"),
                             "--truth-log", str(tmp / "truth.csv")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = sim.stdout.readline()
+    line = first_line(sim)
     assert line.startswith("serial: "), line + sim.stderr.read()
     daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(tmp / "companion.toml"), "--serial-port",
                                line.split(": ", 1)[1].strip(), "--mocap-port", str(port), "--mission", str(tmp / "hover.yaml"),

@@ -15,7 +15,7 @@ import pytest
 
 from sim_bridge.firmware import ELF, HANG_FLIGHT_ELF
 from sim_bridge.scenarios import run_scenario
-from tests.helpers import free_udp_port
+from tests.helpers import first_line, free_udp_port
 from tests.test_sitl import BIN, ROOT, WORLD, circle_metrics, daemon_config, run_dirs, start_daemon
 
 pytestmark = pytest.mark.xdist_group("firmware-sitl")  # its tests share one module fixture: one worker builds it (make test: --dist loadgroup)
@@ -34,7 +34,7 @@ class FirmwareSim:
             [str(BIN / "mq-sim"), "sitl", "--lockstep", "--firmware", str(elf), "--world", str(WORLD), "--duration",
              str(duration_s), "--mocap-port", str(port), "--truth-log", str(self.truth), *extra],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-        line = self.proc.stdout.readline()
+        line = first_line(self.proc)
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()
         self.lines: list[str] = []

@@ -26,7 +26,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.params import build_registry, shipped_settings
-from tests.helpers import free_udp_port, hardware_priority
+from tests.helpers import first_line, free_udp_port, hardware_priority
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -73,7 +73,7 @@ class Sim:
             [str(BIN / "mq-sim"), "sitl", "--realtime", "--world", str(WORLD), "--duration", str(duration_s),
              "--mocap-port", str(port), "--truth-log", str(self.truth)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=hardware_priority)
-        line = self.proc.stdout.readline()
+        line = first_line(self.proc)
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()
 

@@ -29,7 +29,7 @@ import pandas as pd
 import pytest
 from pymavlink.dialects.v20 import common as C
 
-from tests.helpers import free_udp_port, hardware_priority
+from tests.helpers import first_line, free_udp_port, hardware_priority
 from tests.test_mavlink_sitl import BIN, ROOT, WORLD, Sim, daemon_config, first, mavutil_link, run_dir, start_daemon, stop_daemon
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -82,7 +82,7 @@ class Relay:
     def __init__(self, to_port: int) -> None:
         self.proc = subprocess.Popen([str(BIN / "python"), "-c", RELAY, str(to_port)], stdout=subprocess.PIPE,
                                      text=True, preexec_fn=hardware_priority)
-        self.port = int(self.proc.stdout.readline())
+        self.port = int(first_line(self.proc))
 
     def unplug(self) -> None:
         self.proc.send_signal(signal.SIGUSR1)
@@ -104,7 +104,7 @@ class LockstepSim(Sim):
             [str(BIN / "mq-sim"), "sitl", "--lockstep", "--world", str(WORLD), "--duration", str(duration_s),
              "--mocap-port", str(port), "--truth-log", str(self.truth)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=hardware_priority)
-        line = self.proc.stdout.readline()
+        line = first_line(self.proc)
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()
 

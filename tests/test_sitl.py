@@ -17,7 +17,7 @@ import pytest
 from companion.daemon.logs import FLIGHT_LOG_COLUMNS
 from companion.links import arduino as wire
 from sim_bridge.scenarios import run_scenario
-from tests.helpers import free_udp_port, hardware_priority, paced_as_hardware
+from tests.helpers import first_line, free_udp_port, hardware_priority, paced_as_hardware
 
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
 
@@ -50,7 +50,7 @@ class Sim:
              "--mocap-port", str(port), "--truth-log", str(self.truth)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
             preexec_fn=hardware_priority if mode == "realtime" else None)  # a board is never held off its CPU
-        line = self.proc.stdout.readline()
+        line = first_line(self.proc)
         assert line.startswith("serial: "), line + self.proc.stderr.read()
         self.pty = line.split(": ", 1)[1].strip()
 
@@ -295,7 +295,7 @@ def test_ctrl_c_ends_a_simulator_started_with_sigint_ignored_and_it_says_what_th
          "--duration", "600", "--mocap-port", str(port), "--truth-log", str(tmp_path / "truth.csv")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
-        assert proc.stdout.readline().startswith("serial: ")
+        assert first_line(proc).startswith("serial: ")
         time.sleep(1.0)  # flying on its own: no daemon, the rotors idle on the ground
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)  # a simulator that ignores it fails here

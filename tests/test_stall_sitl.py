@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from tests.helpers import free_udp_port, hardware_priority
+from tests.helpers import first_line, free_udp_port, hardware_priority
 from tests.test_sitl import BIN, ROOT, WORLD, daemon_config
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
@@ -26,7 +26,7 @@ def held_daemon(tmp, clock: str, stalls: int = 4, stall_s: float = 0.1) -> str:
     sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--world", str(WORLD), "--duration", "14",
                             "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
                            preexec_fn=hardware_priority)
-    line = sim.stdout.readline()
+    line = first_line(sim)
     assert line.startswith("serial: "), line + sim.stderr.read()
     daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(daemon_config(tmp, clock)), "--serial-port",
                                line.split(": ", 1)[1].strip(), "--mocap-port", str(port)],
