@@ -184,6 +184,7 @@ class FlightCore:
         self.reference.limits = limits  # keeps its state: a limit set in flight applies from the next tick
         self.cog_frame = CogFrame(params, config.regulated_point_above_cog_m)
         self._slew = vm.fold_rate_max_rad_s(params)
+        self._gripper_closed_rad = frame.fold_max_rad - math.radians(1.0)  # the payload monitor's "gripper closed"
         # Missions must keep the geofence failsafe's margin from the walls and the ceiling (the
         # floor is no wall): the flyable volume is the fence less `safety.geofence_margin_m` and a
         # tracking allowance, so that hovering at its edge keeps the stopping point inside the rule's
@@ -499,7 +500,10 @@ class FlightCore:
 
     def health(self, now: float) -> Health:
         """What the arming checks and failsafes see now (companion/safety.py Health)."""
-        est = self.estimator.estimate()
+        return self._health(now, self.estimator.estimate())
+
+    def _health(self, now: float, est: Estimate) -> Health:
+        """`health` from `est`, the estimator's estimate now (the tick's, already built)."""
         links = self._links
         qw, qx, qy, qz = est.attitude_wxyz
         tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
@@ -613,7 +617,7 @@ class FlightCore:
         """The failsafe table at SAFETY_PERIOD_S (at once on a NaN); what it raised is flown now."""
         if now >= self._next_safety_s or not self._finite:
             self._next_safety_s = now + SAFETY_PERIOD_S - 1e-9
-            fs = self._failsafe = self.failsafes.update(self.health(now), self.config.safety)
+            fs = self._failsafe = self.failsafes.update(self._health(now, est), self.config.safety)
         else:
             fs = self._failsafe
             fs = self._failsafe = FailsafeState(fs.action, fs.active, (), (), fs.names) if fs.raised or fs.cleared else fs
@@ -755,7 +759,7 @@ class FlightCore:
         else:
             self._saturated_since = None
         mass = self._mass_estimate = control.mass_estimate_kg
-        gripper_closed = self.fold.command_rad >= self.params.frame.fold_max_rad - math.radians(1.0)
+        gripper_closed = self.fold.command_rad >= self._gripper_closed_rad
         self.payload.update(now, mass, gripper_closed=gripper_closed, grasping=grasping, adapting=control.adapting)
 
     def _limit_yaw(self, dt: float, setpoint: Setpoint) -> Setpoint:
