@@ -126,7 +126,8 @@ class AdaptiveSlidingModeController:
                  "_ref_prev", "_ref_rate", "_ref_accel", "_primed", "_zb", "_zero", "_thrust_full", "_tan_tilt",
                  "force_limited", "adapting", "_drag", "_v_h", "_drag_moment",
                  "_delay", "_lag", "_horizon", "_predict", "_k_xi", "_now", "_pipe", "_tm", "_xi", "_h_prev",
-                 "_g_prev", "rate_correction", "_wind_moment", "_k_wind", "_wind_force", "_drag_means")
+                 "_g_prev", "rate_correction", "_wind_moment", "_k_wind", "_wind_force", "_drag_means",
+                 "_inv_sigma1", "_inv_sigma2", "_mass_lo", "_mass_hi")
 
     def __init__(self, gains: AsmcGains, observer_gains: ObserverGains, mass_nominal_kg: float,
                  use_observer: bool = True, thrust_full_n: float = math.inf,
@@ -139,6 +140,9 @@ class AdaptiveSlidingModeController:
         self._lambda1, self._lambda2 = gains.lambda1, gains.lambda2
         self._kp1, self._kp2, self._kz1, self._kz2 = gains.k_p1, gains.k_p2, gains.k_zeta1, gains.k_zeta2
         self._gamma2_on = any(g > 0.0 for g in gains.gamma2_inv)
+        # per tick constants of the gains (a gain change builds a new controller)
+        self._inv_sigma1, self._inv_sigma2 = 1.0 / gains.sigma1, 1.0 / gains.sigma2
+        self._mass_lo, self._mass_hi = gains.mass_min_ratio * mass_nominal_kg, gains.mass_max_ratio * mass_nominal_kg
         self._w_rate = _TWO_PI * gains.ref_rate_cutoff_hz
         self._w_accel = _TWO_PI * gains.ref_accel_cutoff_hz
         self._zero = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -375,19 +379,23 @@ class AdaptiveSlidingModeController:
             fdx = fdy = fdz = tdx = tdy = tdz = 0.0
 
         # attitude: body z axis in the world and ZYX Euler angles
+        # entries of R(q), used here and by the rotor-drag moment below (r00 … r21 name R[i][j] 0-based,
+        # r13 … r33 1-based)
+        r00, r10 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz)
+        r01, r11, r21 = 2.0 * (qx * qy - qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qw * qx)
         r13 = 2.0 * (qx * qz + qw * qy)
         r23 = 2.0 * (qy * qz - qw * qx)
         r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
         r31 = 2.0 * (qx * qz - qw * qy)
-        phi = math.atan2(2.0 * (qy * qz + qw * qx), r33)
+        phi = math.atan2(r21, r33)
         theta = math.asin(1.0 if r31 < -1.0 else (-1.0 if r31 > 1.0 else -r31))
-        psi = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
+        psi = math.atan2(r10, r00)
         self._zb = (r13, r23, r33)
 
         # --- position loop: eqs. 13, 14, 16, 18, 20 ----------------------------------------
         l1x, l1y, l1z = self._lambda1
         sigma1 = g.sigma1
-        inv_s1 = 1.0 / sigma1
+        inv_s1 = self._inv_sigma1
         # e1 and ė1 enter bounded (`error_limit_m`, `velocity_error_limit_m_s`): far from the
         # reference the surface asks for a bounded velocity correction, as PX4 saturates its
         # position error into a velocity command, instead of a force that grows with the error.
@@ -464,7 +472,7 @@ class AdaptiveSlidingModeController:
                 self._drag = 0.0 if drag < 0.0 else (g.drag_max_kg_s if drag > g.drag_max_kg_s else drag)
         if adapt and g.gamma1_inv > 0.0:  # eq. 23, projected
             m -= g.gamma1_inv * (grx * d1x + gry * d1y + grz * d1z) * dt
-            lo, hi = g.mass_min_ratio * self._mass_nominal, g.mass_max_ratio * self._mass_nominal
+            lo, hi = self._mass_lo, self._mass_hi
             self._mass = lo if m < lo else (hi if m > hi else m)
 
         # --- desired attitude (Lee 2010) and thrust --------------------------------------
@@ -512,7 +520,7 @@ class AdaptiveSlidingModeController:
         dpsi = (sf * wy + cf * wz) / ct
         l2x, l2y, l2z = self._lambda2
         sigma2 = g.sigma2
-        inv_s2 = 1.0 / sigma2
+        inv_s2 = self._inv_sigma2
         e2x, e2y = phi - phd, theta - thd  # eq. 13
         e2z = (psi - psd + _PI) % _TWO_PI - _PI
         de2x, de2y, de2z = dphi - dphd, dth - dthd, dpsi - dpsd
@@ -586,8 +594,6 @@ class AdaptiveSlidingModeController:
         # tilt error, the circle's along-track error. It is fed forward from the reference
         # velocity, and told to the observer at the measured velocity (`applied`), as the drag
         # force is (Faessler, Franchi & Scaramuzza 2018 model the force; the moment is its lever).
-        r01, r11, r21 = 2.0 * (qx * qy - qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qw * qx)
-        r00, r10 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz)
         dh = self._drag * rotor_height_m
         mx, my = dh * (r01 * vx + r11 * vy + r21 * vz), -dh * (r00 * vx + r10 * vy + r31 * vz)
         mdx, mdy = dh * (r01 * vdx + r11 * vdy + r21 * vdz), -dh * (r00 * vdx + r10 * vdy + r31 * vdz)
