@@ -72,15 +72,15 @@ class CogFrame:
         q = est.attitude_wxyz
         qw, qx, qy, qz = q
         # Columns of R(q): R (0, 0, c_z) = c_z r₃; R (ω × (0, 0, c_z) + ṙ) = c_z (ω_y r₁ − ω_x r₂) + ṙ_z r₃
-        r1 = (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz), 2.0 * (qx * qz - qw * qy))
-        r2 = (2.0 * (qx * qy - qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qw * qx))
-        r3 = (2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
-        ox, oy, oz = cz * r3[0], cz * r3[1], cz * r3[2]
+        r1x, r1y, r1z = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz), 2.0 * (qx * qz - qw * qy)
+        r2x, r2y, r2z = 2.0 * (qx * qy - qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qw * qx)
+        r3x, r3y, r3z = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+        ox, oy, oz = cz * r3x, cz * r3y, cz * r3z
         wx, wy, _ = est.rate_b_rad_s
         a, b, c = cz * wy, -cz * wx, d1 * rate
-        vx = a * r1[0] + b * r2[0] + c * r3[0]
-        vy = a * r1[1] + b * r2[1] + c * r3[1]
-        vz = a * r1[2] + b * r2[2] + c * r3[2]
+        vx = a * r1x + b * r2x + c * r3x
+        vy = a * r1y + b * r2y + c * r3y
+        vz = a * r1z + b * r2z + c * r3z
         p, v = est.position_w_m, est.velocity_w_m_s
         state = VehicleState((p[0] + ox, p[1] + oy, p[2] + oz), (v[0] + vx, v[1] + vy, v[2] + vz), q, est.rate_b_rad_s)
         sp, sv, sa = setpoint.position_w_m, setpoint.velocity_w_m_s, setpoint.accel_w_m_s2
