@@ -243,11 +243,8 @@ class MissionExecutor:
 
     # --- the tick ----------------------------------------------------------------------
 
-    def _mission_time(self, now: float) -> float:
-        return now - self.t0
-
     def _ready(self, step: Step, now: float) -> bool:
-        return step.at_s is None or self._mission_time(now) >= step.at_s - 1e-9
+        return step.at_s is None or now - self.t0 >= step.at_s - 1e-9  # the mission time against at_s
 
     def update(self, now: float, position_w_m: Vec3, velocity_w_m_s: Vec3, fold_rad: float) -> MissionCommand:
         """Advance the mission; `fold_rad` is the flight core's estimate of the arms' fold angle."""

@@ -72,10 +72,10 @@ class Line:
             s, v, acc = length - 0.5 * a * left * left, a * left, -a
         else:
             s, v, acc = length, 0.0, 0.0
-        u = tuple((e - b) / length for b, e in zip(self.start_w_m, self.end_w_m))
-        b = self.start_w_m
-        return ((b[0] + s * u[0], b[1] + s * u[1], b[2] + s * u[2]),
-                (u[0] * v, u[1] * v, u[2] * v), (u[0] * acc, u[1] * acc, u[2] * acc))
+        b, e = self.start_w_m, self.end_w_m
+        ux, uy, uz = (e[0] - b[0]) / length, (e[1] - b[1]) / length, (e[2] - b[2]) / length
+        return ((b[0] + s * ux, b[1] + s * uy, b[2] + s * uz),
+                (ux * v, uy * v, uz * v), (ux * acc, uy * acc, uz * acc))
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,7 +125,8 @@ class Arc:
             phase, rate, rate_dot = end_phase, 0.0, 0.0
         c, s = math.cos(phase), math.sin(phase)
         r = self.radius_m
-        position = self._point(phase)
+        cx, cy = self.centre_w_m
+        position = (cx + r * c, cy + r * s, self.altitude_m)  # _point(phase), with the cosine and sine at hand
         velocity = (-r * s * rate, r * c * rate, 0.0)
         accel = (-r * c * rate * rate - r * s * rate_dot, -r * s * rate * rate + r * c * rate_dot, 0.0)
         return position, velocity, accel
