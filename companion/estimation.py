@@ -183,7 +183,8 @@ class Estimator:
     def correct(self, pose: MocapPose) -> bool:
         """Fuse a mocap pose valid at `pose.time_s`. Returns False when it cannot be used."""
         values = pose.position_w_m + pose.attitude_wxyz
-        if not all(math.isfinite(x) for x in values) or abs(sum(x * x for x in pose.attitude_wxyz) - 1.0) > 0.05:
+        qw, qx, qy, qz = pose.attitude_wxyz
+        if not all(math.isfinite(x) for x in values) or abs(qw * qw + qx * qx + qy * qy + qz * qz - 1.0) > 0.05:
             self.poses_rejected += 1
             return False
         q_meas = quat_normalize(pose.attitude_wxyz)
@@ -241,10 +242,15 @@ class Estimator:
         self._last_fused_s = pose.time_s
         k1, k2, k3 = self._l1 * dt, self._l2 * dt, self._l3 * dt
         p, v, ab = self._p, self._v, self._accel_bias_w
-        for k, e in enumerate((ex, ey, ez)):
-            p[k] += k1 * e
-            v[k] += k2 * e
-            ab[k] -= k3 * e
+        p[0] += k1 * ex
+        p[1] += k1 * ey
+        p[2] += k1 * ez
+        v[0] += k2 * ex
+        v[1] += k2 * ey
+        v[2] += k2 * ez
+        ab[0] -= k3 * ex
+        ab[1] -= k3 * ey
+        ab[2] -= k3 * ez
         self._pos_correction = (pc[0] + k1 * ex, pc[1] + k1 * ey, pc[2] + k1 * ez)
         ka, kb = self.config.attitude_gain, self.config.gyro_bias_gain
         self._poses_fused += 1
