@@ -488,31 +488,31 @@ class FailsafeMachine:
         cleared: list[str] = []
         if c is not self._config:
             self._config, self._delays = c, [rule.delay(c) for rule in self.rules]
-        delays = self._delays
+        delays, since_s, gone_since, active = self._delays, self._since, self._gone, self._active  # 19 rules at 100 Hz
         for i, rule in enumerate(self.rules):
             reason = rule.trigger(h, c)
             if reason is not None:
-                self._gone[i] = None
-                since = self._since[i]
+                gone_since[i] = None
+                since = since_s[i]
                 if since is None:
-                    self._since[i] = since = now
-                if self._active[i] is None:
+                    since_s[i] = since = now
+                if active[i] is None:
                     if now - since >= delays[i] - 1e-9:
-                        self._active[i] = reason
+                        active[i] = reason
                         raised.append((rule.action, reason))
                         raised_names.append(rule.name)
                 else:
-                    self._active[i] = reason  # keep the newest figures in the reason
+                    active[i] = reason  # keep the newest figures in the reason
             else:
-                self._since[i] = None
-                if self._active[i] is not None:
-                    gone = self._gone[i]
+                since_s[i] = None
+                if active[i] is not None:
+                    gone = gone_since[i]
                     if gone is None:
-                        self._gone[i] = gone = now
+                        gone_since[i] = gone = now
                     if now - gone >= c.clear_s - 1e-9:
                         cleared.append(rule.name)
-                        self._active[i] = None
-                        self._gone[i] = None
+                        active[i] = None
+                        gone_since[i] = None
         if not (raised or cleared or self._any):
             return _QUIET
         order = sorted((rule.action, reason, rule.name) for rule, reason in zip(self.rules, self._active)
