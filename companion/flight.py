@@ -127,7 +127,9 @@ def _battery_remaining(voltage_v: float) -> float:
     """Charge left of a 3S LiPo from its voltage, linear between 10.5 V (empty) and 12.6 V (full); NaN unknown."""
     if not math.isfinite(voltage_v):
         return math.nan
-    return min(1.0, max(0.0, (voltage_v - 10.5) / 2.1))
+    share = (voltage_v - 10.5) / 2.1
+    share = share if share > 0.0 else 0.0  # max(0.0, share) and min(1.0, share) as conditionals (below)
+    return share if share < 1.0 else 1.0
 
 
 @mypyc_attr(serializable=True)
@@ -506,7 +508,9 @@ class FlightCore:
         """`health` from `est`, the estimator's estimate now (the tick's, already built)."""
         links = self._links
         qw, qx, qy, qz = est.attitude_wxyz
-        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
+        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)
+        cos_tilt = cos_tilt if cos_tilt < 1.0 else 1.0
+        tilt = math.acos(cos_tilt if cos_tilt > -1.0 else -1.0)
         v = est.velocity_w_m_s
         fold_error = math.nan
         if links.servo_feedback_rad is not None and math.isfinite(links.servo_feedback_rad):
@@ -567,7 +571,14 @@ class FlightCore:
 
     def step(self, now: float, inputs: FlightInputs) -> FlightOutputs:
         """One tick: fuse, failsafes, the setpoint, the reference, the fold, the controller, telemetry."""
-        dt = 0.0 if self._last_now is None else max(0.0, min(now - self._last_now, 0.1))
+        # Clamps on the tick's path are conditionals with the exact semantics of min and max (the
+        # second argument when it compares less, or greater, else the first): a builtin min or max
+        # of two floats costs ~1 300 instructions, the comparison ~130 (callgrind, Python 3.11).
+        dt = 0.0
+        if self._last_now is not None:
+            dt = now - self._last_now
+            dt = 0.1 if 0.1 < dt else dt
+            dt = dt if dt > 0.0 else 0.0
         self._last_now = now
         self._now = now
         self._links = inputs.links
@@ -594,9 +605,11 @@ class FlightCore:
         """The samples that arrived, in time order, into the estimate."""
         estimator = self.estimator
         if inputs.mocap:
-            self._last_pose_s = max(self._last_pose_s, inputs.mocap[-1].time_s)
+            t = inputs.mocap[-1].time_s
+            self._last_pose_s = t if t > self._last_pose_s else self._last_pose_s
         if inputs.imu:
-            self._last_imu_s = max(self._last_imu_s, inputs.imu[-1].time_s)
+            t = inputs.imu[-1].time_s
+            self._last_imu_s = t if t > self._last_imu_s else self._last_imu_s
         samples = sorted(inputs.mocap + inputs.imu, key=lambda s: s.time_s) if inputs.mocap else inputs.imu
         for sample in samples:
             if isinstance(sample, MocapPose):

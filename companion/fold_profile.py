@@ -59,7 +59,10 @@ class FoldProfile:
         if dt <= 0.0:
             return
         rate = self.target_rate_rad_s
-        v_max = min(default_rate_rad_s if rate is None else rate, slew_rad_s)
+        # min and max as conditionals with their exact semantics (a builtin min of two floats costs
+        # ~1 300 instructions, the comparison ~130; this runs every tick)
+        v_max = default_rate_rad_s if rate is None else rate
+        v_max = slew_rad_s if slew_rad_s < v_max else v_max
         a_max = accel_rad_s2
         gap = self.target_rad - self.command_rad
         v = self.command_rate_rad_s
@@ -67,8 +70,11 @@ class FoldProfile:
             self.command_rad, v, accel = self.target_rad, 0.0, -v / dt
         else:
             # Time-optimal approach: the fastest rate from which the target can still be met.
-            v_want = math.copysign(min(v_max, math.sqrt(2.0 * a_max * abs(gap))), gap)
-            accel = max(-a_max, min(a_max, (v_want - v) / dt))
+            v_want = math.sqrt(2.0 * a_max * abs(gap))
+            v_want = math.copysign(v_want if v_want < v_max else v_max, gap)
+            accel = (v_want - v) / dt
+            accel = accel if accel < a_max else a_max
+            accel = accel if accel > -a_max else -a_max
             v += accel * dt
             step = v * dt
             if abs(step) > abs(gap) and step * gap > 0.0:
@@ -76,7 +82,9 @@ class FoldProfile:
             self.command_rad += step
         self.command_rate_rad_s, self.command_accel_rad_s2 = v, accel
         slew = slew_rad_s * dt
-        self.fold_rad += max(-slew, min(slew, self.command_rad - self.fold_rad))
+        move = self.command_rad - self.fold_rad
+        move = move if move < slew else slew
+        self.fold_rad += move if move > -slew else -slew
 
     def bound_by_feedback(self, now: float, measured_rad: float) -> None:
         """Keep the servo model within reach of the servo's own feedback.
@@ -95,4 +103,6 @@ class FoldProfile:
             # The window's span, only when it changes (one tick in eight at 400 Hz).
             self._span_rad = max(f for _, f in history) - min(f for _, f in history)
         tol = FOLD_FEEDBACK_TOL_RAD + self._span_rad
-        self.fold_rad = min(max(self.fold_rad, measured_rad - tol), measured_rad + tol)
+        low, high = measured_rad - tol, measured_rad + tol
+        fold = low if low > self.fold_rad else self.fold_rad  # max and min, as conditionals (`advance`)
+        self.fold_rad = high if high < fold else fold

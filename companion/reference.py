@@ -171,10 +171,13 @@ class ReferenceGenerator:
                 t = a_e / j_brake
                 reach -= ((ux * ex + uy * ey + uz * ez) / e) * t + 0.5 * a_e * t * t
             brake = stopping_speed_m_s(reach, a_brake, j_brake)
-            speed = min(brake, POSITION_GAIN_1_S * e) / e
+            closing_speed = POSITION_GAIN_1_S * e
+            # min(brake, closing_speed), as a conditional: a builtin min of two floats costs ~1 300
+            # instructions, the comparison ~130 (every tick)
+            speed = (closing_speed if closing_speed < brake else brake) / e
             cvx, cvy, cvz = _scale_into(tvx + ex * speed, tvy + ey * speed, tvz + ez * speed,
                                         lim.max_speed_m_s, lim.max_vertical_speed_m_s)
-            if brake < POSITION_GAIN_1_S * e and reach > 0.0:
+            if brake < closing_speed and reach > 0.0:
                 # On the braking curve the command falls at dV/dd · ḋ: fed forward to stage (2),
                 # so the velocity does not lag the curve into an overshoot.
                 closing = (ux * ex + uy * ey + uz * ez) / e - (tvx * ex + tvy * ey + tvz * ez) / e
@@ -187,7 +190,8 @@ class ReferenceGenerator:
         wx, wy, wz = cvx - ux, cvy - uy, cvz - uz
         w = math.sqrt(wx * wx + wy * wy + wz * wz)
         if w > 1e-12:
-            gain = min(math.sqrt(2.0 * j_brake * w), VELOCITY_GAIN_1_S * w) / w
+            braking, linear = math.sqrt(2.0 * j_brake * w), VELOCITY_GAIN_1_S * w
+            gain = (linear if linear < braking else braking) / w  # min(braking, linear)
             cax, cay, caz = tax + wx * gain, tay + wy * gain, taz + wz * gain
         else:
             cax, cay, caz = tax, tay, taz

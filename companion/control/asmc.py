@@ -239,7 +239,8 @@ class AdaptiveSlidingModeController:
             fz, limited = f_max, True
         h_max = fz * self._tan_tilt
         if f_max < math.inf:
-            room = math.sqrt(max(0.0, f_max * f_max - fz * fz))
+            room = f_max * f_max - fz * fz
+            room = math.sqrt(room if room > 0.0 else 0.0)  # max(0.0, room): a builtin max costs ~1 300 instructions
             h_max = room if room < h_max else h_max
         h2 = fx * fx + fy * fy
         if h2 > h_max * h_max:
