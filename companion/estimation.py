@@ -203,7 +203,9 @@ class Estimator:
             return False
         dt = pose.time_s - self._last_pose_time
         self._last_pose_time = pose.time_s
-        dt = min(dt, 0.05)
+        # min(dt, 0.05), and the mins below, as conditionals with the builtin's exact semantics: a builtin
+        # min of two floats costs ~1 300 instructions, the comparison ~130
+        dt = 0.05 if 0.05 < dt else dt
         # The past state, plus every correction applied since it was stored (so a latency longer
         # than the pose period does not count one error twice).
         _, p_then, q_then, pc_then, ac_then = past
@@ -232,13 +234,14 @@ class Estimator:
         fresh = since_fused <= FRESH_POSES * self._pose_period_s
         if self._poses_fused >= self.config.converge_poses and fresh:
             rejected = self._innovation > self.config.consistency_gate_m
-            self.inconsistent_share += (float(rejected) - self.inconsistent_share) * min(1.0, dt / INCONSISTENT_SHARE_S)
+            weight = dt / INCONSISTENT_SHARE_S
+            self.inconsistent_share += (float(rejected) - self.inconsistent_share) * (weight if weight < 1.0 else 1.0)
             if rejected and self.inconsistent_share < 0.5:
                 self.poses_gated += 1
                 return False
         self.jumps_in_a_row = 0
         if math.isfinite(since_fused) and since_fused > 0.0:
-            self._pose_period_s += (min(since_fused, 0.1) - self._pose_period_s) * 0.05
+            self._pose_period_s += ((0.1 if 0.1 < since_fused else since_fused) - self._pose_period_s) * 0.05
         self._last_fused_s = pose.time_s
         k1, k2, k3 = self._l1 * dt, self._l2 * dt, self._l3 * dt
         p, v, ab = self._p, self._v, self._accel_bias_w
@@ -267,7 +270,8 @@ class Estimator:
         gb[1] -= kb * ry
         gb[2] -= kb * rz
         if self._innovation < self.config.converge_position_error_m:
-            self._good_poses = min(self._good_poses + 1, self.config.converge_poses)
+            good, most = self._good_poses + 1, self.config.converge_poses
+            self._good_poses = most if most < good else good
         else:
             self._good_poses = 0
         return True

@@ -58,9 +58,10 @@ class PayloadMonitor:
             if mean is None:
                 mean = mass_kg
             elif dt > 0.0:
-                mean += (mass_kg - mean) * min(1.0, dt / PAYLOAD_FILTER_S)
+                weight = dt / PAYLOAD_FILTER_S  # min and max as conditionals (a builtin min costs ~1 300 instructions)
+                mean += (mass_kg - mean) * (weight if weight < 1.0 else 1.0)
             self._mean_kg = mean
-            self._peak_kg = max(self._peak_kg, mean)
+            self._peak_kg = mean if mean > self._peak_kg else self._peak_kg
 
     def payload_kg(self) -> float:
         """The carried mass (0: nothing, or less than PAYLOAD_MIN_KG)."""
