@@ -184,7 +184,7 @@ class Estimator:
         """Fuse a mocap pose valid at `pose.time_s`. Returns False when it cannot be used."""
         values = pose.position_w_m + pose.attitude_wxyz
         qw, qx, qy, qz = pose.attitude_wxyz
-        if not all(math.isfinite(x) for x in values) or abs(qw * qw + qx * qx + qy * qy + qz * qz - 1.0) > 0.05:
+        if not all(map(math.isfinite, values)) or abs(qw * qw + qx * qx + qy * qy + qz * qz - 1.0) > 0.05:
             self.poses_rejected += 1
             return False
         q_meas = quat_normalize(pose.attitude_wxyz)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from operator import attrgetter
 from typing import Any, Callable
 
 import numpy as np
@@ -118,6 +119,8 @@ class FlightOutputs:
 # (the motor command is zeroed at once and the table runs).
 SAFETY_PERIOD_S = 0.01
 FLYABLE_TRACKING_ALLOWANCE_M = 0.05  # the flyable volume's extra inset from the geofence rule's boundary
+
+_TIME_OF = attrgetter("time_s")  # a sample's time: the sort key of `_fuse` (no lambda built and called per sample)
 
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
                       Action.DESCEND: "critical", Action.TERMINATE: "emergency"}
@@ -610,7 +613,7 @@ class FlightCore:
         if inputs.imu:
             t = inputs.imu[-1].time_s
             self._last_imu_s = t if t > self._last_imu_s else self._last_imu_s
-        samples = sorted(inputs.mocap + inputs.imu, key=lambda s: s.time_s) if inputs.mocap else inputs.imu
+        samples = sorted(inputs.mocap + inputs.imu, key=_TIME_OF) if inputs.mocap else inputs.imu
         for sample in samples:
             if isinstance(sample, MocapPose):
                 estimator.correct(sample)
