@@ -162,6 +162,7 @@ class MissionExecutor:
         self._last: Sample = (start_w_m, _ZERO, _ZERO)
         self._next_index = 0
         self.finished = False
+        self._command: MissionCommand | None = None  # the last tick's (see the end of `update`)
 
     # --- step construction ---------------------------------------------------------------
 
@@ -299,13 +300,24 @@ class MissionExecutor:
             position, velocity, accel = self._ref_w_m, _ZERO, _ZERO
         current = self._blocking
         index = current.index if current else (len(steps) if self.finished else self._index)
-        return MissionCommand(
+        kind = current.step.kind if current else ("done" if self.finished else "waiting")
+        phase = current.phase if current else ("mission complete" if self.finished else "waiting")
+        # While nothing in it changed (a hold, a fold, a wait: the same objects as on the last tick),
+        # the last tick's command is the command: a frozen dataclass costs ~1 700 instructions a
+        # field to build, and this one and its setpoint (12 fields) were 4 % of a hovering step.
+        last = self._command
+        if last is not None:
+            sp = last.setpoint
+            if (sp.position_w_m is position and sp.velocity_w_m_s is velocity and sp.accel_w_m_s2 is accel
+                    and sp.yaw_rad is self._yaw and last.fold_rad is self._fold and last.fold_rate_rad_s is self._fold_rate
+                    and last.step_index is index and last.step_kind is kind and last.phase is phase
+                    and last.finished is self.finished):
+                return last
+        self._command = MissionCommand(
             setpoint=Setpoint(position, velocity, accel, self._yaw, 0.0),
-            fold_rad=self._fold, fold_rate_rad_s=self._fold_rate,
-            step_index=index,
-            step_kind=current.step.kind if current else ("done" if self.finished else "waiting"),
-            phase=current.phase if current else ("mission complete" if self.finished else "waiting"),
+            fold_rad=self._fold, fold_rate_rad_s=self._fold_rate, step_index=index, step_kind=kind, phase=phase,
             finished=self.finished)
+        return self._command
 
     def _make_parallel(self, step: Morph, now: float) -> _Runner:
         runner = _Path(step, self._ref_w_m, self._yaw, now, [("fold", _Fold(self._fold_target(step), step.rate_rad_s, 0.0))])
