@@ -159,6 +159,7 @@ class FlightCore:
         self.missions = MissionRun()
         self._hold_w_m: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_sp = 0.0
+        self._held = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)  # the hold setpoint last flown (`_setpoint`)
         self.fold = FoldProfile(frame.fold_min_rad)
         self._last_pose_s = -math.inf
         self._last_imu_s = -math.inf
@@ -671,7 +672,12 @@ class FlightCore:
         else:
             if mode == IDLE:
                 self._yaw_sp = self._yaw_now()
-            return None, Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
+            # The last hold setpoint while its point and heading are the same objects (a frozen
+            # dataclass costs ~1 700 instructions a field to build).
+            held = self._held
+            if held.position_w_m is not self._hold_w_m or held.yaw_rad is not self._yaw_sp:
+                held = self._held = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
+            return None, held
         self._hold_w_m = setpoint.position_w_m
         return None, setpoint
 
