@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from operator import attrgetter
 from typing import Any, Callable
 
 import numpy as np
@@ -119,6 +120,8 @@ class FlightOutputs:
 SAFETY_PERIOD_S = 0.01
 FLYABLE_TRACKING_ALLOWANCE_M = 0.05  # the flyable volume's extra inset from the geofence rule's boundary
 
+_TIME_OF = attrgetter("time_s")  # a sample's time: the sort key of `_fuse` (no lambda built and called per sample)
+
 _FAILSAFE_SEVERITY = {Action.WARN: "warning", Action.HOLD: "error", Action.LAND: "critical",
                       Action.DESCEND: "critical", Action.TERMINATE: "emergency"}
 
@@ -127,7 +130,9 @@ def _battery_remaining(voltage_v: float) -> float:
     """Charge left of a 3S LiPo from its voltage, linear between 10.5 V (empty) and 12.6 V (full); NaN unknown."""
     if not math.isfinite(voltage_v):
         return math.nan
-    return min(1.0, max(0.0, (voltage_v - 10.5) / 2.1))
+    share = (voltage_v - 10.5) / 2.1
+    share = share if share > 0.0 else 0.0  # max(0.0, share) and min(1.0, share) as conditionals (below)
+    return share if share < 1.0 else 1.0
 
 
 @mypyc_attr(serializable=True)
@@ -154,6 +159,7 @@ class FlightCore:
         self.missions = MissionRun()
         self._hold_w_m: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_sp = 0.0
+        self._held = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)  # the hold setpoint last flown (`_setpoint`)
         self.fold = FoldProfile(frame.fold_min_rad)
         self._last_pose_s = -math.inf
         self._last_imu_s = -math.inf
@@ -184,6 +190,7 @@ class FlightCore:
         self.reference.limits = limits  # keeps its state: a limit set in flight applies from the next tick
         self.cog_frame = CogFrame(params, config.regulated_point_above_cog_m)
         self._slew = vm.fold_rate_max_rad_s(params)
+        self._gripper_closed_rad = frame.fold_max_rad - math.radians(1.0)  # the payload monitor's "gripper closed"
         # Missions must keep the geofence failsafe's margin from the walls and the ceiling (the
         # floor is no wall): the flyable volume is the fence less `safety.geofence_margin_m` and a
         # tracking allowance, so that hovering at its edge keeps the stopping point inside the rule's
@@ -499,10 +506,15 @@ class FlightCore:
 
     def health(self, now: float) -> Health:
         """What the arming checks and failsafes see now (companion/safety.py Health)."""
-        est = self.estimator.estimate()
+        return self._health(now, self.estimator.estimate())
+
+    def _health(self, now: float, est: Estimate) -> Health:
+        """`health` from `est`, the estimator's estimate now (the tick's, already built)."""
         links = self._links
         qw, qx, qy, qz = est.attitude_wxyz
-        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
+        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)
+        cos_tilt = cos_tilt if cos_tilt < 1.0 else 1.0
+        tilt = math.acos(cos_tilt if cos_tilt > -1.0 else -1.0)
         v = est.velocity_w_m_s
         fold_error = math.nan
         if links.servo_feedback_rad is not None and math.isfinite(links.servo_feedback_rad):
@@ -563,7 +575,14 @@ class FlightCore:
 
     def step(self, now: float, inputs: FlightInputs) -> FlightOutputs:
         """One tick: fuse, failsafes, the setpoint, the reference, the fold, the controller, telemetry."""
-        dt = 0.0 if self._last_now is None else max(0.0, min(now - self._last_now, 0.1))
+        # Clamps on the tick's path are conditionals with the exact semantics of min and max (the
+        # second argument when it compares less, or greater, else the first): a builtin min or max
+        # of two floats costs ~1 300 instructions, the comparison ~130 (callgrind, Python 3.11).
+        dt = 0.0
+        if self._last_now is not None:
+            dt = now - self._last_now
+            dt = 0.1 if 0.1 < dt else dt
+            dt = dt if dt > 0.0 else 0.0
         self._last_now = now
         self._now = now
         self._links = inputs.links
@@ -590,10 +609,12 @@ class FlightCore:
         """The samples that arrived, in time order, into the estimate."""
         estimator = self.estimator
         if inputs.mocap:
-            self._last_pose_s = max(self._last_pose_s, inputs.mocap[-1].time_s)
+            t = inputs.mocap[-1].time_s
+            self._last_pose_s = t if t > self._last_pose_s else self._last_pose_s
         if inputs.imu:
-            self._last_imu_s = max(self._last_imu_s, inputs.imu[-1].time_s)
-        samples = sorted(inputs.mocap + inputs.imu, key=lambda s: s.time_s) if inputs.mocap else inputs.imu
+            t = inputs.imu[-1].time_s
+            self._last_imu_s = t if t > self._last_imu_s else self._last_imu_s
+        samples = sorted(inputs.mocap + inputs.imu, key=_TIME_OF) if inputs.mocap else inputs.imu
         for sample in samples:
             if isinstance(sample, MocapPose):
                 estimator.correct(sample)
@@ -613,7 +634,7 @@ class FlightCore:
         """The failsafe table at SAFETY_PERIOD_S (at once on a NaN); what it raised is flown now."""
         if now >= self._next_safety_s or not self._finite:
             self._next_safety_s = now + SAFETY_PERIOD_S - 1e-9
-            fs = self._failsafe = self.failsafes.update(self.health(now), self.config.safety)
+            fs = self._failsafe = self.failsafes.update(self._health(now, est), self.config.safety)
         else:
             fs = self._failsafe
             fs = self._failsafe = FailsafeState(fs.action, fs.active, (), (), fs.names) if fs.raised or fs.cleared else fs
@@ -651,7 +672,12 @@ class FlightCore:
         else:
             if mode == IDLE:
                 self._yaw_sp = self._yaw_now()
-            return None, Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
+            # The last hold setpoint while its point and heading are the same objects (a frozen
+            # dataclass costs ~1 700 instructions a field to build).
+            held = self._held
+            if held.position_w_m is not self._hold_w_m or held.yaw_rad is not self._yaw_sp:
+                held = self._held = Setpoint(self._hold_w_m, yaw_rad=self._yaw_sp)
+            return None, held
         self._hold_w_m = setpoint.position_w_m
         return None, setpoint
 
@@ -755,7 +781,7 @@ class FlightCore:
         else:
             self._saturated_since = None
         mass = self._mass_estimate = control.mass_estimate_kg
-        gripper_closed = self.fold.command_rad >= self.params.frame.fold_max_rad - math.radians(1.0)
+        gripper_closed = self.fold.command_rad >= self._gripper_closed_rad
         self.payload.update(now, mass, gripper_closed=gripper_closed, grasping=grasping, adapting=control.adapting)
 
     def _limit_yaw(self, dt: float, setpoint: Setpoint) -> Setpoint:
