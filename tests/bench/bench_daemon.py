@@ -50,21 +50,33 @@ def _hog(stop_at: float) -> None:
         pass
 
 
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _sitl_config(tmp: Path, wall_clock: bool) -> Path:
+    """deploy/config/sitl.toml for a run in `tmp` (its logs there; the shipped vehicle and gains):
+    lockstep on the sensor clock, or real time on the wall clock with SCHED_FIFO as the systemd
+    unit runs the loop (when root)."""
+    text = (ROOT / "deploy" / "config" / "sitl.toml").read_text()
+    if wall_clock:
+        text = text.replace('clock = "sensor"', 'clock = "wall"')
+        text = re.sub(r"realtime_priority = \d+", "realtime_priority = 50" if os.geteuid() == 0 else "realtime_priority = 0", text)
+    text = re.sub(r'directory = "[^"]*"', f'directory = "{tmp}/logs"', text)
+    text = text.replace('"../vehicle.toml"', f'"{ROOT}/deploy/vehicle.toml"').replace('"../gains.toml"', f'"{ROOT}/deploy/gains.toml"')
+    config = tmp / "companion.toml"
+    config.write_text(text)
+    return config
+
+
 def _fly(hogs: int, tree: Path | None = None, profile: bool = True) -> dict:
     """The daemon flying circle-morph in real-time SITL, with `hogs` busy processes beside it; with
     `tree`, the daemon runs the compiled flight core built there (tests/compiled.py); with
     `profile`, with --profile (its stage clocks cost CPU of their own: thread_time is a system call)."""
-    with tempfile.TemporaryDirectory() as tmp, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-        probe.close()
-        config = Path(tmp) / "companion.toml"
-        text = (ROOT / "deploy" / "config" / "sitl.toml").read_text()
-        text = text.replace('clock = "sensor"', 'clock = "wall"')
-        text = re.sub(r"realtime_priority = \d+", "realtime_priority = 50" if os.geteuid() == 0 else "realtime_priority = 0", text)
-        text = re.sub(r'directory = "[^"]*"', f'directory = "{tmp}/logs"', text)
-        text = text.replace('"../vehicle.toml"', f'"{ROOT}/deploy/vehicle.toml"').replace('"../gains.toml"', f'"{ROOT}/deploy/gains.toml"')
-        config.write_text(text)
+    with tempfile.TemporaryDirectory() as tmp:
+        port, config = _free_udp_port(), _sitl_config(Path(tmp), wall_clock=True)
         sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--duration", str(SECONDS + 1.0),
                                 "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                preexec_fn=_hardware_priority)
@@ -102,15 +114,8 @@ def _instructions(seconds: float, tree: Path | None = None) -> tuple[int, int]:
     SITL for `seconds` (the sensor clock: the ground links and the flight log run in place, so
     every instruction of a tick is counted, whatever else the machine is doing)."""
     env = {**os.environ, "PYTHONPATH": str(tree)} if tree else None
-    with tempfile.TemporaryDirectory() as tmp, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-        probe.close()
-        config = Path(tmp) / "companion.toml"
-        text = (ROOT / "deploy" / "config" / "sitl.toml").read_text()
-        text = re.sub(r'directory = "[^"]*"', f'directory = "{tmp}/logs"', text)
-        text = text.replace('"../vehicle.toml"', f'"{ROOT}/deploy/vehicle.toml"').replace('"../gains.toml"', f'"{ROOT}/deploy/gains.toml"')
-        config.write_text(text)
+    with tempfile.TemporaryDirectory() as tmp:
+        port, config = _free_udp_port(), _sitl_config(Path(tmp), wall_clock=False)
         sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--lockstep", "--duration", str(seconds), "--mocap-port", str(port),
                                 "--reply-timeout", "1500"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         pty = sim.stdout.readline().split(": ", 1)[1].strip()
