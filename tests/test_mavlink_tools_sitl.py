@@ -464,7 +464,7 @@ def test_pymavlink_tools_read_the_tlog_of_each_link_right(sitl) -> None:
     auto = re.search(r"Autonomous time \(mm:ss\):\s+(\d+):(\d+)", out)
     assert auto, out
     armed_s = _armed_seconds(flight)
-    assert int(auto.group(1)) * 60 + int(auto.group(2)) == pytest.approx(armed_s, abs=3.0), (out, armed_s)
+    assert _mavsummarize_seconds(int(auto.group(1)), int(auto.group(2))) == pytest.approx(armed_s, abs=3.0), (out, armed_s)
     assert re.search(r"Autonomous sections: 2", out), out  # the plan flight and the MAVSDK flight
     assert "mavlink qgc:" in err
     # the flight's ULog opens in PX4's reader with the documented topics, tick for tick with flight.csv
@@ -479,6 +479,14 @@ def test_pymavlink_tools_read_the_tlog_of_each_link_right(sitl) -> None:
     assert state["timestamp"][-1] == round(flight.time_s.iloc[-1] * 1e6)
     assert list(state) >= ["timestamp", "x_m", "y_m", "z_m"] and "rotor_rad_s[3]" in topics["mq_control"]
     assert any(m.message == "armed" for m in ulog.logged_messages)
+
+
+def _mavsummarize_seconds(minutes: int, seconds: int) -> int:
+    """The seconds behind mavsummarize's "m:ss": it prints the minutes as `{:3.0f}` of t / 60, so
+    they are rounded, not floored, and 95 s reads "2:35" (a flight slowed by a loaded machine
+    crossed the half minute and this test read 155 s). Seconds of 30 and above come with a rounded-up
+    minute (within the second around the half minute either can happen: the test's 3 s tolerance)."""
+    return (minutes - 1) * 60 + seconds if seconds >= 30 else minutes * 60 + seconds
 
 
 def _armed_seconds(flight: pd.DataFrame) -> float:
