@@ -228,9 +228,7 @@ class GroundWorker:
                  log: Callable[[str], None], inline: bool, nice: int = 0,
                  write_frame: Callable[[float, bytes], None] | None = None, cpu_clock: bool = True) -> None:
         self._write_row = write_row
-        # `stats.busy_s` and `log_s` from the thread's CPU clock (thread_time is a system call,
-        # several µs each on a virtual machine): the daemon asks for them with --profile only.
-        self._cpu_clock = time.thread_time if cpu_clock else _no_clock
+        self.cpu_clock(cpu_clock)
         self._service = service
         self._write_frame = write_frame  # the mocap tlog: each datagram the loop took (`frame`)
         self._frames: deque = deque()
@@ -249,7 +247,9 @@ class GroundWorker:
         self._thread: threading.Thread | None = None
 
     def cpu_clock(self, on: bool) -> None:
-        """Measure `stats.busy_s` and `log_s` (on) or not (they stay 0), before `start`."""
+        """Measure `stats.busy_s` and `log_s` (on) or not (they stay 0), before `start`: from the
+        thread's CPU clock, a system call of several µs on a VM, so the daemon asks for it with
+        --profile only."""
         self._cpu_clock = time.thread_time if on else _no_clock
 
     def start(self) -> None:
