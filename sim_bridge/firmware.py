@@ -107,12 +107,12 @@ class _PulseC(ctypes.Structure):
                 ("pin", ctypes.c_int32), ("reserved", ctypes.c_int32)]
 
 
-PHASES = ("", "serial", "pulses", "imu", "reports", "serial again")
+PHASES = ("", "serial", "pulses", "imu", "reports", "serial again", "idle")
 
 
 class Stats(ctypes.Structure):
     _fields_ = [("boots", ctypes.c_uint64), ("passes", ctypes.c_uint64), ("max_pass_cycles", ctypes.c_uint64),
-                ("max_pass_at_cycle", ctypes.c_uint64), ("max_pass_phase_cycles", ctypes.c_uint64 * 6),
+                ("max_pass_at_cycle", ctypes.c_uint64), ("max_pass_phase_cycles", ctypes.c_uint64 * len(PHASES)),
                 ("rx_bytes_in", ctypes.c_uint64), ("tx_bytes_out", ctypes.c_uint64),
                 ("rx_queue_dropped", ctypes.c_uint64), ("tx_queue_dropped", ctypes.c_uint64),
                 ("pulses_dropped", ctypes.c_uint64), ("imu_reads", ctypes.c_uint64)]

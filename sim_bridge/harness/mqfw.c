@@ -43,7 +43,8 @@
 #define IMU_HISTORY 512
 #define MPU_ADDR 0x68
 #define PINS 5
-#define PHASES 6
+#define PHASES 7
+#define PHASE_IDLE 6 /* the sketch asleep between passes: not part of a pass's length */
 
 typedef struct {
   uint64_t rise_cycle, fall_cycle;
@@ -56,7 +57,7 @@ typedef struct {
   uint64_t passes;           /* loop() passes completed */
   uint64_t max_pass_cycles;  /* the longest pass */
   uint64_t max_pass_at_cycle;
-  uint64_t max_pass_phase_cycles[PHASES]; /* that pass by phase: [1] serial, [2] pulses, [3] IMU, [4] reports */
+  uint64_t max_pass_phase_cycles[PHASES]; /* that pass by phase: [1] serial, [2] pulses, [3] IMU, [4] reports, [5] serial again, [6] idle (not counted) */
   uint64_t rx_bytes_in, tx_bytes_out, rx_queue_dropped, tx_queue_dropped, pulses_dropped;
   uint64_t imu_reads;         /* 14-byte data reads served */
 } mqfw_stats_t;
@@ -283,7 +284,7 @@ static void gpior0_write(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void 
   if (h->phase < PHASES) h->pass_phase[h->phase] += now - h->phase_start;
   if (v == 1) { /* a pass begins: the previous one ended */
     if (h->in_pass) {
-      uint64_t len = now - h->pass_start;
+      uint64_t len = now - h->pass_start - h->pass_phase[PHASE_IDLE];
       h->stats.passes++;
       if (len > h->stats.max_pass_cycles) {
         h->stats.max_pass_cycles = len;
@@ -321,6 +322,21 @@ static void mcusr_write(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void *
 static void quiet_logger(avr_t *avr, const int level, const char *format, va_list ap) {
   (void)avr;
   if (level <= LOG_ERROR) vfprintf(stderr, format, ap);
+}
+
+/* The sketch sleeps between passes. simavr then skips to its next timer event, and in its raw
+ * mode it would also usleep() to keep the sleep in real time: the caller keeps time here. */
+static void no_sleep(avr_t *avr, avr_cycle_count_t how_long) {
+  (void)avr;
+  (void)how_long;
+}
+
+/* A timer at the end of a run: a sleeping AVR skips no further than that (it does not wake). */
+static avr_cycle_count_t run_end(avr_t *avr, avr_cycle_count_t when, void *param) {
+  (void)avr;
+  (void)when;
+  (void)param;
+  return 0;
 }
 
 mqfw_t *mqfw_open(const char *elf_path, char *err, int err_len) {
@@ -366,6 +382,7 @@ mqfw_t *mqfw_open(const char *elf_path, char *err, int err_len) {
     h->pin_ctx[i].pin = i;
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), i), pin_changed, &h->pin_ctx[i]);
   }
+  avr->sleep = no_sleep;
   avr_register_io_write(avr, 0x3E, gpior0_write, h); /* GPIOR0 (I/O 0x1E) */
   avr_register_io_write(avr, 0x54, mcusr_write, h);  /* MCUSR (I/O 0x34) */
   return h;
@@ -383,11 +400,13 @@ uint64_t mqfw_cycle(const mqfw_t *h) { return h->avr->cycle; }
 /* Runs the AVR until its cycle counter reaches `until_cycle`; returns simavr's state (1 running). */
 int mqfw_run_until(mqfw_t *h, uint64_t until_cycle) {
   int state = h->avr->state;
+  if (until_cycle > h->avr->cycle) avr_cycle_timer_register(h->avr, until_cycle - h->avr->cycle, run_end, h);
   while (h->avr->cycle < until_cycle) {
     if (h->rx_len && !h->xoff) uart_feed(h);
     state = avr_run(h->avr);
     if (state == cpu_Done || state == cpu_Crashed) break;
   }
+  avr_cycle_timer_cancel(h->avr, run_end, h);
   return state;
 }
 

@@ -13,6 +13,7 @@
 #include <Wire.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 
 #include "mq_frame.h"
@@ -283,6 +284,9 @@ void setup() {
   mq::ActuatorCommand off = {{0, 0, 0, 0}, 0, false};
   mq::esc_pulses_ticks(off, true, g_esc_ticks);  // minimum from the first pulse on
   start_pulses(g_esc_ticks, g_servo_ticks);
+  TCCR2A = 0;                      // Timer2: the idle alarm (idle_until_due), normal mode
+  TCCR2B = _BV(CS22) | _BV(CS20);  // clk/128: 8 us
+  TIMSK2 = 0;
   Serial.begin(kBaud);
   Wire.begin();
   Wire.setClock(400000);
@@ -301,7 +305,9 @@ void setup() {
 // Where loop() is, written to GPIOR0 (a spare I/O register: one cycle, no effect on the pins)
 // so that the emulator harness can time each part of a pass (make bench, PROTOCOL.md).
 // 1 starts a pass (and its serial input); 5 is the serial input again later in the pass.
-enum LoopPhase : uint8_t { kPhaseSerial = 1, kPhasePulses = 2, kPhaseImu = 3, kPhaseReports = 4, kPhaseSerialAgain = 5 };
+// 6 is the CPU asleep between passes (idle_until_due), which the harness leaves out of a pass.
+enum LoopPhase : uint8_t { kPhaseSerial = 1, kPhasePulses = 2, kPhaseImu = 3, kPhaseReports = 4, kPhaseSerialAgain = 5,
+                          kPhaseIdle = 6 };
 inline void phase(LoopPhase p) { GPIOR0 = p; }
 
 // Reads the downlink and hands the pulse train the widths it implies. Called several times a
@@ -323,6 +329,40 @@ void service_link(LoopPhase where) {
     g_pulse_servo_ticks = g_servo_ticks;
     set_pulses(g_esc_ticks, g_servo_ticks);
   }
+}
+
+// Between passes with nothing due for a while the CPU sleeps in idle mode (the timers, the
+// UART and the TWI keep running; any interrupt wakes it within a few cycles) instead of spinning
+// on micros(): a byte in, a pulse edge and Timer0's millis tick (every 1.024 ms) wake it, and
+// Timer2 compare A wakes it kIdleLeadUs before the next report is due, which loop() then spins
+// to. Timer2 is the sketch's alarm clock (normal mode, 8 us ticks; no analogWrite uses it), so
+// the pulse train's Timer1 is never touched. The motor watchdog is checked as often as ever.
+// (The emulated board runs such idle time at once, not cycle by cycle: sim_bridge/harness.)
+const uint32_t kIdleLeadUs = 50;
+const uint32_t kIdleMaxUs = 2000;  // within one wrap of Timer2 (256 ticks of 8 us)
+ISR(TIMER2_COMPA_vect) {}  // the idle alarm: only wakes the CPU
+
+void idle_until_due() {
+  uint32_t next = g_next_status_us;
+  if ((int32_t)(g_next_battery_us - next) < 0) next = g_next_battery_us;
+  if (g_imu_ok && (int32_t)(g_next_imu_us - next) < 0) next = g_next_imu_us;
+  phase(kPhaseIdle);
+  cli();
+  int32_t left = (int32_t)(next - micros()) - (int32_t)kIdleLeadUs;  // micros() keeps interrupts off
+  if (left > (int32_t)kIdleMaxUs) left = kIdleMaxUs;
+  if (left < 16 || Serial.available() > 0) {  // two ticks at least: a compare at TCNT2 itself is a wrap away
+    sei();
+    return;
+  }
+  OCR2A = (uint8_t)(TCNT2 + (uint8_t)(left / 8));  // 8 us ticks
+  TIFR2 = _BV(OCF2A);
+  TIMSK2 = _BV(OCIE2A);
+  set_sleep_mode(SLEEP_MODE_IDLE);
+  sleep_enable();
+  sei();
+  sleep_cpu();  // the instruction after sei runs before any interrupt: a wake-up cannot be missed
+  sleep_disable();
+  TIMSK2 = 0;
 }
 
 void loop() {
@@ -356,4 +396,5 @@ void loop() {
     if (!g_imu_ok) g_imu_ok = imu_init();
   }
   service_link(kPhaseSerialAgain);
+  idle_until_due();
 }
