@@ -304,7 +304,8 @@ def cmd_safety_report(args: argparse.Namespace) -> int:
 def cmd_stack(args: argparse.Namespace) -> int:
     from sim_bridge.stack import run
 
-    return run(args.world, args.missions, args.config, args.host, args.port, firmware=args.firmware)
+    return run(args.world, args.missions, args.config, args.host, args.port, firmware=args.firmware,
+               hardware_priority=args.hardware_priority)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -440,6 +441,9 @@ def main(argv: list[str] | None = None) -> int:
     stack.add_argument("--port", type=int, default=8080, help="the panel's port (default 8080)")
     stack.add_argument("--firmware", nargs="?", const=str(FIRMWARE_ELF), metavar="ELF",
                        help="the board is the built sketch in an emulated ATmega328P (make firmware)")
+    stack.add_argument("--hardware-priority", type=int, default=0, metavar="N",
+                       help="the simulator at SCHED_FIFO priority N (root): it keeps real time on a busy machine, "
+                            "as the vehicle's hardware does (default 0: normal scheduling)")
     plot = sub.add_parser("plot", help="draw the paper-style figure from a daemon's flight log (flight.csv or flight.ulg)")
     plot.add_argument("log", help="a flight.csv or flight.ulg written by mq-companion")
     plot.add_argument("--out", default="flight.png", help="the PNG to write (default flight.png)")

@@ -62,6 +62,10 @@ class SitlConfig:
 
 
 _RESET_OUTPUTS = ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False)  # a board in reset drives nothing
+# Real time: a simulator this far behind the wall clock says so. Real hardware never falls behind;
+# a simulator held off the CPU (a busy machine) does, then runs fast to catch up, so the board's
+# clock and the daemon's part for a while (late IMU samples; commands that seem far apart).
+BEHIND_REPORT_S = 0.02
 
 
 class SimulatedArduino:
@@ -177,6 +181,9 @@ class Sitl:
         self._contacts = 0  # the plant's contacts printed so far
         self.latencies_s: list[float] = []
         self._imu_written: list[float] = []
+        self.behind_times = 0  # real time: how often the simulator fell BEHIND_REPORT_S behind the wall clock
+        self.behind_max_s = 0.0
+        self._behind = False
         os.set_blocking(master_fd, False)
 
     def _send_mocap(self, poses) -> None:
@@ -243,6 +250,19 @@ class Sitl:
     def _wait_reading(self, until_wall_s: float, now_s: float, deliver: bool = True) -> None:
         """Real time: pass the time until `until_wall_s` reading actuator frames as they arrive,
         so each is taken (and timed) when it comes, not when the simulator next looks."""
+        behind = time.monotonic() - until_wall_s
+        if behind > BEHIND_REPORT_S:
+            self.behind_max_s = max(self.behind_max_s, behind)
+            if not self._behind:
+                self._behind = True
+                self.behind_times += 1
+                if self.behind_times in (1, 10, 100, 1000):
+                    print(f"real time: the simulator is {behind * 1000:.0f} ms behind the wall clock at {now_s:.3f} s "
+                          f"({self.behind_times} times so far): this machine does not give it the CPU it needs "
+                          f"(mq-sim stack --hardware-priority); it catches up, so for a while the board's time "
+                          f"runs faster than the daemon's", flush=True)
+        elif behind <= 0.0:
+            self._behind = False
         while True:
             left = until_wall_s - time.monotonic()
             if left <= 0.0:
@@ -256,7 +276,10 @@ class Sitl:
             return "latency: no samples"
         values = sorted(self.latencies_s)
         pick = lambda q: values[min(len(values) - 1, int(q * len(values)))] * 1000.0  # noqa: E731
-        return f"latency: imu to actuator frame p50 {pick(0.5):.3f} ms p99 {pick(0.99):.3f} ms over {len(values)} samples"
+        behind = (f"; fell behind real time {self.behind_times} times, at most {self.behind_max_s * 1000:.0f} ms"
+                  if self.behind_times else "; kept real time")
+        return (f"latency: imu to actuator frame p50 {pick(0.5):.3f} ms p99 {pick(0.99):.3f} ms over {len(values)} samples"
+                + behind)
 
     def run(self) -> None:
         """Fly until `duration_s` of simulated time have passed (or Ctrl-C), then say what the

@@ -2,6 +2,7 @@
 
     mq-sim stack [--world deploy/worlds/demo.toml] [--missions deploy/demo/missions]
                  [--config deploy/config/demo.toml] [--host 127.0.0.1] [--port 8080] [--firmware [ELF]]
+                 [--hardware-priority N]
 
 Starts three processes, each the same program a lab runs:
 
@@ -9,6 +10,11 @@ Starts three processes, each the same program a lab runs:
 2. ``mq-companion --config CONFIG --serial-port PTY --mocap-port P`` — the flight daemon, on the
    wall clock, with its Zenoh shell on the config's ``[zenoh] listen`` endpoint;
 3. ``mq-gcs panel --connect ENDPOINT --missions MISSIONS`` — the browser panel.
+
+With ``--hardware-priority N`` (root) the simulator runs at SCHED_FIFO priority N, as the
+vehicle's own chips never wait for a CPU: on a busy machine the simulated board then keeps real
+time. Without it, a simulator held off the CPU falls behind the wall clock; it says so (``[sim]
+real time: ... behind``), and the daemon sees its IMU samples late, as it would a stalled board.
 
 It prints the panel's URL and waits. Ctrl-C (or SIGTERM, or any of the three exiting) stops
 them all, newest first, each with SIGTERM (the daemon disarms and closes its logs), then SIGKILL
@@ -56,8 +62,9 @@ class Stack:
     """The three processes; ``start()``, then ``wait()`` until one ends or ``stop()`` is called."""
 
     def __init__(self, world: Path, missions: Path, config: Path, host: str, port: int, out=sys.stdout,
-                 firmware: str | None = None) -> None:
+                 firmware: str | None = None, hardware_priority: int = 0) -> None:
         self.world, self.missions, self.config = world, missions, config
+        self.hardware_priority = hardware_priority  # SCHED_FIFO priority of the simulator; 0: normal
         self.firmware = firmware  # an ELF: the board is the emulated firmware (mq-sim sitl --firmware)
         self.host, self.port, self.out = host, port, out
         self.procs: list[tuple[str, subprocess.Popen]] = []
@@ -78,6 +85,13 @@ class Stack:
         sim = self._spawn("simulator", [_program("mq-sim"), "sitl", "--realtime", "--world", str(self.world),
                                         "--duration", "86400", "--mocap-port", str(port), *board],
                           stdout=subprocess.PIPE, text=True)
+        if self.hardware_priority > 0:  # set from here, so that a refusal is an error that says why
+            try:
+                os.sched_setscheduler(sim.pid, os.SCHED_FIFO, os.sched_param(self.hardware_priority))
+            except (OSError, ValueError) as exc:
+                raise RuntimeError(f"--hardware-priority {self.hardware_priority}: the simulator cannot run at "
+                                   f"SCHED_FIFO priority {self.hardware_priority} ({exc}); it needs root or "
+                                   f"CAP_SYS_NICE, and a priority from 1 to 99") from exc
         line = sim.stdout.readline()
         if not line.startswith("serial: "):
             raise RuntimeError(f"the simulator did not start: {line.strip() or 'no output'}")
@@ -138,9 +152,9 @@ class Stack:
 
 
 def run(world: str | None, missions: str | None, config: str | None, host: str, port: int,
-        firmware: str | None = None) -> int:
+        firmware: str | None = None, hardware_priority: int = 0) -> int:
     stack = Stack(Path(world or DEFAULT_WORLD), Path(missions or DEFAULT_MISSIONS), Path(config or DEFAULT_CONFIG), host, port,
-                  firmware=firmware)
+                  firmware=firmware, hardware_priority=hardware_priority)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stack.stop())
     try:

@@ -62,20 +62,6 @@ def hardware_priority() -> None:
         pass
 
 
-def as_hardware(pid: int) -> bool:
-    """Every thread of process `pid` (and of its children) at the simulator's `hardware_priority`, when
-    root: for a simulator another program started (`mq-sim stack`). Whether it could."""
-    done = False
-    for p in process_tree(pid):
-        for task in Path(f"/proc/{p}/task").glob("*"):
-            try:
-                os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(HARDWARE_PRIORITY))
-                done = True
-            except (OSError, AttributeError, ValueError):
-                pass
-    return done
-
-
 BROWSER_NICE = -10
 BROWSER_PROCESSES = ("chrom", "headless", "node")  # Chromium's processes and Playwright's driver
 

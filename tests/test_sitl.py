@@ -324,3 +324,14 @@ def test_a_lockstep_simulator_waits_as_long_as_it_is_told_for_a_daemon_and_says_
     bad = subprocess.run([str(BIN / "mq-sim"), "sitl", "--lockstep", "--reply-timeout", "0"], capture_output=True,
                          text=True, cwd=ROOT, timeout=60)
     assert bad.returncode == 2 and "--reply-timeout must be positive seconds, not 0.0" in bad.stderr
+
+
+def test_the_stack_refuses_a_hardware_priority_it_cannot_set_and_says_why():
+    """`mq-sim stack --hardware-priority N` runs the simulated board at SCHED_FIFO N; a priority the
+    system refuses is an error that names the option and why, and nothing is left running."""
+    run = subprocess.run([str(BIN / "mq-sim"), "stack", "--hardware-priority", "100", "--port", "0"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert "--hardware-priority 100: the simulator cannot run at SCHED_FIFO priority 100" in run.stdout, run.stdout
+    assert "a priority from 1 to 99" in run.stdout, run.stdout
+    assert "simulator up" not in run.stdout  # it stopped there: no daemon, no panel was started

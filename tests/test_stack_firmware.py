@@ -2,16 +2,23 @@
 emulated ATmega328P, in real time. The stack comes up and serves the panel; a ground station
 over Zenoh arms the vehicle, takes off to 1 m and lands it through the emulated firmware; the
 simulator reports how well the emulation kept pace; Ctrl-C stops all three.
+
+As root (CI) it runs as the lab would on a busy machine: the daemon at SCHED_FIFO (its unit's),
+the simulated board at the simulator's hardware priority, and two CPU hogs beside them. That is
+how it once failed (issue 13): the board fell up to 0.4 s behind real time, and the daemon
+refused to arm on stale IMU samples or the board's watchdog tripped while it caught up.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import re
 import signal
 import socket
 import subprocess
 import threading
+import time
 import urllib.request
 from pathlib import Path
 
@@ -19,7 +26,8 @@ import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.firmware import ELF
-from tests.helpers import BIN, DEPLOY, ROOT, child_pids, as_hardware, free_port
+from tests.helpers import BIN, DEPLOY, HARDWARE_PRIORITY, ROOT, free_port
+from tests.test_cpu_hogs_sitl import hog
 
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
 
@@ -44,19 +52,22 @@ def test_the_stack_flies_through_the_emulated_firmware_in_real_time(tmp_path):
     assert ELF.exists(), "make firmware builds it (make test does)"
     zport, http = free_port(), free_port()
     config = demo_config(tmp_path, free_port(socket.SOCK_DGRAM), zport)
-    stack = subprocess.Popen([str(BIN / "mq-sim"), "stack", "--config", str(config), "--port", str(http), "--firmware"],
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    # The simulated board is hardware, which never waits for a CPU: at normal priority beside the
+    # hogs it fell behind the wall clock. From its start, not once the vehicle is up: it lagged in
+    # the seconds before that, too.
+    root = os.geteuid() == 0
+    hardware = ["--hardware-priority", str(HARDWARE_PRIORITY)] if root else []
+    hogs = [multiprocessing.Process(target=hog, args=(time.monotonic() + 90.0,)) for _ in range(2 if root else 0)]
+    for h in hogs:
+        h.start()
+    stack = subprocess.Popen([str(BIN / "mq-sim"), "stack", "--config", str(config), "--port", str(http), "--firmware",
+                              *hardware], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(stack.stdout), daemon=True)
     reader.start()
     fleet = Fleet(FleetConfig(connect=(f"tcp/127.0.0.1:{zport}",), history_s=120.0)).open()
     try:
         assert fleet.wait_for_vehicle("sim1", 60.0), "".join(lines)
-        # The simulated board is hardware, which never stalls: beside two CPU hogs at normal priority
-        # it was held off the CPU past the IMU timeout (issue 13), which is a fault test's business.
-        for pid in child_pids(stack.pid):
-            if "sitl" in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace"):
-                as_hardware(pid)
         assert fleet.wait_for(lambda: any(f"open http://127.0.0.1:{http}" in x for x in lines), 30.0), "".join(lines)
         page = urllib.request.urlopen(f"http://127.0.0.1:{http}/", timeout=10).read()
         assert page  # the panel serves
@@ -77,6 +88,9 @@ def test_the_stack_flies_through_the_emulated_firmware_in_real_time(tmp_path):
         stack.send_signal(signal.SIGINT)
         stack.wait(timeout=60)
         reader.join(timeout=10)
+        for h in hogs:
+            h.terminate()
+            h.join()
     out = "".join(lines)
     assert stack.returncode == 0, out
     assert "[sim] board: BOOT (protocol 1)" in out, out
@@ -86,3 +100,4 @@ def test_the_stack_flies_through_the_emulated_firmware_in_real_time(tmp_path):
     assert len(touchdowns) == 1 and float(touchdowns[0]) < 1.0, [x for x in out.splitlines() if "touchdown" in x or "armed" in x]
     # How well the emulation kept pace is reported (a figure, not a pass mark: make bench measures it)
     assert re.search(r"\[sim\] firmware: [\d.]+ s emulated in [\d.]+ s \(real-time factor [\d.]+\)", out), out
+    assert re.search(r"\[sim\] latency: .*; (kept real time|fell behind real time \d+ times, at most \d+ ms)", out), out
