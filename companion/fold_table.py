@@ -17,6 +17,7 @@ import math
 from typing import Sequence
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 
 def grid_nodes(fold_min_rad: float, fold_max_rad: float, step_deg: float = 1.0) -> int:
@@ -30,6 +31,7 @@ def grid_rad(fold_min_rad: float, fold_max_rad: float, nodes: int) -> tuple[floa
     return tuple(float(a) for a in np.linspace(fold_min_rad, fold_max_rad, nodes))
 
 
+@mypyc_attr(serializable=True)
 class FoldTable:
     """Rows of numbers on an even fold grid; `table(fold_rad)` is the row at `fold_rad`,
     interpolated between the two nodes around it (a node's own row, exactly, on a node)."""

@@ -17,9 +17,12 @@ This file is read by `setup.py` without importing the package: keep it free of i
 #: The messages (companion/messages.py) and the controller's types (companion/control/types.py)
 #: are frozen dataclasses built several times a tick: compiled, they are native classes, and the
 #: step ran 55 µs instead of 59 (the median of a circle-morph, two runs each in turn).
+#: The mission executor, its trajectories and the fold table run every tick too: interpreted,
+#: they ran as bytecode under the compiled step; compiled, the step runs 8 %
+#: fewer instructions (callgrind, circle-morph: 276 k → 254 k a step).
 #: Pure Python stay: the daemon's shells (companion/daemon/), the MAVLink code (pymavlink is
 #: untyped), the Arduino link (mypyc takes its messages' ClassVar constants for dataclass fields),
-#: the mission package (the ground station imports it: stdlib, numpy and PyYAML only), and the
+#: the rest of the mission package (the schema and the loader: the ground station's), and the
 #: modules whose dataclasses the config loader binds by their annotations (settings, safety,
 #: vehicle, gains), which compiled classes do not expose as it reads them.
 COMPILED_MODULES: tuple[str, ...] = (
@@ -30,6 +33,9 @@ COMPILED_MODULES: tuple[str, ...] = (
     "companion/reference.py",
     "companion/cog_frame.py",
     "companion/fold_profile.py",
+    "companion/fold_table.py",
+    "companion/mission/trajectory.py",
+    "companion/mission/executor.py",
     "companion/control/attitude.py",
     "companion/control/observer.py",
     "companion/control/asmc.py",

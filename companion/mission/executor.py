@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 from companion.control.types import Setpoint
 from companion.mission.schema import (
     Circle, Direction, Goto, Grasp, Hover, Land, Mission, Morph, Release, Step, Takeoff, TraverseGap,
@@ -23,6 +25,7 @@ _FOLD_DONE_RAD = math.radians(0.5)
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class _Fold:
     """A leg that commands a fold angle and waits until it is reached, then `hold_s` more."""
@@ -32,6 +35,7 @@ class _Fold:
     hold_s: float
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class _Wait:
     """A leg that holds the reference still for `duration_s`."""
@@ -39,6 +43,7 @@ class _Wait:
     duration_s: float
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class _Touchdown:
     """A leg that descends along `line` (to below the floor) and never ends by itself: the flight
@@ -50,6 +55,7 @@ class _Touchdown:
 _Leg = Line | Hold | Arc | _Fold | _Wait | _Touchdown
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class ExecutorLimits:
     """What the executor needs to know about the vehicle (built from the vehicle model)."""
@@ -66,6 +72,7 @@ class ExecutorLimits:
     settle_s: float = 0.5  # pause before closing the gripper and after a morph inside a gap
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class MissionCommand:
     """The executor's output for one tick."""
@@ -79,6 +86,7 @@ class MissionCommand:
     finished: bool
 
 
+@mypyc_attr(serializable=True)
 class _Runner:
     """One step being flown. Subclasses fill in `update`."""
 
@@ -98,6 +106,7 @@ class _Runner:
         raise NotImplementedError
 
 
+@mypyc_attr(serializable=True)
 class _Path(_Runner):
     """A list of legs (trajectories, holds and fold actions) flown in order."""
 
@@ -143,6 +152,7 @@ def _line(a: Vec3, b: Vec3, speed: float, accel: float) -> Line:
     return Line(a, b, speed, accel)
 
 
+@mypyc_attr(serializable=True)
 class MissionExecutor:
     """Flies one mission. Create it when the mission starts; call `update` every tick."""
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 Vec3 = tuple[float, float, float]
 Sample = tuple[Vec3, Vec3, Vec3]  # position, velocity, acceleration
 
@@ -27,6 +29,7 @@ def trapezoid(distance_m: float, v_max: float, a_max: float) -> tuple[float, flo
     return t_ramp, v_max, 2.0 * t_ramp + cruise
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class Hold:
     """Stay at one point."""
@@ -38,6 +41,7 @@ class Hold:
         return self.point_w_m, _ZERO, _ZERO
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class Line:
     """A straight rest-to-rest move with limited speed and acceleration (trapezoidal speed)."""
@@ -78,6 +82,7 @@ class Line:
                 (ux * v, uy * v, uz * v), (ux * acc, uy * acc, uz * acc))
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class Arc:
     """A horizontal circle at constant angular rate ω, entered and left with a smooth speed change.
