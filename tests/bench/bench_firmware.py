@@ -26,6 +26,7 @@ class _Pi:
         self.encoder = wire.Encoder()
         self.uplink = wire.Decoder(wire.Direction.UP)
         self.t_s = 0.0
+        self.emulator_s = 0.0  # wall time inside simavr and the harness (run_until)
         self.pulses = []
         self.messages = []
         self.sent = []  # (time its last byte reached the board, the width commanded on ESC 0 in µs)
@@ -36,7 +37,9 @@ class _Pi:
         self.fw.imu_push(self.t_s, (0.0, 0.0, 9.80665), (0.0, 0.0, 0.0))
         self.fw.set_adc_mv(0, 12000 / 11)
         self.t_s += STEP_S
+        t0 = time.perf_counter()
         self.fw.run_until(int(round(self.t_s * CLOCK_HZ)))
+        self.emulator_s += time.perf_counter() - t0
         self.pulses.extend(self.fw.pulses())
         self.messages.extend(self.uplink.feed(self.fw.uart_read()))
 
@@ -101,6 +104,11 @@ def run() -> list[tuple[str, str]]:
                                           f"uplink seq gaps {pi.uplink.stats.seq_gaps}"))
     rows.append(("emulation speed (AVR alone, this machine)", f"{pi.t_s:.1f} s of AVR time in {wall:.2f} s: "
                                                                f"real-time factor {pi.t_s / wall:.2f}"))
+    # The emulator proper: the sketch sleeps between loop passes and simavr skips asleep time, so
+    # this is what the board costs a real-time simulator (0.27-0.31 here, commands at 400 Hz as
+    # below, before it slept).
+    rows.append(("  of which the emulator itself (simavr and the harness)", f"{pi.emulator_s:.2f} s: "
+                                                                         f"{pi.emulator_s / pi.t_s:.2f} s of CPU a second of AVR time"))
     pi.fw.close()
     return rows
 
