@@ -507,11 +507,13 @@ def test_every_example_in_the_format_documentation_is_a_valid_mission() -> None:
 # --------------------------------------------------------------------------- purity
 
 
-def test_mission_package_imports_only_stdlib_numpy_and_yaml() -> None:
+def test_mission_package_imports_only_stdlib_numpy_yaml_and_mypy_extensions() -> None:
     # The ground station imports this package: it may lean on the core's plain data types only,
     # and on companion.config_file (read_mission_file's size-limited UTF-8 read), itself stdlib only.
-    allowed = set(sys.stdlib_module_names) | {"numpy", "yaml", "companion.control.types", "companion.mission",
-                                              "companion.config_file"}
+    # mypy_extensions is a base dependency (one pure-Python file, which companion.control.types
+    # imports too): its mypyc_attr marks the executor's classes for the compiled build.
+    allowed = set(sys.stdlib_module_names) | {"numpy", "yaml", "mypy_extensions", "companion.control.types",
+                                              "companion.mission", "companion.config_file"}
     package = Path(__file__).resolve().parents[1] / "companion" / "mission"
     files = sorted(package.glob("*.py"))
     config_file = package.parent / "config_file.py"
