@@ -6,12 +6,14 @@ never share a port), a router and lab certificates.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
 import re
 import signal
 import socket
 import subprocess
 import sys
+import time
 import tty
 from pathlib import Path
 from typing import Iterator
@@ -60,6 +62,26 @@ def hardware_priority() -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(HARDWARE_PRIORITY))
     except (OSError, AttributeError):
         pass
+
+
+def _hog(stop_at: float) -> None:
+    while time.monotonic() < stop_at:
+        pass
+
+
+@contextlib.contextmanager
+def cpu_hogs(count: int, seconds: float) -> Iterator[None]:
+    """`count` busy processes beside the test (each stops by itself after `seconds`, and at the end
+    of the block): a loaded machine, as a lab's laptop or a busy Pi may be."""
+    hogs = [multiprocessing.Process(target=_hog, args=(time.monotonic() + seconds,)) for _ in range(count)]
+    for h in hogs:
+        h.start()
+    try:
+        yield
+    finally:
+        for h in hogs:
+            h.terminate()
+            h.join()
 
 
 BROWSER_NICE = -10

@@ -9,7 +9,6 @@ machine with no failsafe. The rate and latency figures are `make bench`'s (never
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import re
 import signal
@@ -19,7 +18,7 @@ import time
 import pandas as pd
 import pytest
 
-from tests.helpers import first_line, free_udp_port, hardware_priority
+from tests.helpers import cpu_hogs, first_line, free_udp_port, hardware_priority
 from tests.test_sitl import BIN, ROOT, daemon_config, run_dirs
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
@@ -34,19 +33,11 @@ steps:
 """
 
 
-def hog(stop_at: float) -> None:
-    while time.monotonic() < stop_at:
-        pass
-
-
 @pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root (CI runs as root), as the systemd unit has it")
 def test_take_off_hover_and_land_with_two_cpu_hogs_beside_the_daemon(tmp_path):
     (tmp_path / "hover.yaml").write_text(MISSION)
     port = free_udp_port()
-    hogs = [multiprocessing.Process(target=hog, args=(time.monotonic() + 40.0,)) for _ in range(2)]
-    for h in hogs:
-        h.start()
-    try:
+    with cpu_hogs(2, 40.0):
         sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--world",
                                 str(ROOT / "deploy" / "worlds" / "hover-morph.toml"), "--duration", "30",
                                 "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -72,10 +63,6 @@ def test_take_off_hover_and_land_with_two_cpu_hogs_beside_the_daemon(tmp_path):
         _, err = daemon.communicate(timeout=30)
         sim.kill()
         sim.communicate(timeout=30)
-    finally:
-        for h in hogs:
-            h.terminate()
-            h.join()
     assert daemon.returncode == 0, err
     assert landed, err
     failsafes = [x for x in re.findall(r"failsafe: .*", err) if not x.endswith(": warn")]

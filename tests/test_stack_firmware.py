@@ -11,14 +11,12 @@ refused to arm on stale IMU samples or the board's watchdog tripped while it cau
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import re
 import signal
 import socket
 import subprocess
 import threading
-import time
 import urllib.request
 from pathlib import Path
 
@@ -26,8 +24,7 @@ import pytest
 
 from groundstation.fleet import Fleet, FleetConfig
 from sim_bridge.firmware import ELF
-from tests.helpers import BIN, DEPLOY, HARDWARE_PRIORITY, ROOT, free_port
-from tests.test_cpu_hogs_sitl import hog
+from tests.helpers import BIN, DEPLOY, HARDWARE_PRIORITY, ROOT, cpu_hogs, free_port
 
 pytestmark = pytest.mark.realtime  # on the wall clock: make test runs these alone
 
@@ -57,40 +54,35 @@ def test_the_stack_flies_through_the_emulated_firmware_in_real_time(tmp_path):
     # the seconds before that, too.
     root = os.geteuid() == 0
     hardware = ["--hardware-priority", str(HARDWARE_PRIORITY)] if root else []
-    hogs = [multiprocessing.Process(target=hog, args=(time.monotonic() + 90.0,)) for _ in range(2 if root else 0)]
-    for h in hogs:
-        h.start()
-    stack = subprocess.Popen([str(BIN / "mq-sim"), "stack", "--config", str(config), "--port", str(http), "--firmware",
-                              *hardware], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(stack.stdout), daemon=True)
-    reader.start()
-    fleet = Fleet(FleetConfig(connect=(f"tcp/127.0.0.1:{zport}",), history_s=120.0)).open()
-    try:
-        assert fleet.wait_for_vehicle("sim1", 60.0), "".join(lines)
-        assert fleet.wait_for(lambda: any(f"open http://127.0.0.1:{http}" in x for x in lines), 30.0), "".join(lines)
-        page = urllib.request.urlopen(f"http://127.0.0.1:{http}/", timeout=10).read()
-        assert page  # the panel serves
-        assert fleet.wait_for(lambda: fleet.latest("sim1").estimate_converged, 60.0), "".join(lines)
-        arm = fleet.command("sim1", "arm")
-        assert arm.accepted, arm.reasons
-        assert fleet.command("sim1", "takeoff", altitude_m=1.0).accepted
-        assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "takeoff", 10.0)
-        assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "hold", 30.0), fleet.latest("sim1")
-        fleet.wait_for(lambda: False, 2.0)  # hover 2 s
-        hover = [t for t in fleet.history("sim1") if t.mode == "hold"][-100:]
-        assert len(hover) > 50 and all(abs(t.position_w_m[2] - 1.0) < 0.05 for t in hover), [t.position_w_m for t in hover[-5:]]
-        assert fleet.command("sim1", "land").accepted
-        assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "disarmed", 30.0), fleet.latest("sim1")
-        assert not [e.text for e in fleet.events("sim1") if "failsafe" in e.text]
-    finally:
-        fleet.close()
-        stack.send_signal(signal.SIGINT)
-        stack.wait(timeout=60)
-        reader.join(timeout=10)
-        for h in hogs:
-            h.terminate()
-            h.join()
+    with cpu_hogs(2 if root else 0, 90.0):
+        stack = subprocess.Popen([str(BIN / "mq-sim"), "stack", "--config", str(config), "--port", str(http), "--firmware",
+                                  *hardware], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(stack.stdout), daemon=True)
+        reader.start()
+        fleet = Fleet(FleetConfig(connect=(f"tcp/127.0.0.1:{zport}",), history_s=120.0)).open()
+        try:
+            assert fleet.wait_for_vehicle("sim1", 60.0), "".join(lines)
+            assert fleet.wait_for(lambda: any(f"open http://127.0.0.1:{http}" in x for x in lines), 30.0), "".join(lines)
+            page = urllib.request.urlopen(f"http://127.0.0.1:{http}/", timeout=10).read()
+            assert page  # the panel serves
+            assert fleet.wait_for(lambda: fleet.latest("sim1").estimate_converged, 60.0), "".join(lines)
+            arm = fleet.command("sim1", "arm")
+            assert arm.accepted, arm.reasons
+            assert fleet.command("sim1", "takeoff", altitude_m=1.0).accepted
+            assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "takeoff", 10.0)
+            assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "hold", 30.0), fleet.latest("sim1")
+            fleet.wait_for(lambda: False, 2.0)  # hover 2 s
+            hover = [t for t in fleet.history("sim1") if t.mode == "hold"][-100:]
+            assert len(hover) > 50 and all(abs(t.position_w_m[2] - 1.0) < 0.05 for t in hover), [t.position_w_m for t in hover[-5:]]
+            assert fleet.command("sim1", "land").accepted
+            assert fleet.wait_for(lambda: fleet.latest("sim1").mode == "disarmed", 30.0), fleet.latest("sim1")
+            assert not [e.text for e in fleet.events("sim1") if "failsafe" in e.text]
+        finally:
+            fleet.close()
+            stack.send_signal(signal.SIGINT)
+            stack.wait(timeout=60)
+            reader.join(timeout=10)
     out = "".join(lines)
     assert stack.returncode == 0, out
     assert "[sim] board: BOOT (protocol 1)" in out, out

@@ -11,7 +11,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -19,6 +18,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from tests.helpers import cpu_hogs, free_udp_port, hardware_priority
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -45,17 +46,6 @@ def _cpu_s(pid: int) -> float:
 PI_FACTOR = 4.0  # a Raspberry Pi 4 runs pure Python ~4x slower than this machine (3-6x; README, "The daemon on a Pi")
 
 
-def _hog(stop_at: float) -> None:
-    while time.monotonic() < stop_at:
-        pass
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def _sitl_config(tmp: Path, wall_clock: bool) -> Path:
     """deploy/config/sitl.toml for a run in `tmp` (its logs there; the shipped vehicle and gains):
     lockstep on the sensor clock, or real time on the wall clock with SCHED_FIFO as the systemd
@@ -76,28 +66,23 @@ def _fly(hogs: int, tree: Path | None = None, profile: bool = True) -> dict:
     `tree`, the daemon runs the compiled flight core built there (tests/compiled.py); with
     `profile`, with --profile (its stage clocks cost CPU of their own: thread_time is a system call)."""
     with tempfile.TemporaryDirectory() as tmp:
-        port, config = _free_udp_port(), _sitl_config(Path(tmp), wall_clock=True)
+        port, config = free_udp_port(), _sitl_config(Path(tmp), wall_clock=True)
         sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--realtime", "--duration", str(SECONDS + 1.0),
                                 "--mocap-port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               preexec_fn=_hardware_priority)
+                               preexec_fn=hardware_priority)
         pty = sim.stdout.readline().split(": ", 1)[1].strip()
         daemon = subprocess.Popen([str(BIN / "mq-companion"), "--config", str(config), "--serial-port", pty,
                                    "--mocap-port", str(port), "--mission", str(ROOT / "deploy/missions/circle-morph-flight.yaml"),
                                    "--autostart", *(["--profile"] if profile else [])], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                   env={**os.environ, "PYTHONPATH": str(tree)} if tree else None)
-        import multiprocessing
-        hog_procs = [multiprocessing.Process(target=_hog, args=(time.monotonic() + SECONDS + 1.0,)) for _ in range(hogs)]
-        for h in hog_procs:
-            h.start()
-        time.sleep(0.5)
-        cpu0, wall0 = _cpu_s(daemon.pid), time.monotonic()
-        time.sleep(SECONDS - 0.5)
-        cpu = (_cpu_s(daemon.pid) - cpu0) / (time.monotonic() - wall0)
-        daemon.send_signal(signal.SIGTERM)
-        _, err = daemon.communicate(timeout=20)
-        sim_out, _ = sim.communicate(timeout=20)
-        for h in hog_procs:
-            h.join()
+        with cpu_hogs(hogs, SECONDS + 1.0):
+            time.sleep(0.5)
+            cpu0, wall0 = _cpu_s(daemon.pid), time.monotonic()
+            time.sleep(SECONDS - 0.5)
+            cpu = (_cpu_s(daemon.pid) - cpu0) / (time.monotonic() - wall0)
+            daemon.send_signal(signal.SIGTERM)
+            _, err = daemon.communicate(timeout=20)
+            sim_out, _ = sim.communicate(timeout=20)
         run_dir = sorted(p for p in (Path(tmp) / "logs").iterdir() if p.is_dir())[-1]
         times = np.loadtxt(run_dir / "flight.csv", delimiter=",", skiprows=1, usecols=0)
     build = re.search(r"flight core: ([^\n]*)", err)
@@ -115,7 +100,7 @@ def _instructions(seconds: float, tree: Path | None = None) -> tuple[int, int]:
     every instruction of a tick is counted, whatever else the machine is doing)."""
     env = {**os.environ, "PYTHONPATH": str(tree)} if tree else None
     with tempfile.TemporaryDirectory() as tmp:
-        port, config = _free_udp_port(), _sitl_config(Path(tmp), wall_clock=False)
+        port, config = free_udp_port(), _sitl_config(Path(tmp), wall_clock=False)
         sim = subprocess.Popen([str(BIN / "mq-sim"), "sitl", "--lockstep", "--duration", str(seconds), "--mocap-port", str(port),
                                 "--reply-timeout", "1500"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         pty = sim.stdout.readline().split(": ", 1)[1].strip()
@@ -145,13 +130,6 @@ def _instruction_rows(tree: Path) -> list[tuple[str, str]]:
                      f"{(i2 - i1) / (t2 - t1) / 1e3:.0f} k (every thread: the ground links and the flight log run in "
                      f"place on the sensor clock; the flights' difference over {t2 - t1} ticks)"))
     return rows
-
-
-def _hardware_priority() -> None:
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
-    except (OSError, AttributeError):
-        pass
 
 
 def _cpu_rows(r: dict, label: str, profiled: dict) -> list[tuple[str, str]]:
