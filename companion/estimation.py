@@ -61,7 +61,7 @@ class EstimatorConfig:
 
 
 @mypyc_attr(serializable=True)
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class Estimate:
     """What the controller sees at `time_s`."""
 
@@ -74,6 +74,20 @@ class Estimate:
     converged: bool
     last_innovation_m: float
     last_attitude_innovation_rad: float = 0.0
+
+    def __init__(
+        self, time_s: float, position_w_m: Vec3, velocity_w_m_s: Vec3, attitude_wxyz: Quat, rate_b_rad_s: Vec3,
+        gyro_bias_b_rad_s: Vec3, converged: bool, last_innovation_m: float, last_attitude_innovation_rad: float = 0.0,
+    ) -> None:
+        object.__setattr__(self, "time_s", time_s)
+        object.__setattr__(self, "position_w_m", position_w_m)
+        object.__setattr__(self, "velocity_w_m_s", velocity_w_m_s)
+        object.__setattr__(self, "attitude_wxyz", attitude_wxyz)
+        object.__setattr__(self, "rate_b_rad_s", rate_b_rad_s)
+        object.__setattr__(self, "gyro_bias_b_rad_s", gyro_bias_b_rad_s)
+        object.__setattr__(self, "converged", converged)
+        object.__setattr__(self, "last_innovation_m", last_innovation_m)
+        object.__setattr__(self, "last_attitude_innovation_rad", last_attitude_innovation_rad)
 
 
 def rotation_error_b(estimate: Quat, measured: Quat) -> Vec3:

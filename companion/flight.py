@@ -62,7 +62,7 @@ MODES = tuple(Mode)
 
 
 @mypyc_attr(serializable=True)
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class FlightInputs:
     """What arrived since the last tick."""
 
@@ -70,9 +70,16 @@ class FlightInputs:
     imu: tuple[ImuSample, ...] = ()
     links: LinkStatus = LinkStatus()
 
+    def __init__(
+        self, mocap: tuple[MocapPose, ...] = (), imu: tuple[ImuSample, ...] = (), links: LinkStatus = LinkStatus(),
+    ) -> None:
+        object.__setattr__(self, "mocap", mocap)
+        object.__setattr__(self, "imu", imu)
+        object.__setattr__(self, "links", links)
+
 
 @mypyc_attr(serializable=True)
-@dataclass(frozen=True, slots=True, kw_only=True)
+@dataclass(frozen=True, slots=True, init=False, kw_only=True)
 class Telemetry:
     """One tick's view of the flight core, for logs, plots, MAVLink and Zenoh."""
 
@@ -105,13 +112,57 @@ class Telemetry:
     failsafe_rules: tuple[str, ...] = ()  # names of the active failsafe rules (companion/safety.py FAILSAFE_RULES)
     target_w_m: Vec3 = (0.0, 0.0, 0.0)  # what the mode asks for, before the reference generator (setpoint_w_m is after)
 
+    def __init__(
+        self, *, time_s: float, mode: str, armed: bool, estimate: Estimate, setpoint_w_m: Vec3,
+        setpoint_velocity_w_m_s: Vec3, fold_rad: float, fold_command_rad: float, step_index: int, step_kind: str,
+        phase: str, mission_finished: bool, control: ControlOutput | None, mocap_age_s: float, imu_age_s: float,
+        landed: bool = True, failsafe: str = "none", failsafe_reasons: tuple[str, ...] = (),
+        battery_v: float = math.nan, battery_remaining: float = math.nan, serial_age_s: float = 0.0,
+        ground_link_age_s: float = math.inf, mission_name: str = "", mission_id: str = "", step_count: int = 0,
+        rotor_speed_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        failsafe_rules: tuple[str, ...] = (), target_w_m: Vec3 = (0.0, 0.0, 0.0),
+    ) -> None:
+        object.__setattr__(self, "time_s", time_s)
+        object.__setattr__(self, "mode", mode)
+        object.__setattr__(self, "armed", armed)
+        object.__setattr__(self, "estimate", estimate)
+        object.__setattr__(self, "setpoint_w_m", setpoint_w_m)
+        object.__setattr__(self, "setpoint_velocity_w_m_s", setpoint_velocity_w_m_s)
+        object.__setattr__(self, "fold_rad", fold_rad)
+        object.__setattr__(self, "fold_command_rad", fold_command_rad)
+        object.__setattr__(self, "step_index", step_index)
+        object.__setattr__(self, "step_kind", step_kind)
+        object.__setattr__(self, "phase", phase)
+        object.__setattr__(self, "mission_finished", mission_finished)
+        object.__setattr__(self, "control", control)
+        object.__setattr__(self, "mocap_age_s", mocap_age_s)
+        object.__setattr__(self, "imu_age_s", imu_age_s)
+        object.__setattr__(self, "landed", landed)
+        object.__setattr__(self, "failsafe", failsafe)
+        object.__setattr__(self, "failsafe_reasons", failsafe_reasons)
+        object.__setattr__(self, "battery_v", battery_v)
+        object.__setattr__(self, "battery_remaining", battery_remaining)
+        object.__setattr__(self, "serial_age_s", serial_age_s)
+        object.__setattr__(self, "ground_link_age_s", ground_link_age_s)
+        object.__setattr__(self, "mission_name", mission_name)
+        object.__setattr__(self, "mission_id", mission_id)
+        object.__setattr__(self, "step_count", step_count)
+        object.__setattr__(self, "rotor_speed_rad_s", rotor_speed_rad_s)
+        object.__setattr__(self, "failsafe_rules", failsafe_rules)
+        object.__setattr__(self, "target_w_m", target_w_m)
+
 
 @mypyc_attr(serializable=True)
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class FlightOutputs:
     actuators: ActuatorCommand
     telemetry: Telemetry
     events: tuple[Event, ...]
+
+    def __init__(self, actuators: ActuatorCommand, telemetry: Telemetry, events: tuple[Event, ...]) -> None:
+        object.__setattr__(self, "actuators", actuators)
+        object.__setattr__(self, "telemetry", telemetry)
+        object.__setattr__(self, "events", events)
 
 
 # The failsafe table is evaluated at 100 Hz (PX4's commander runs at about that rate): a

@@ -11,11 +11,14 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Final
 
+from mypy_extensions import mypyc_attr
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (w, x, y, z), body → world
 
 
-@dataclass(frozen=True, slots=True)
+@mypyc_attr(serializable=True)
+@dataclass(frozen=True, slots=True, init=False)
 class MocapPose:
     """A motion-capture pose of the centre frame {F_c}, valid at `time_s` (before latency)."""
 
@@ -23,8 +26,14 @@ class MocapPose:
     position_w_m: Vec3
     attitude_wxyz: Quat
 
+    def __init__(self, time_s: float, position_w_m: Vec3, attitude_wxyz: Quat) -> None:
+        object.__setattr__(self, "time_s", time_s)
+        object.__setattr__(self, "position_w_m", position_w_m)
+        object.__setattr__(self, "attitude_wxyz", attitude_wxyz)
 
-@dataclass(frozen=True, slots=True)
+
+@mypyc_attr(serializable=True)
+@dataclass(frozen=True, slots=True, init=False)
 class ImuSample:
     """One IMU sample in the body frame: specific force and angular rate."""
 
@@ -32,8 +41,14 @@ class ImuSample:
     accel_b_m_s2: Vec3
     gyro_b_rad_s: Vec3
 
+    def __init__(self, time_s: float, accel_b_m_s2: Vec3, gyro_b_rad_s: Vec3) -> None:
+        object.__setattr__(self, "time_s", time_s)
+        object.__setattr__(self, "accel_b_m_s2", accel_b_m_s2)
+        object.__setattr__(self, "gyro_b_rad_s", gyro_b_rad_s)
 
-@dataclass(frozen=True, slots=True)
+
+@mypyc_attr(serializable=True)
+@dataclass(frozen=True, slots=True, init=False)
 class ActuatorCommand:
     """What the flight core asks of the actuators for the next control period.
 
@@ -44,6 +59,11 @@ class ActuatorCommand:
     rotor_speed_rad_s: tuple[float, float, float, float]
     fold_servo_rad: float
     armed: bool
+
+    def __init__(self, rotor_speed_rad_s: tuple[float, float, float, float], fold_servo_rad: float, armed: bool) -> None:
+        object.__setattr__(self, "rotor_speed_rad_s", rotor_speed_rad_s)
+        object.__setattr__(self, "fold_servo_rad", fold_servo_rad)
+        object.__setattr__(self, "armed", armed)
 
 
 SEVERITIES = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")  # MAV_SEVERITY order
@@ -89,7 +109,8 @@ class EventKind:
     FAILSAFE_CLEARED: Final = "failsafe_cleared"  # subject: the rule's name
 
 
-@dataclass(frozen=True, slots=True)
+@mypyc_attr(serializable=True)
+@dataclass(frozen=True, slots=True, init=False)
 class Event:
     """Something a pilot must see (arming refused, failsafe, mission step, fold done).
 
@@ -104,8 +125,16 @@ class Event:
     kind: str = ""
     subject: str = ""
 
+    def __init__(self, time_s: float, severity: str, text: str, kind: str = "", subject: str = "") -> None:
+        object.__setattr__(self, "time_s", time_s)
+        object.__setattr__(self, "severity", severity)
+        object.__setattr__(self, "text", text)
+        object.__setattr__(self, "kind", kind)
+        object.__setattr__(self, "subject", subject)
 
-@dataclass(frozen=True, slots=True)
+
+@mypyc_attr(serializable=True)
+@dataclass(frozen=True, slots=True, init=False)
 class LinkStatus:
     """What the daemon's shells know about the links, handed to the core every tick.
 
@@ -123,3 +152,16 @@ class LinkStatus:
     ground_link_age_s: float = float("inf")
     ground_link_seen: bool = False
     board_restarts: int = 0  # times the Arduino restarted (BOOT) after the daemon had heard from it
+
+    def __init__(
+        self, serial_age_s: float = 0.0, arduino_watchdog_tripped: bool = False, battery_v: float = float("nan"),
+        servo_feedback_rad: float | None = None, ground_link_age_s: float = float("inf"),
+        ground_link_seen: bool = False, board_restarts: int = 0,
+    ) -> None:
+        object.__setattr__(self, "serial_age_s", serial_age_s)
+        object.__setattr__(self, "arduino_watchdog_tripped", arduino_watchdog_tripped)
+        object.__setattr__(self, "battery_v", battery_v)
+        object.__setattr__(self, "servo_feedback_rad", servo_feedback_rad)
+        object.__setattr__(self, "ground_link_age_s", ground_link_age_s)
+        object.__setattr__(self, "ground_link_seen", ground_link_seen)
+        object.__setattr__(self, "board_restarts", board_restarts)

@@ -73,7 +73,7 @@ class ExecutorLimits:
 
 
 @mypyc_attr(serializable=True)
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class MissionCommand:
     """The executor's output for one tick."""
 
@@ -84,6 +84,18 @@ class MissionCommand:
     step_kind: str
     phase: str  # what the step is doing, for people
     finished: bool
+
+    def __init__(
+        self, setpoint: Setpoint, fold_rad: float, fold_rate_rad_s: float | None, step_index: int, step_kind: str,
+        phase: str, finished: bool,
+    ) -> None:
+        object.__setattr__(self, "setpoint", setpoint)
+        object.__setattr__(self, "fold_rad", fold_rad)
+        object.__setattr__(self, "fold_rate_rad_s", fold_rate_rad_s)
+        object.__setattr__(self, "step_index", step_index)
+        object.__setattr__(self, "step_kind", step_kind)
+        object.__setattr__(self, "phase", phase)
+        object.__setattr__(self, "finished", finished)
 
 
 @mypyc_attr(serializable=True)
