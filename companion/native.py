@@ -4,8 +4,8 @@ The flight core is pure Python and stays so: every test runs it as such. The sam
 also be compiled to C extensions by mypyc (part of mypy, which has aarch64 wheels on PyPI), from
 the type annotations they already carry: `sudo deploy/install.sh --compiled` on the Pi, or
 `make compiled` for a build beside the checkout. The compiled modules compute the same numbers
-(`tests/test_compiled.py` flies both and compares them): `FlightCore.step` 1.65× faster than the
-pure one, the daemon's `core` stage about 18 % cheaper (`make bench`, "compiled"). Compiled code checks the declared types of what pure code hands
+(`tests/test_compiled.py` flies both and compares them): `FlightCore.step` 4.4× faster than the
+pure one, the daemon's `core` stage a third of the pure one's (`make bench`, "compiled"). Compiled code checks the declared types of what pure code hands
 it at run time: a list where a tuple is declared is a TypeError, which the tests would find.
 
 This file is read by `setup.py` without importing the package: keep it free of imports.
@@ -20,6 +20,10 @@ This file is read by `setup.py` without importing the package: keep it free of i
 #: The mission executor, its trajectories and the fold table run every tick too: interpreted,
 #: they ran as bytecode under the compiled step; compiled, the step runs 8 %
 #: fewer instructions (callgrind, circle-morph: 276 k → 254 k a step).
+#: The frozen dataclasses built every tick write their `__init__` out (`init=False`, one
+#: `object.__setattr__` a field): mypyc compiles those calls into stores in the class's slots,
+#: where the dataclasses module's generated `__init__` ran as bytecode (44 % of the compiled
+#: step): 254 k → 101 k instructions a step (tests/test_value_types.py holds each to its fields).
 #: Pure Python stay: the daemon's shells (companion/daemon/), the MAVLink code (pymavlink is
 #: untyped), the Arduino link (mypyc takes its messages' ClassVar constants for dataclass fields),
 #: the rest of the mission package (the schema and the loader: the ground station's), and the
