@@ -223,6 +223,14 @@ def run() -> list[tuple[str, str]]:
         if latency:
             rows.append(("  goal: IMU → actuator p50 ≤ 0.4 ms, p99 ≤ 1 ms",
                          "met" if float(latency.group(1)) <= 0.4 and float(latency.group(2)) <= 1.0 else "NOT met"))
+        # The same latency without --profile (its stage clocks are system calls on the way), per build.
+        for name, flights in (("pure", pure), ("compiled", compiled)):
+            found = [f["latency"] for f in flights if f["latency"]]
+            if found:
+                ok = all(float(m.group(1)) <= 0.4 and float(m.group(2)) <= 1.0 for m in found)
+                rows.append((f"  IMU → actuator frame, no --profile, {name} core",
+                             "; ".join(f"p50 {m.group(1)} / p99 {m.group(2)} ms" for m in found) +
+                             f" (goal p50 ≤ 0.4, p99 ≤ 1 ms: {'met' if ok else 'NOT met'} in every flight)"))
         rows.extend(_instruction_rows(tree))
         base = _sleep_loop_jitter(400.0, 4.0) * 1e3
         rows.append(("baseline: a bare 400 Hz sleep loop, lateness", f"p50 {np.percentile(base, 50):.3f} ms, "
