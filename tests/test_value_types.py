@@ -5,8 +5,8 @@ argument stored in its own field, and frozen.
 Why they are written out: mypyc compiles a written-out `__init__` (`object.__setattr__` per
 field) into stores in the class's own slots, while the `__init__` that the dataclasses module
 generates runs as bytecode in the compiled build too; ten of these values are built every tick,
-and building them was 44 % of the compiled `FlightCore.step` (README, "The compiled flight
-core"). In pure Python the two are the same code. What a hand-written `__init__` can get wrong
+and building them was 44 % of the compiled `FlightCore.step` (README, "The fourth pass": 254 k
+→ 101 k instructions a step once written out). In pure Python the two are the same code. What a hand-written `__init__` can get wrong
 (a field left out or added, a default or an order that differs, one argument stored in another
 field) is what this checks, for every such class in the compiled modules.
 """
