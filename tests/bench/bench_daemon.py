@@ -132,6 +132,11 @@ def _instruction_rows(tree: Path) -> list[tuple[str, str]]:
     return rows
 
 
+def _latency_goal_met(latency: re.Match) -> bool:
+    """Issue 13's IMU → actuator goal, on a flight's `latency` match (p50, p99 in ms): p50 ≤ 0.4, p99 ≤ 1."""
+    return float(latency.group(1)) <= 0.4 and float(latency.group(2)) <= 1.0
+
+
 def _cpu_rows(r: dict, label: str, profiled: dict) -> list[tuple[str, str]]:
     """The CPU figures of `r` (a flight without --profile), the breakdown of `profiled` (one with it)."""
     per_tick_us = r["cpu"] / 400.0 * 1e6
@@ -221,13 +226,12 @@ def run() -> list[tuple[str, str]]:
         rows.append(("  compiled core against pure, same run", f"{best_compiled['cpu'] / best_pure['cpu'] * 100:.0f} % of the CPU "
                                                               f"(µs a tick, in turn: pure {each['pure']}; compiled {each['compiled']})"))
         if latency:
-            rows.append(("  goal: IMU → actuator p50 ≤ 0.4 ms, p99 ≤ 1 ms",
-                         "met" if float(latency.group(1)) <= 0.4 and float(latency.group(2)) <= 1.0 else "NOT met"))
+            rows.append(("  goal: IMU → actuator p50 ≤ 0.4 ms, p99 ≤ 1 ms", "met" if _latency_goal_met(latency) else "NOT met"))
         # The same latency without --profile (its stage clocks are system calls on the way), per build.
         for name, flights in (("pure", pure), ("compiled", compiled)):
             found = [f["latency"] for f in flights if f["latency"]]
             if found:
-                ok = all(float(m.group(1)) <= 0.4 and float(m.group(2)) <= 1.0 for m in found)
+                ok = all(map(_latency_goal_met, found))
                 rows.append((f"  IMU → actuator frame, no --profile, {name} core",
                              "; ".join(f"p50 {m.group(1)} / p99 {m.group(2)} ms" for m in found) +
                              f" (goal p50 ≤ 0.4, p99 ≤ 1 ms: {'met' if ok else 'NOT met'} in every flight)"))
