@@ -18,6 +18,8 @@ The fold servo's command passes through unchanged (its own slew dominates a 20 m
 
 from __future__ import annotations
 
+from mypy_extensions import mypyc_attr
+
 from companion import vehicle as vm
 from companion.links.arduino import ESC_MAX_US, ESC_MIN_US
 from companion.messages import ActuatorCommand
@@ -37,6 +39,7 @@ def speed_from_pulse(params: vm.VehicleParams, width_us: float) -> float:
     return vm.speed_from_throttle(params, (width_us - ESC_MIN_US) / (ESC_MAX_US - ESC_MIN_US))
 
 
+@mypyc_attr(serializable=True)
 class Esc:
     """Four ESCs behind the board: what reaches the rotors of the command the board holds.
 

@@ -26,14 +26,15 @@ def ground_effect_multirotor(height_m: float, rotor_radius_m: float, rotor_spaci
     z = height_m
     if z <= 0.0:
         return GROUND_EFFECT_MAX
-    r2 = rotor_radius_m**2
-    d2 = rotor_spacing_m**2
-    b2 = body_distance_m**2
+    # math.pow, not **: the same libm pow, which a compiled build (make compiled) calls unboxed.
+    r2 = math.pow(rotor_radius_m, 2.0)
+    d2 = math.pow(rotor_spacing_m, 2.0)
+    b2 = math.pow(body_distance_m, 2.0)
     four_z2 = 4.0 * z * z
-    denominator = (1.0 - (rotor_radius_m / (4.0 * z)) ** 2
-                   - r2 * z / math.sqrt((d2 + four_z2) ** 3)
-                   - 0.5 * r2 * z / math.sqrt((2.0 * d2 + four_z2) ** 3)
-                   - 2.0 * r2 * z * body_coefficient / math.sqrt((b2 + four_z2) ** 3))
+    denominator = (1.0 - math.pow(rotor_radius_m / (4.0 * z), 2.0)
+                   - r2 * z / math.sqrt(math.pow(d2 + four_z2, 3.0))
+                   - 0.5 * r2 * z / math.sqrt(math.pow(2.0 * d2 + four_z2, 3.0))
+                   - 2.0 * r2 * z * body_coefficient / math.sqrt(math.pow(b2 + four_z2, 3.0)))
     return GROUND_EFFECT_MAX if denominator <= 1.0 / GROUND_EFFECT_MAX else 1.0 / denominator
 
 

@@ -29,6 +29,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 #: Resting voltage of one LiPo cell at 0 %, 5 %, … 100 % charge (a commonly published table).
 CELL_OCV_V: tuple[float, ...] = (
     3.27, 3.61, 3.69, 3.71, 3.73, 3.75, 3.77, 3.79, 3.80, 3.82, 3.84,
@@ -43,6 +45,7 @@ def cell_ocv_v(charge: float) -> float:
     return CELL_OCV_V[i] + f * (CELL_OCV_V[i + 1] - CELL_OCV_V[i])
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class BatteryConfig:
     cells: int = 3  # 3S
@@ -53,6 +56,7 @@ class BatteryConfig:
     initial_charge: float = 1.0  # a freshly charged pack
 
 
+@mypyc_attr(serializable=True)
 class Battery:
     """One pack. `step` it with the rotors' shaft power; read `voltage_v`, `current_a`, `charge`."""
 

@@ -14,24 +14,28 @@
 from __future__ import annotations
 
 import math
+from typing import Any
+
+from mypy_extensions import mypyc_attr
 
 from companion.links.arduino import WATCHDOG_TIMEOUT_S
 
 _EPS_S = 1e-9  # the daemon's tolerance on "due"
 
 
+@mypyc_attr(serializable=True)
 class MotorWatchdog:
     """The board's motor watchdog: `received` each valid command, ask `expired` before driving the
     motors. Each trip (motors stopped after a command had come) is recorded in `trips` as
     (time the motors stopped, time of the last valid command)."""
 
     def __init__(self) -> None:
-        self.last_command = None  # the newest valid command (the caller's type)
+        self.last_command: Any = None  # the newest valid command (the caller's type)
         self.last_command_s = -math.inf
         self.trips: list[tuple[float, float]] = []
         self.tripped = True  # PROTOCOL.md: "The board is tripped until the first command arrives"
 
-    def received(self, command, now_s: float) -> None:
+    def received(self, command: Any, now_s: float) -> None:
         self.last_command, self.last_command_s = command, now_s
         self.tripped = False
 
@@ -52,6 +56,7 @@ class MotorWatchdog:
         return False
 
 
+@mypyc_attr(serializable=True)
 class SensorClockTicks:
     """The daemon's tick rule on the sensor clock, at `period_s`: `on_sample(t)` → how many ticks
     the sample at `t` lets it run."""

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from companion.messages import ActuatorCommand, ImuSample, LinkStatus, MocapPose
 from sim_bridge.actuation import Esc
@@ -27,7 +28,8 @@ from sim_bridge.plant import Plant, PlantTruth
 from sim_bridge.sensors import Imu, Mocap
 
 
-@dataclass(frozen=True, slots=True)
+@mypyc_attr(serializable=True)
+@dataclass(frozen=True, slots=True, init=False)
 class Observation:
     """What reached the flight computer since the controller's last tick, and the links' state
     (`links`: the default LinkStatus when the run has no `injector` playing the board)."""
@@ -36,6 +38,15 @@ class Observation:
     mocap: tuple[MocapPose, ...]
     imu: tuple[ImuSample, ...]
     links: LinkStatus = LinkStatus()
+
+    def __init__(
+        self, time_s: float, mocap: tuple[MocapPose, ...], imu: tuple[ImuSample, ...],
+        links: LinkStatus = LinkStatus(),
+    ) -> None:
+        object.__setattr__(self, "time_s", time_s)
+        object.__setattr__(self, "mocap", mocap)
+        object.__setattr__(self, "imu", imu)
+        object.__setattr__(self, "links", links)
 
 
 Controller = Callable[[float, Observation], ActuatorCommand]
@@ -47,6 +58,7 @@ class Action(Protocol):
     def apply(self, sim: "LockstepSim") -> None: ...
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class At:
     """One entry of a schedule: `action` at `time_s`."""
@@ -55,6 +67,7 @@ class At:
     action: Action
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class Trajectory:
     """A logged run: arrays sampled at the log rate, plus what happened."""
@@ -74,6 +87,7 @@ class Trajectory:
     final: PlantTruth
 
 
+@mypyc_attr(serializable=True)
 @dataclass(slots=True)
 class LockstepSim:
     """The loop's state; `run` drives it. Actions in the schedule receive it."""
@@ -87,8 +101,8 @@ class LockstepSim:
     imu: Imu | None = None
     injector: FaultInjector | None = None  # the board, the links and a fault schedule (sim_bridge/faults.py)
     esc: Esc | None = None  # the board's ESC outputs (sim_bridge/actuation.py); from the plant's EscConfig if set
-    ticks: list = field(default_factory=list)  # times the controller was called, when the loop timing is perturbed
-    _rows: list = field(default_factory=list)
+    ticks: list[float] = field(default_factory=list)  # times the controller was called, when the loop timing is perturbed
+    _rows: list[PlantTruth] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         config = self.plant.config
@@ -122,9 +136,10 @@ class LockstepSim:
         command = ActuatorCommand((0.0, 0.0, 0.0, 0.0), 0.0, False)
         rows = self._rows
         n_actions = len(schedule)
-        poll_mocap, poll_imu, controller, step = self.mocap.poll, self.imu.poll, self.controller, plant.step
+        mocap, imu, controller = self.mocap, self.imu, self.controller
+        assert mocap is not None and imu is not None  # __post_init__ made them
         injector = self.injector
-        esc = self.esc.output if self.esc is not None else None
+        esc = self.esc
         timing = plant.config.loop
         stalls = sorted(timing.stalls, key=lambda s: s.at_s)
         late_max = timing.late_max_s
@@ -139,11 +154,11 @@ class LockstepSim:
                 next_action += 1
             if injector is not None:
                 injector.advance(now)
-                poses = injector.mocap(poll_mocap(plant))
-                samples = injector.imu(poll_imu(plant))
+                poses = injector.mocap(mocap.poll(plant))
+                samples = injector.imu(imu.poll(plant))
             else:
-                poses = poll_mocap(plant)
-                samples = poll_imu(plant)
+                poses = mocap.poll(plant)
+                samples = imu.poll(plant)
             if poses:
                 mocap_buf.extend(poses)
             if samples:
@@ -180,7 +195,7 @@ class LockstepSim:
                 rows.append(plant.truth())
                 next_log += log_period
             board = command if injector is None else injector.applied(now)
-            step(board if esc is None else esc(now, board))
+            plant.step(board if esc is None else esc.output(now, board))
         rows.append(plant.truth())
         return self._trajectory()
 

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 
+@mypyc_attr(serializable=True)
 class NormalStream:
     """Standard normal numbers from a seeded PCG64 stream, handed out one float at a time.
 

@@ -21,9 +21,11 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from companion import vehicle as vm
 from companion.fold_table import FoldTable
@@ -32,7 +34,7 @@ from companion.quaternion import quat_rotate, quat_to_matrix
 from companion.vehicle import VehicleParams
 from sim_bridge import aero
 from sim_bridge.config import Mismatch, PlantConfig
-from sim_bridge.noise import streams
+from sim_bridge.noise import NormalStream, streams
 from sim_bridge.world import ContactLog, PayloadSpec, World
 
 _FOLD_GRID = 701  # mass-property table: 0.1° steps over 0–70°
@@ -47,9 +49,16 @@ _GE_PER_ROTOR_BELOW_M = 0.5  # ground effect per rotor below this height, one ev
 _MAX_ACCEL_M_S2 = 40.0  # bound on the vehicle's acceleration (thrust/weight < 4): for contact-check skipping
 _MAX_SKIP_S = 0.05
 _EXACT_CLEARANCE_M = 0.06  # clearances below this are measured every step
+# The rigid body's derivatives at one RK4 stage: v̇ (3), q̇ (4), ω̇ (3).
+_Rates = tuple[float, float, float, float, float, float, float, float, float, float]
+# The wrench over the step: f_b / m (body), f_w / m (world, with gravity), τ (body).
+_Wrench = tuple[float, float, float, float, float, float, float, float, float]
+# A diagonal J's terms in Euler's equations (see `_rates`).
+_Diagonal = tuple[float, float, float, float, float, float, float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
+@mypyc_attr(serializable=True)
+@dataclass(frozen=True, slots=True, init=False)
 class PlantTruth:
     """The true state at `time_s`, as the simulator knows it (for sensors, metrics and plots)."""
 
@@ -67,6 +76,27 @@ class PlantTruth:
     payload: str | None
     on_ground: bool
 
+    def __init__(
+        self, time_s: float, position_w_m: tuple[float, float, float], velocity_w_m_s: tuple[float, float, float],
+        attitude_wxyz: tuple[float, float, float, float], rate_b_rad_s: tuple[float, float, float],
+        cog_w_m: tuple[float, float, float], rotor_speed_rad_s: tuple[float, float, float, float],
+        rotor_thrust_n: tuple[float, float, float, float], fold_rad: float, servo_rad: float, mass_kg: float,
+        payload: str | None, on_ground: bool,
+    ) -> None:
+        object.__setattr__(self, "time_s", time_s)
+        object.__setattr__(self, "position_w_m", position_w_m)
+        object.__setattr__(self, "velocity_w_m_s", velocity_w_m_s)
+        object.__setattr__(self, "attitude_wxyz", attitude_wxyz)
+        object.__setattr__(self, "rate_b_rad_s", rate_b_rad_s)
+        object.__setattr__(self, "cog_w_m", cog_w_m)
+        object.__setattr__(self, "rotor_speed_rad_s", rotor_speed_rad_s)
+        object.__setattr__(self, "rotor_thrust_n", rotor_thrust_n)
+        object.__setattr__(self, "fold_rad", fold_rad)
+        object.__setattr__(self, "servo_rad", servo_rad)
+        object.__setattr__(self, "mass_kg", mass_kg)
+        object.__setattr__(self, "payload", payload)
+        object.__setattr__(self, "on_ground", on_ground)
+
 
 def _inv3(m: list[float]) -> list[float]:
     a, b, c, d, e, f, g, h, i = m
@@ -76,6 +106,39 @@ def _inv3(m: list[float]) -> list[float]:
     return [co00 * inv, (c * h - b * i) * inv, (b * f - c * e) * inv,
             co01 * inv, (a * i - c * g) * inv, (c * d - a * f) * inv,
             co02 * inv, (b * g - a * h) * inv, (a * e - b * d) * inv]
+
+
+def _rates(qw: float, qx: float, qy: float, qz: float, wx: float, wy: float, wz: float, wrench: _Wrench,
+           diagonal: _Diagonal | None, j: list[float], ji: list[float], jd: list[float] | None) -> _Rates:
+    """The rigid body's derivatives at one RK4 stage (`Plant._integrate`): v̇ = R f_b / m + f_w / m,
+    q̇ = ½ q ⊗ (0, ω), ω̇ = J⁻¹ (τ − ω × Jω − J̇ ω); per axis when J is diagonal (`diagonal`:
+    J_yy − J_zz, J_zz − J_xx, J_xx − J_yy, J̇'s diagonal, 1 / J's diagonal), else with the full
+    J (`j`), J⁻¹ (`ji`) and J̇ (`jd`, None while the arms are still), all row major."""
+    fxm, fym, fzm, gxm, gym, gzm, tx, ty, tz = wrench
+    ax = (1.0 - 2.0 * (qy * qy + qz * qz)) * fxm + 2.0 * (qx * qy - qw * qz) * fym + 2.0 * (qx * qz + qw * qy) * fzm + gxm
+    ay = 2.0 * (qx * qy + qw * qz) * fxm + (1.0 - 2.0 * (qx * qx + qz * qz)) * fym + 2.0 * (qy * qz - qw * qx) * fzm + gym
+    az = 2.0 * (qx * qz - qw * qy) * fxm + 2.0 * (qy * qz + qw * qx) * fym + (1.0 - 2.0 * (qx * qx + qy * qy)) * fzm + gzm
+    dqw = -0.5 * (qx * wx + qy * wy + qz * wz)
+    dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
+    dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
+    dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
+    if diagonal is not None:
+        dyz, dzx, dxy, jdx, jdy, jdz, ix, iy, iz = diagonal
+        return (ax, ay, az, dqw, dqx, dqy, dqz,
+                (tx + dyz * wy * wz - jdx * wx) * ix, (ty + dzx * wz * wx - jdy * wy) * iy, (tz + dxy * wx * wy - jdz * wz) * iz)
+    j0, j1, j2, j3, j4, j5, j6, j7, j8 = j
+    hx = j0 * wx + j1 * wy + j2 * wz
+    hy = j3 * wx + j4 * wy + j5 * wz
+    hz = j6 * wx + j7 * wy + j8 * wz
+    cx = tx - (wy * hz - wz * hy)
+    cy = ty - (wz * hx - wx * hz)
+    cz = tz - (wx * hy - wy * hx)
+    if jd is not None:
+        cx -= jd[0] * wx + jd[1] * wy + jd[2] * wz
+        cy -= jd[3] * wx + jd[4] * wy + jd[5] * wz
+        cz -= jd[6] * wx + jd[7] * wy + jd[8] * wz
+    return (ax, ay, az, dqw, dqx, dqy, dqz,
+            ji[0] * cx + ji[1] * cy + ji[2] * cz, ji[3] * cx + ji[4] * cy + ji[5] * cz, ji[6] * cx + ji[7] * cy + ji[8] * cz)
 
 
 @functools.lru_cache(maxsize=16)
@@ -111,6 +174,7 @@ def _gripper_pads(params: VehicleParams) -> list[np.ndarray]:
     return [np.asarray(vm.gripper_pads_c_m(params, a)) for a in np.linspace(frame.fold_min_rad, frame.fold_max_rad, _CONTACT_GRID)]
 
 
+@mypyc_attr(serializable=True)
 class Plant:
     """The simulated vehicle. Drive it with `step(command)`; read it with `truth()`."""
 
@@ -186,7 +250,7 @@ class Plant:
         self._q = (math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw))
         self._w = [0.0, 0.0, 0.0]
         self._v = [0.0, 0.0, 0.0]
-        self._jdot = None
+        self._jdot: list[float] | None = None  # J̇ (row major) while the arms move
         self._cog_rate = (0.0, 0.0, 0.0)
         self._update_mass_properties()
         cog = self._cog
@@ -211,9 +275,9 @@ class Plant:
                 (mass, np.asarray(cog), np.asarray(inertia).reshape(3, 3)),
                 (self._payload.mass_kg, np.asarray(self._payload_c), self._payload.inertia_kgm2()),
             ])
-            mass, cog, inertia = total.mass_kg, tuple(float(x) for x in total.cog_c_m), [float(x) for x in total.inertia_kgm2.ravel()]
+            mass, cog, inertia = total.mass_kg, [float(x) for x in total.cog_c_m], [float(x) for x in total.inertia_kgm2.ravel()]
         self._mass = mass
-        self._cog = tuple(cog)  # a tuple, as companion/quaternion.py's functions take it
+        self._cog = (cog[0], cog[1], cog[2])  # a tuple, as companion/quaternion.py's functions take it
         self._inertia = inertia
         self._inertia_inv = _inv3(inertia)
         off = max(abs(inertia[1]), abs(inertia[2]), abs(inertia[3]), abs(inertia[5]), abs(inertia[6]), abs(inertia[7]))
@@ -227,7 +291,7 @@ class Plant:
 
     # --- reading the state ----------------------------------------------------------------
 
-    def noise(self, name: str):
+    def noise(self, name: str) -> NormalStream:
         """One of the plant's seeded streams ("mocap", "imu", …) for the sensors that go with it."""
         return self._noise[name]
 
@@ -347,15 +411,17 @@ class Plant:
         self.events[-1] = (self.time_s, f"dropped {name}")
         return True
 
-    def set_state(self, position_w_m=None, velocity_w_m_s=None, attitude_wxyz=None, rate_b_rad_s=None) -> None:
+    def set_state(self, position_w_m: Sequence[float] | None = None, velocity_w_m_s: Sequence[float] | None = None,
+                  attitude_wxyz: Sequence[float] | None = None, rate_b_rad_s: Sequence[float] | None = None) -> None:
         """Overwrite parts of the rigid-body state (CoG position), e.g. for physics tests."""
         if position_w_m is not None:
             self._p = [float(x) for x in position_w_m]
         if velocity_w_m_s is not None:
             self._v = [float(x) for x in velocity_w_m_s]
         if attitude_wxyz is not None:
+            qw, qx, qy, qz = (float(x) for x in attitude_wxyz)
             n = math.sqrt(sum(x * x for x in attitude_wxyz))
-            self._q = tuple(float(x) / n for x in attitude_wxyz)
+            self._q = (qw / n, qx / n, qy / n, qz / n)
         if rate_b_rad_s is not None:
             self._w = [float(x) for x in rate_b_rad_s]
         self.on_ground = False
@@ -417,7 +483,7 @@ class Plant:
             loss = ae.interaction_loss_at_contact * severity
             turb_rms = ae.interaction_turbulence_at_contact * severity
             ta, tb = self._turb_a, self._turb_b
-            nrm = self._noise["turbulence"].next
+            turbulence = self._noise["turbulence"]
             turb = self._turb
         ground_z = None
         ge_all = 1.0
@@ -434,7 +500,7 @@ class Plant:
             t = kf * omega[i] * omega[i]
             if ae.interaction:
                 s = self._rotor_severity[i]
-                turb[i] = ta * turb[i] + tb * nrm()
+                turb[i] = ta * turb[i] + tb * turbulence.next()
                 t *= (1.0 - loss * s) * (1.0 + turb_rms * s * turb[i])
             if ground_z is not None:
                 height = ground_z + r20 * rb[3 * i] + r21 * rb[3 * i + 1] + r22 * rb[3 * i + 2]
@@ -462,9 +528,9 @@ class Plant:
         wind_x, wind_y, wind_z = ae.wind_mean_w_m_s
         if ae.wind_gust_std_m_s > 0.0:
             g = self._gust
-            nw = self._noise["wind"].next
+            wind = self._noise["wind"]
             for k in range(3):
-                g[k] = self._gust_a * g[k] + self._gust_b * nw()
+                g[k] = self._gust_a * g[k] + self._gust_b * wind.next()
             sg = ae.wind_gust_std_m_s
             wind_x += sg * g[0]
             wind_y += sg * g[1]
@@ -473,8 +539,8 @@ class Plant:
         fwx = fwy = fwz = 0.0
         if ae.body_drag_area_m2 > 0.0:
             speed = math.sqrt(ax * ax + ay * ay + az * az)
-            k = -0.5 * ae.air_density_kg_m3 * ae.body_drag_area_m2 * speed
-            fwx, fwy, fwz = k * ax, k * ay, k * az
+            drag = -0.5 * ae.air_density_kg_m3 * ae.body_drag_area_m2 * speed
+            fwx, fwy, fwz = drag * ax, drag * ay, drag * az
         if ae.rotor_drag:
             # Rotor (blade-flapping / induced) drag: F_i = −k_d ω_i v_⊥ in the rotor plane
             # (Kai, Allibert, Hua & Hamel 2017; Faessler, Franchi & Scaramuzza 2018, RA-L).
@@ -529,72 +595,38 @@ class Plant:
         """
         h = self.dt_s
         inv_m = 1.0 / self._mass
-        j0, j1, j2, j3, j4, j5, j6, j7, j8 = self._inertia
-        i0, i1, i2, i3, i4, i5, i6, i7, i8 = self._inertia_inv
+        j = self._inertia
         jd = self._jdot
-        gxm, gym, gzm = gx * inv_m, gy * inv_m, gz * inv_m
-        fxm, fym, fzm = fx * inv_m, fy * inv_m, fz * inv_m
-
+        wrench = (fx * inv_m, fy * inv_m, fz * inv_m, gx * inv_m, gy * inv_m, gz * inv_m, tx, ty, tz)
+        diagonal: _Diagonal | None = None
         if self._inertia_diagonal:
             # The symmetric airframe (and a payload centred by the gripper) has a diagonal J:
             # Euler's equations per axis, (J_yy − J_zz) ω_y ω_z and so on; the same law, fewer products.
-            ix, iy, iz = 1.0 / j0, 1.0 / j4, 1.0 / j8
-            dyz, dzx, dxy = j4 - j8, j8 - j0, j0 - j4
             jdx, jdy, jdz = (jd[0], jd[4], jd[8]) if jd is not None else (0.0, 0.0, 0.0)
-
-            def deriv(qw, qx, qy, qz, wx, wy, wz):
-                ax = (1.0 - 2.0 * (qy * qy + qz * qz)) * fxm + 2.0 * (qx * qy - qw * qz) * fym + 2.0 * (qx * qz + qw * qy) * fzm + gxm
-                ay = 2.0 * (qx * qy + qw * qz) * fxm + (1.0 - 2.0 * (qx * qx + qz * qz)) * fym + 2.0 * (qy * qz - qw * qx) * fzm + gym
-                az = 2.0 * (qx * qz - qw * qy) * fxm + 2.0 * (qy * qz + qw * qx) * fym + (1.0 - 2.0 * (qx * qx + qy * qy)) * fzm + gzm
-                return (ax, ay, az,
-                        -0.5 * (qx * wx + qy * wy + qz * wz), 0.5 * (qw * wx + qy * wz - qz * wy),
-                        0.5 * (qw * wy - qx * wz + qz * wx), 0.5 * (qw * wz + qx * wy - qy * wx),
-                        (tx + dyz * wy * wz - jdx * wx) * ix, (ty + dzx * wz * wx - jdy * wy) * iy,
-                        (tz + dxy * wx * wy - jdz * wz) * iz)
-        else:
-            deriv = None
-
-        def general(qw, qx, qy, qz, wx, wy, wz):
-            # Acceleration: R f_b / m + f_w / m.
-            ax = (1.0 - 2.0 * (qy * qy + qz * qz)) * fxm + 2.0 * (qx * qy - qw * qz) * fym + 2.0 * (qx * qz + qw * qy) * fzm + gxm
-            ay = 2.0 * (qx * qy + qw * qz) * fxm + (1.0 - 2.0 * (qx * qx + qz * qz)) * fym + 2.0 * (qy * qz - qw * qx) * fzm + gym
-            az = 2.0 * (qx * qz - qw * qy) * fxm + 2.0 * (qy * qz + qw * qx) * fym + (1.0 - 2.0 * (qx * qx + qy * qy)) * fzm + gzm
-            dqw = -0.5 * (qx * wx + qy * wy + qz * wz)
-            dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
-            dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
-            dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
-            hx = j0 * wx + j1 * wy + j2 * wz
-            hy = j3 * wx + j4 * wy + j5 * wz
-            hz = j6 * wx + j7 * wy + j8 * wz
-            cx = tx - (wy * hz - wz * hy)
-            cy = ty - (wz * hx - wx * hz)
-            cz = tz - (wx * hy - wy * hx)
-            if jd is not None:
-                cx -= jd[0] * wx + jd[1] * wy + jd[2] * wz
-                cy -= jd[3] * wx + jd[4] * wy + jd[5] * wz
-                cz -= jd[6] * wx + jd[7] * wy + jd[8] * wz
-            return (ax, ay, az, dqw, dqx, dqy, dqz,
-                    i0 * cx + i1 * cy + i2 * cz, i3 * cx + i4 * cy + i5 * cz, i6 * cx + i7 * cy + i8 * cz)
-
-        if deriv is None:
-            deriv = general
+            diagonal = (j[4] - j[8], j[8] - j[0], j[0] - j[4], jdx, jdy, jdz, 1.0 / j[0], 1.0 / j[4], 1.0 / j[8])
+        ji = self._inertia_inv
 
         qw, qx, qy, qz = self._q
         wx, wy, wz = self._w
         h2 = 0.5 * h
-        k1 = deriv(qw, qx, qy, qz, wx, wy, wz)
-        k2 = deriv(qw + h2 * k1[3], qx + h2 * k1[4], qy + h2 * k1[5], qz + h2 * k1[6],
-                   wx + h2 * k1[7], wy + h2 * k1[8], wz + h2 * k1[9])
-        k3 = deriv(qw + h2 * k2[3], qx + h2 * k2[4], qy + h2 * k2[5], qz + h2 * k2[6],
-                   wx + h2 * k2[7], wy + h2 * k2[8], wz + h2 * k2[9])
-        k4 = deriv(qw + h * k3[3], qx + h * k3[4], qy + h * k3[5], qz + h * k3[6],
-                   wx + h * k3[7], wy + h * k3[8], wz + h * k3[9])
+        k1 = _rates(qw, qx, qy, qz, wx, wy, wz, wrench, diagonal, j, ji, jd)
+        k2 = _rates(qw + h2 * k1[3], qx + h2 * k1[4], qy + h2 * k1[5], qz + h2 * k1[6],
+                    wx + h2 * k1[7], wy + h2 * k1[8], wz + h2 * k1[9], wrench, diagonal, j, ji, jd)
+        k3 = _rates(qw + h2 * k2[3], qx + h2 * k2[4], qy + h2 * k2[5], qz + h2 * k2[6],
+                    wx + h2 * k2[7], wy + h2 * k2[8], wz + h2 * k2[9], wrench, diagonal, j, ji, jd)
+        k4 = _rates(qw + h * k3[3], qx + h * k3[4], qy + h * k3[5], qz + h * k3[6],
+                    wx + h * k3[7], wy + h * k3[8], wz + h * k3[9], wrench, diagonal, j, ji, jd)
         h6 = h / 6.0
         hh6 = h * h / 6.0
         p, v = self._p, self._v
-        for k in range(3):
-            p[k] += h * v[k] + hh6 * (k1[k] + k2[k] + k3[k])
-            v[k] += h6 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+        # Written out per axis: a loop would index the stages' tuples with a variable, which a
+        # compiled build can only do on boxed copies of them.
+        p[0] += h * v[0] + hh6 * (k1[0] + k2[0] + k3[0])
+        p[1] += h * v[1] + hh6 * (k1[1] + k2[1] + k3[1])
+        p[2] += h * v[2] + hh6 * (k1[2] + k2[2] + k3[2])
+        v[0] += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        v[1] += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        v[2] += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
         qw += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
         qx += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
         qy += h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
@@ -613,7 +645,8 @@ class Plant:
         return int(round(min(max(x, 0.0), _CONTACT_GRID - 1.0)))
 
     def _points_w(self, points_c: np.ndarray) -> np.ndarray:
-        return np.asarray(self.centre_position()) + points_c @ self.rotation().T
+        points: np.ndarray = np.asarray(self.centre_position()) + points_c @ self.rotation().T
+        return points
 
     def _resolve_ground(self, force_rest: bool = False) -> None:
         """The floor at z = 0: an inelastic, level landing (the vehicle sits on its lowest points).
@@ -689,7 +722,8 @@ class Plant:
         ly = -sin[:, None] * rel[:, :, 0] + cos[:, None] * rel[:, :, 1]
         q = np.abs(np.stack([lx, ly, rel[:, :, 2]], axis=2)) - halves[:, None, :]
         outside = np.sqrt((np.maximum(q, 0.0) ** 2).sum(axis=2))
-        return outside + np.minimum(q.max(axis=2), 0.0)
+        distances: np.ndarray = outside + np.minimum(q.max(axis=2), 0.0)
+        return distances
 
     def _update_payloads(self) -> None:
         """Attach a payload when all four gripper pads close on it; drop it when they open.
@@ -700,7 +734,8 @@ class Plant:
         pads_c = self._pads[self._contact_index()]
         self._next_payload_check = self.steps  # check again next step, unless everything is far
         if self._payload is None:
-            skip, near = math.inf, False
+            skip: int | None = None  # steps until the nearest payload could be reached
+            near = False
             if self._lost and self._fold < self._lost_fold - math.radians(10.0):
                 self._lost.clear()  # the gripper has opened: it can close on the object again
             for spec in self.world.payloads:
@@ -715,7 +750,8 @@ class Plant:
                 cx, cy, _ = self.centre_position()
                 far = math.hypot(base[0] - cx, base[1] - cy) - 0.3
                 if far > 0.0:
-                    skip = min(skip, self._steps_to_cover(far))
+                    steps = self._steps_to_cover(far)
+                    skip = steps if skip is None else min(skip, steps)
                     continue
                 near = True
                 centre = np.array([base[0], base[1], base[2] + spec.size_m[2] / 2.0])
@@ -725,7 +761,7 @@ class Plant:
                 if np.all(np.abs(pads_w - centre) <= half + capture):
                     self._attach(spec, centre)
                     return
-            if not near and skip < math.inf:
+            if not near and skip is not None:
                 self._next_payload_check = self.steps + skip
         else:
             spec = self._payload

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from collections import deque
 
+from mypy_extensions import mypyc_attr
+
 from companion.messages import ImuSample, MocapPose
 from companion.quaternion import quat_from_rotation_vector, quat_multiply
 from sim_bridge.config import ImuConfig, MocapConfig
@@ -16,6 +18,7 @@ from sim_bridge.noise import NormalStream
 from sim_bridge.plant import Plant
 
 
+@mypyc_attr(serializable=True)
 class Mocap:
     """A Vicon-class motion-capture system: pose of the centre frame at a fixed rate.
 
@@ -44,11 +47,12 @@ class Mocap:
             if now < self._dropout_until_s:
                 self.frames_dropped += 1
             else:
-                n = self._noise.next
+                noise = self._noise
                 px, py, pz = plant.centre_position()
                 sp, sa = cfg.position_noise_m, cfg.attitude_noise_rad
-                q = quat_multiply(plant.attitude_wxyz, quat_from_rotation_vector(sa * n(), sa * n(), sa * n()))  # q ⊗ exp(½ r)
-                pose = MocapPose(now, (px + sp * n(), py + sp * n(), pz + sp * n()), q)
+                q = quat_multiply(plant.attitude_wxyz,
+                                  quat_from_rotation_vector(sa * noise.next(), sa * noise.next(), sa * noise.next()))  # q ⊗ exp(½ r)
+                pose = MocapPose(now, (px + sp * noise.next(), py + sp * noise.next(), pz + sp * noise.next()), q)
                 self._pending.append((now + cfg.latency_s, pose))
                 self.frames_captured += 1
         out = []
@@ -57,6 +61,7 @@ class Mocap:
         return out
 
 
+@mypyc_attr(serializable=True)
 class Imu:
     """An MPU-6050-class IMU at the centre frame origin: white noise plus random-walk bias.
 
@@ -102,12 +107,12 @@ class Imu:
         w = (acc[3] * inv, acc[4] * inv, acc[5] * inv)
         self._sum = [0.0] * 6
         self._count = 0
-        n = self._noise.next
+        noise = self._noise
         gb, ab = self.gyro_bias, self.accel_bias
         for k in range(3):
-            gb[k] += self._gyro_walk * n()
-            ab[k] += self._accel_walk * n()
+            gb[k] += self._gyro_walk * noise.next()
+            ab[k] += self._accel_walk * noise.next()
         gs, as_ = self._gyro_sigma, self._accel_sigma
         return [ImuSample(now,
-                          (f[0] + ab[0] + as_ * n(), f[1] + ab[1] + as_ * n(), f[2] + ab[2] + as_ * n()),
-                          (w[0] + gb[0] + gs * n(), w[1] + gb[1] + gs * n(), w[2] + gb[2] + gs * n()))]
+                          (f[0] + ab[0] + as_ * noise.next(), f[1] + ab[1] + as_ * noise.next(), f[2] + ab[2] + as_ * noise.next()),
+                          (w[0] + gb[0] + gs * noise.next(), w[1] + gb[1] + gs * noise.next(), w[2] + gb[2] + gs * noise.next()))]

@@ -1,10 +1,11 @@
-"""A compiled build of the flight core beside the checkout, for the tests and `make bench`.
+"""A compiled build of the flight core and the simulator beside the checkout, for the tests and `make bench`.
 
 `compiled_tree()` copies companion/ and sim_bridge/ to build/compiled/<key>/ and compiles
 `companion.native.COMPILED_MODULES` there with mypyc, as `deploy/install.sh --compiled` does on
-the Pi (through setup.py). <key> is a hash of every copied source and of the interpreter, so an
-edit makes a new build and a rerun reuses the old one. Run it with PYTHONPATH=<that folder>:
-its companion/ then shadows the checkout's. The checkout itself is never compiled in place (a
+the Pi (through setup.py), and the simulator's `sim_bridge.native.COMPILED_MODULES` with them.
+<key> is a hash of every copied source and of the interpreter, so an edit makes a new build and
+a rerun reuses the old one. Run it with PYTHONPATH=<that folder>: its companion/ and
+sim_bridge/ then shadow the checkout's. The checkout itself is never compiled in place (a
 stale extension module would shadow an edited .py).
 
     python -m tests.compiled        # build (or find) it and print its folder (make compiled)
@@ -37,8 +38,10 @@ def _key() -> str:
 
 def compiled_tree() -> Path:
     """The folder of a compiled build of the current sources (built now if there is none)."""
-    from companion.native import COMPILED_MODULES
+    from companion.native import COMPILED_MODULES as CORE
+    from sim_bridge.native import COMPILED_MODULES as SIMULATOR
 
+    modules = (*CORE, *SIMULATOR)
     final = ROOT / "build" / "compiled" / _key()
     if (final / ".done").exists():
         return final
@@ -53,12 +56,12 @@ def compiled_tree() -> Path:
     for shared in ("deploy", "tests"):  # what the code and the tests find beside the packages
         (dest / shared).symlink_to(ROOT / shared)
     mypyc = Path(sys.executable).parent / "mypyc"
-    run = subprocess.run([str(mypyc), *COMPILED_MODULES], cwd=dest, capture_output=True, text=True)
+    run = subprocess.run([str(mypyc), *modules], cwd=dest, capture_output=True, text=True)
     if run.returncode != 0:
         raise RuntimeError(f"mypyc failed in {dest}:\n{run.stdout[-4000:]}\n{run.stderr[-4000:]}")
-    built = sorted(p.relative_to(dest) for p in (dest / "companion").rglob("*.so"))
-    if len(built) < len(COMPILED_MODULES):
-        raise RuntimeError(f"mypyc built {len(built)} extension modules for {len(COMPILED_MODULES)} sources in {dest}")
+    built = sorted(p.relative_to(dest) for pkg in PACKAGES for p in (dest / pkg).rglob("*.so"))
+    if len(built) < len(modules):
+        raise RuntimeError(f"mypyc built {len(built)} extension modules for {len(modules)} sources in {dest}")
     (dest / ".done").write_text("\n".join(map(str, built)) + "\n")
     if final.exists() and not (final / ".done").exists():  # a build that was killed half-way
         shutil.rmtree(final, ignore_errors=True)

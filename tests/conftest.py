@@ -18,11 +18,17 @@ settings.register_profile("dev", derandomize=False, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 if os.environ.get("MQ_EXPECT_COMPILED"):  # tests/test_compiled.py runs units against the compiled build
-    import companion.flight  # noqa: F401
-    from companion.native import COMPILED_MODULES, compiled_modules
+    import importlib
 
-    if len(compiled_modules()) != len(COMPILED_MODULES):
-        raise RuntimeError(f"MQ_EXPECT_COMPILED is set, but only {compiled_modules()} are compiled here")
+    from companion import native as core_native
+    from sim_bridge import native as sim_native
+
+    for native in (core_native, sim_native):
+        for path in native.COMPILED_MODULES:
+            importlib.import_module(path[:-3].replace("/", "."))
+        if len(native.compiled_modules()) != len(native.COMPILED_MODULES):
+            raise RuntimeError(f"MQ_EXPECT_COMPILED is set, but only {native.compiled_modules()} of {native.__name__}'s"
+                               " modules are compiled here")
 
 
 # Modules whose tests start real parts: the daemon and the simulator as processes, the firmware in
