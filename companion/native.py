@@ -24,11 +24,17 @@ This file is read by `setup.py` without importing the package: keep it free of i
 #: `object.__setattr__` a field): mypyc compiles those calls into stores in the class's slots,
 #: where the dataclasses module's generated `__init__` ran as bytecode (44 % of the compiled
 #: step): 254 k → 101 k instructions a step (tests/test_value_types.py holds each to its fields).
+#: The failsafe table (companion/safety.py) runs at 100 Hz inside the step, on a `Health` value
+#: the step builds: interpreted, the two were 29 % of the compiled step's instructions; compiled,
+#: with `Health`'s `__init__` written out, the step runs 24 % fewer (callgrind, hover-morph:
+#: 102 k → 77 k a step). The settings file still binds its `SafetyConfig`: the config loader
+#: reads a compiled class's annotations, which keep `float` and `int` (all that SafetyConfig
+#: has) but not `tuple[float, float, float]` (a compiled build leaves the bare class `type`).
 #: Pure Python stay: the daemon's shells (companion/daemon/), the MAVLink code (pymavlink is
 #: untyped), the Arduino link (mypyc takes its messages' ClassVar constants for dataclass fields),
 #: the rest of the mission package (the schema and the loader: the ground station's), and the
-#: modules whose dataclasses the config loader binds by their annotations (settings, safety,
-#: vehicle, gains), which compiled classes do not expose as it reads them.
+#: modules whose dataclasses the config loader binds by annotations with tuples in them
+#: (settings, vehicle, gains).
 COMPILED_MODULES: tuple[str, ...] = (
     "companion/quaternion.py",
     "companion/messages.py",
@@ -47,17 +53,18 @@ COMPILED_MODULES: tuple[str, ...] = (
     "companion/control/controller.py",
     "companion/offboard.py",
     "companion/payload_monitor.py",
+    "companion/safety.py",
     "companion/mission_run.py",
     "companion/flight.py",
 )
 
 
-def compiled_modules() -> list[str]:
-    """The modules of `COMPILED_MODULES` this process imported compiled (dotted names)."""
+def compiled_modules(paths: tuple[str, ...] = COMPILED_MODULES) -> list[str]:
+    """The modules of `paths` (`COMPILED_MODULES`) this process imported compiled (dotted names)."""
     import sys
 
     found = []
-    for path in COMPILED_MODULES:
+    for path in paths:
         name = path[:-3].replace("/", ".")
         module = sys.modules.get(name)
         if module is not None and not str(getattr(module, "__file__", "")).endswith(".py"):

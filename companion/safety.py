@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
+from mypy_extensions import mypyc_attr
+
 from companion.messages import Vec3
 
 
@@ -42,6 +44,7 @@ class Action(enum.IntEnum):
 _ACTION_LABELS = {action: action.name.lower() for action in Action}
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class SafetyConfig:
     """Every threshold of the arming checks and failsafes (SI units). Defaults are argued in deploy/SAFETY.md."""
@@ -88,7 +91,8 @@ class SafetyConfig:
     touchdown_height_m: float = 0.15  # "near the floor": within this of the landed height (any height in a blind descent)
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
+@mypyc_attr(serializable=True)
+@dataclass(frozen=True, slots=True, init=False, kw_only=True)
 class Health:
     """Everything the checks and failsafes look at, for one tick (built by the flight core)."""
 
@@ -127,6 +131,50 @@ class Health:
     # How far the mass estimate may rest from the truth without any change of mass: the adaptive
     # law's dead zone K_p2,z / g (companion/control/asmc.py); a smaller fall is no evidence.
     payload_resolution_kg: float = 0.0
+
+    def __init__(
+        self, *, time_s: float, armed: bool, in_air: bool, mode: str, mocap_age_s: float, mocap_jumps: int,
+        imu_age_s: float, serial_age_s: float, watchdog_tripped: bool, estimator_converged: bool,
+        position_error_m: float, attitude_error_rad: float, speed_m_s: float, tilt_rad: float, position_w_m: Vec3,
+        geofence_min_w_m: Vec3, geofence_max_w_m: Vec3, battery_v: float, ground_link_age_s: float,
+        ground_link_seen: bool, offboard: bool, offboard_age_s: float, fold_error_rad: float, payload_kg: float,
+        mass_drop_kg: float, saturated: bool, finite: bool, autonomous: bool, settings_problems: tuple[str, ...] = (),
+        velocity_w_m_s: Vec3 = (0.0, 0.0, 0.0), board_restarted: bool = False, mocap_inconsistent_share: float = 0.0,
+        payload_resolution_kg: float = 0.0,
+    ) -> None:
+        object.__setattr__(self, "time_s", time_s)
+        object.__setattr__(self, "armed", armed)
+        object.__setattr__(self, "in_air", in_air)
+        object.__setattr__(self, "mode", mode)
+        object.__setattr__(self, "mocap_age_s", mocap_age_s)
+        object.__setattr__(self, "mocap_jumps", mocap_jumps)
+        object.__setattr__(self, "imu_age_s", imu_age_s)
+        object.__setattr__(self, "serial_age_s", serial_age_s)
+        object.__setattr__(self, "watchdog_tripped", watchdog_tripped)
+        object.__setattr__(self, "estimator_converged", estimator_converged)
+        object.__setattr__(self, "position_error_m", position_error_m)
+        object.__setattr__(self, "attitude_error_rad", attitude_error_rad)
+        object.__setattr__(self, "speed_m_s", speed_m_s)
+        object.__setattr__(self, "tilt_rad", tilt_rad)
+        object.__setattr__(self, "position_w_m", position_w_m)
+        object.__setattr__(self, "geofence_min_w_m", geofence_min_w_m)
+        object.__setattr__(self, "geofence_max_w_m", geofence_max_w_m)
+        object.__setattr__(self, "battery_v", battery_v)
+        object.__setattr__(self, "ground_link_age_s", ground_link_age_s)
+        object.__setattr__(self, "ground_link_seen", ground_link_seen)
+        object.__setattr__(self, "offboard", offboard)
+        object.__setattr__(self, "offboard_age_s", offboard_age_s)
+        object.__setattr__(self, "fold_error_rad", fold_error_rad)
+        object.__setattr__(self, "payload_kg", payload_kg)
+        object.__setattr__(self, "mass_drop_kg", mass_drop_kg)
+        object.__setattr__(self, "saturated", saturated)
+        object.__setattr__(self, "finite", finite)
+        object.__setattr__(self, "autonomous", autonomous)
+        object.__setattr__(self, "settings_problems", settings_problems)
+        object.__setattr__(self, "velocity_w_m_s", velocity_w_m_s)
+        object.__setattr__(self, "board_restarted", board_restarted)
+        object.__setattr__(self, "mocap_inconsistent_share", mocap_inconsistent_share)
+        object.__setattr__(self, "payload_resolution_kg", payload_resolution_kg)
 
 
 # --------------------------------------------------------------------------- arming checks
@@ -238,6 +286,7 @@ def geofence_excess_m(p: Vec3, lo: Vec3, hi: Vec3, margin_m: float) -> float:
 Trigger = Callable[[Health, SafetyConfig], "str | None"]
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class FailsafeRule:
     """One row of the failsafe table."""
@@ -249,6 +298,9 @@ class FailsafeRule:
     trigger_text: str  # for deploy/SAFETY.md
     delay_text: str
     clears_text: str
+
+    def __deepcopy__(self, memo: dict[int, object]) -> FailsafeRule:
+        return self  # a row of a constant table: frozen, and its functions are not copied (compiled lambdas cannot be)
 
 
 def _mocap_stale(h: Health, c: SafetyConfig) -> str | None:
@@ -447,6 +499,7 @@ FAILSAFE_RULES: tuple[FailsafeRule, ...] = (
 )
 
 
+@mypyc_attr(serializable=True)
 @dataclass(frozen=True, slots=True)
 class FailsafeState:
     """The machine's output for one tick."""
@@ -462,6 +515,7 @@ class FailsafeState:
 _QUIET = FailsafeState(Action.NONE, (), (), ())
 
 
+@mypyc_attr(serializable=True)
 class FailsafeMachine:
     """Table-driven: a rule is active once its trigger has held for its delay, and clears once the
     trigger has been gone for `clear_s`. Rules only run while armed; disarming resets them."""

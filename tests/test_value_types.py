@@ -20,7 +20,15 @@ import inspect
 
 import pytest
 
-from companion.native import COMPILED_MODULES
+import companion.flight  # noqa: F401  (imports every compiled module: compiled_modules() sees them)
+from companion.native import COMPILED_MODULES as CORE
+from companion.native import compiled_modules
+from sim_bridge.native import COMPILED_MODULES as SIMULATOR
+
+COMPILED_MODULES = (*CORE, *SIMULATOR)  # the flight core's and the simulator's (make compiled builds both)
+
+if compiled_modules():  # a compiled class's __init__ has no signature to read; tests/test_compiled.py flies that build
+    pytest.skip("the written-out inits are read from the pure build's source", allow_module_level=True)
 
 
 def _written_out() -> list[type]:
@@ -44,7 +52,8 @@ WRITTEN_OUT = _written_out()
 def test_the_values_built_every_tick_are_among_them():
     names = {cls.__qualname__ for cls in WRITTEN_OUT}
     assert {"Telemetry", "Setpoint", "ControlOutput", "Estimate", "VehicleState", "MissionCommand",
-            "FlightInputs", "FlightOutputs", "ActuatorCommand", "ImuSample", "MocapPose", "LinkStatus"} <= names, names
+            "FlightInputs", "FlightOutputs", "ActuatorCommand", "ImuSample", "MocapPose", "LinkStatus", "Health",
+            "Observation", "PlantTruth"} <= names, names
 
 
 @pytest.mark.parametrize("cls", WRITTEN_OUT, ids=lambda c: c.__qualname__)
