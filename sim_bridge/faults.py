@@ -460,10 +460,10 @@ class FaultInjector:
         return [f for f in self.faults if f.KIND == kind and f.active(time_s)]
 
     def uplink_cut(self, time_s: float) -> bool:
-        return any(f.uplink and f.active(time_s) for f in self._cuts)
+        return bool(self._cuts) and any(f.uplink and f.active(time_s) for f in self._cuts)  # asked every tick
 
     def downlink_cut(self, time_s: float) -> bool:
-        return any(f.downlink and f.active(time_s) for f in self._cuts)
+        return bool(self._cuts) and any(f.downlink and f.active(time_s) for f in self._cuts)
 
     def offboard_stopped(self, time_s: float) -> bool:
         return any(f.active(time_s) for f in self._offboard_stops)
