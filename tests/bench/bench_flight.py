@@ -38,12 +38,14 @@ def _timed(cls, name):
 
 
 # FlightCore.step and the closed loop's speed in a fresh process: the pure build, or the compiled
-# one (tests/compiled.py) when PYTHONPATH names it. Both are measured the same way, in turn.
+# one (tests/compiled.py: the flight core and the simulator) when PYTHONPATH names it. Both are
+# measured the same way, in turn.
 _TIMING = """
 import json, statistics, time
 import numpy as np
 from companion import native
 from companion.flight import FlightCore
+from sim_bridge import native as sim_native
 from sim_bridge import scenarios
 original, samples = FlightCore.step, []
 def timed(self, *args):
@@ -58,7 +60,7 @@ for name in ("hover-morph", "circle-morph"):
     sim, wall = sim + r.sim_s, wall + r.wall_s
 us = np.array(samples) * 1e6
 print(json.dumps({"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "rtf": sim / wall,
-                  "build": native.describe()}))
+                  "build": native.describe() + "; " + sim_native.describe()}))
 """
 
 
@@ -72,7 +74,8 @@ def fresh_process(script: str, tree=None) -> dict:
 
 
 def compiled_rows() -> list[tuple[str, str]]:
-    """The pure and the compiled flight core side by side (issue 13: step median ≤ 30 µs, lockstep ≥ 40×)."""
+    """The pure and the compiled build (flight core and simulator) side by side (issue 13: step
+    median ≤ 30 µs, lockstep ≥ 40×)."""
     from tests.compiled import compiled_tree
 
     tree = compiled_tree()

@@ -72,42 +72,81 @@ def numpy_baseline_step_us(steps: int = 2000, repeats: int = 3) -> float:
     return min(runs)
 
 
+def _folding_every(period_steps: int):
+    servo = vm.servo_from_fold(PARAMS, math.radians(70.0))
+    return lambda k: ActuatorCommand((HOVER,) * 4, servo if (k // period_steps) % 2 else 0.0, True)
+
+
+# (label, start position, fold schedule): the first is the headline figure.
+CASES = [
+    ("hover at 1 m, every effect on, a fold every 2.5 s", (0.0, 0.0, 1.0), _folding_every(2500)),
+    ("while folding all the time (J(α), CoG, rotors each step)", (0.0, 0.0, 1.0), _folding_every(125)),
+    ("hover at 0.15 m (per-rotor ground effect, floor checks)", (0.0, 0.0, 0.15), _folding_every(2500)),
+    ("beside the wall (contact narrow phase each step)", (0.5, 0.0, 1.0), _folding_every(2500)),
+]
+
+
+def case_step_us(position, schedule, between=None) -> float:
+    """The mean step of one case over whole fold cycles (not a median of blocks, which would hide
+    the folds); the best of five such runs, as timeit does, since this shared machine is noisy.
+    Open loop the vehicle would drift off: every 100 steps it is put back, untimed. `between()`
+    runs before each of the five (the baseline, timed in the same minute)."""
+    plant = Plant(PARAMS, _every_effect(), _world(), on_ground=False, rotor_speed_rad_s=HOVER, position_w_m=position)
+    total = 5_000
+    cog = tuple(p + c for p, c in zip(position, plant.cog_c_m))
+    runs = []
+    for _ in range(5):
+        if between is not None:
+            between()
+        elapsed = 0.0
+        for block in range(total // 100):
+            plant.set_state(position_w_m=cog, velocity_w_m_s=(0.0, 0.0, 0.0), attitude_wxyz=(1.0, 0.0, 0.0, 0.0),
+                            rate_b_rad_s=(0.0, 0.0, 0.0))
+            start = time.perf_counter()
+            for k in range(block * 100, block * 100 + 100):
+                plant.step(schedule(k))
+            elapsed += time.perf_counter() - start
+        runs.append(elapsed / total * 1e6)
+    return min(runs)
+
+
+# The headline case in a fresh process: the pure build, or the compiled one (tests/compiled.py)
+# when PYTHONPATH names it.
+_HEADLINE = """
+import json
+from sim_bridge import native
+from tests.bench.bench_plant import CASES, case_step_us
+_, position, schedule = CASES[0]
+print(json.dumps({"us": case_step_us(position, schedule), "build": native.describe()}))
+"""
+
+
+def compiled_rows() -> list[tuple[str, str]]:
+    """The headline plant step, pure and compiled (sim_bridge/native.py), in turn."""
+    from tests.bench.bench_flight import fresh_process
+    from tests.compiled import compiled_tree
+
+    tree = compiled_tree()
+    runs: dict[str, list[dict]] = {"pure": [], "compiled": []}
+    for _ in range(2):  # in turn, so that a change of load falls on both
+        runs["pure"].append(fresh_process(_HEADLINE))
+        runs["compiled"].append(fresh_process(_HEADLINE, tree))
+    best = {k: min(v, key=lambda r: r["us"]) for k, v in runs.items()}
+    rows = [(f"plant step, hover at 1 m, {name} build, fresh process",
+             f"{r['us']:6.1f} µs mean  ({1000.0 / r['us']:5.1f}× real time at 1 kHz; {r['build']})") for name, r in best.items()]
+    rows.append(("  compiled against pure, same run", f"{best['pure']['us'] / best['compiled']['us']:4.2f}× faster a step"))
+    rows.append(("  goal (issue 2), compiled build: plant ≥ 50× real time",
+                 "met" if 1000.0 / best["compiled"]["us"] >= 50.0 else "NOT met"))
+    return rows
+
+
 def run() -> list[tuple[str, str]]:
     rows = []
-    def folding_every(period_steps):
-        servo = vm.servo_from_fold(PARAMS, math.radians(70.0))
-        return lambda k: ActuatorCommand((HOVER,) * 4, servo if (k // period_steps) % 2 else 0.0, True)
-
-    # (label, start position, fold schedule): the first is the headline figure.
-    cases = [
-        ("hover at 1 m, every effect on, a fold every 2.5 s", (0.0, 0.0, 1.0), folding_every(2500)),
-        ("while folding all the time (J(α), CoG, rotors each step)", (0.0, 0.0, 1.0), folding_every(125)),
-        ("hover at 0.15 m (per-rotor ground effect, floor checks)", (0.0, 0.0, 0.15), folding_every(2500)),
-        ("beside the wall (contact narrow phase each step)", (0.5, 0.0, 1.0), folding_every(2500)),
-    ]
     main_us = None
     baselines: list[float] = []
-    for label, position, schedule in cases:
-        plant = Plant(PARAMS, _every_effect(), _world(), on_ground=False, rotor_speed_rad_s=HOVER, position_w_m=position)
-        # The mean over whole fold cycles (not a median of blocks, which would hide the folds);
-        # the best of five such runs, as timeit does, since this shared machine is noisy.
-        # Open loop the vehicle would drift off: every 100 steps it is put back, untimed.
-        total = 5_000
-        cog = tuple(p + c for p, c in zip(position, plant.cog_c_m))
-        runs = []
-        for _ in range(5):
-            if main_us is None:  # the headline case: the baseline is timed between its runs
-                baselines.append(numpy_baseline_step_us(steps=1000, repeats=1))
-            elapsed = 0.0
-            for block in range(total // 100):
-                plant.set_state(position_w_m=cog, velocity_w_m_s=(0.0, 0.0, 0.0), attitude_wxyz=(1.0, 0.0, 0.0, 0.0),
-                                rate_b_rad_s=(0.0, 0.0, 0.0))
-                start = time.perf_counter()
-                for k in range(block * 100, block * 100 + 100):
-                    plant.step(schedule(k))
-                elapsed += time.perf_counter() - start
-            runs.append(elapsed / total * 1e6)
-        us = min(runs)
+    for label, position, schedule in CASES:
+        between = (lambda: baselines.append(numpy_baseline_step_us(steps=1000, repeats=1))) if main_us is None else None
+        us = case_step_us(position, schedule, between)  # the headline case: the baseline is timed between its runs
         main_us = main_us or us
         rows.append((f"plant step, {label}", f"{us:6.1f} µs mean  ({1000.0 / us:5.1f}× real time at 1 kHz)"))
     plant = Plant(PARAMS, _every_effect(), _world(), position_w_m=(0.0, 0.0, 1.0), on_ground=False, rotor_speed_rad_s=HOVER)
@@ -127,4 +166,5 @@ def run() -> list[tuple[str, str]]:
     rows.append(("baseline: textbook numpy RK4, rigid body only (timed between the headline runs)", f"{baseline:6.1f} µs a step"))
     rows.append(("ratio: baseline / our plant with every effect on", f"{baseline / main_us:5.2f}×"))
     rows.append(("goal (issue 2): plant ≥ 50× real time", "met" if 1000.0 / main_us >= 50.0 else "NOT met"))
+    rows.extend(compiled_rows())
     return rows
