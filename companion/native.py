@@ -30,6 +30,8 @@ This file is read by `setup.py` without importing the package: keep it free of i
 #: 102 k → 77 k a step). The settings file still binds its `SafetyConfig`: the config loader
 #: reads a compiled class's annotations, which keep `float` and `int` (all that SafetyConfig
 #: has) but not `tuple[float, float, float]` (a compiled build leaves the bare class `type`).
+#: The scripted pilot (companion/pilot.py) runs each tick of `--autostart` and of every
+#: simulated flight.
 #: Pure Python stay: the daemon's shells (companion/daemon/), the MAVLink code (pymavlink is
 #: untyped), the Arduino link (mypyc takes its messages' ClassVar constants for dataclass fields),
 #: the rest of the mission package (the schema and the loader: the ground station's), and the
@@ -54,6 +56,7 @@ COMPILED_MODULES: tuple[str, ...] = (
     "companion/offboard.py",
     "companion/payload_monitor.py",
     "companion/safety.py",
+    "companion/pilot.py",
     "companion/mission_run.py",
     "companion/flight.py",
 )

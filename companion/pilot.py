@@ -18,6 +18,8 @@ import math
 from enum import StrEnum
 from typing import TYPE_CHECKING, Protocol, Sequence
 
+from mypy_extensions import mypyc_attr
+
 from companion.commands import Arm, Command, CommandResult, StartMission, Takeoff
 from companion.messages import Mode
 from companion.mission import Mission
@@ -44,6 +46,7 @@ class _Core(Protocol):
     def arming_report(self, now: float) -> tuple[str, ...]: ...
 
 
+@mypyc_attr(serializable=True)
 class Pilot:
     """One scripted flight.
 

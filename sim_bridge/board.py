@@ -2,7 +2,7 @@
 
 - `MotorWatchdog`: the board's motor watchdog (deploy/arduino/PROTOCOL.md): no valid command
   for `WATCHDOG_TIMEOUT_S` and the motors stop; the board is tripped until its first command.
-  The in-process runner's board (sim_bridge/faults.py `FaultInjector`) and SITL's Python board
+  The in-process runner's board (sim_bridge/injector.py `FaultInjector`) and SITL's Python board
   (sim_bridge/sitl.py `SimulatedArduino`) both keep it; the emulated firmware keeps its own.
 - `SensorClockTicks`: how many ticks the daemon runs on each IMU sample when its clock is the
   sensor clock (companion/daemon/main.py `_run_sensor_clock`): the first tick is at the first

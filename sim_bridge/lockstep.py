@@ -23,7 +23,7 @@ from mypy_extensions import mypyc_attr
 
 from companion.messages import ActuatorCommand, ImuSample, LinkStatus, MocapPose
 from sim_bridge.actuation import Esc
-from sim_bridge.faults import FaultInjector
+from sim_bridge.injector import FaultInjector
 from sim_bridge.plant import Plant, PlantTruth
 from sim_bridge.sensors import Imu, Mocap
 
@@ -99,7 +99,7 @@ class LockstepSim:
     log_rate_hz: float = 100.0
     mocap: Mocap | None = None
     imu: Imu | None = None
-    injector: FaultInjector | None = None  # the board, the links and a fault schedule (sim_bridge/faults.py)
+    injector: FaultInjector | None = None  # the board, the links and a fault schedule (sim_bridge/injector.py)
     esc: Esc | None = None  # the board's ESC outputs (sim_bridge/actuation.py); from the plant's EscConfig if set
     ticks: list[float] = field(default_factory=list)  # times the controller was called, when the loop timing is perturbed
     _rows: list[PlantTruth] = field(default_factory=list)

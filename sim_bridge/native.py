@@ -28,6 +28,7 @@ COMPILED_MODULES: tuple[str, ...] = (
     "sim_bridge/board.py",
     "sim_bridge/battery.py",
     "sim_bridge/actuation.py",
+    "sim_bridge/injector.py",
     "sim_bridge/plant.py",
     "sim_bridge/sensors.py",
     "sim_bridge/lockstep.py",

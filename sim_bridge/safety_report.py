@@ -45,6 +45,7 @@ from companion.mission.schema import Goto, Hover, Mission
 from companion.pilot import Phase, Pilot, drive
 from companion.safety import FAILSAFE_RULES, Action, SafetyConfig, geofence_excess_m
 from sim_bridge import faults as fl
+from sim_bridge.injector import FaultInjector
 from sim_bridge.config import PlantConfig
 from sim_bridge.lockstep import LockstepSim, Observation
 from sim_bridge.plant import Plant
@@ -219,7 +220,7 @@ def fly(case: Case, seed: int = 0, params: vm.VehicleParams | None = None, *, sa
         start = (flight_config.geofence_max_w_m[0] - FENCE_INSET_M, 0.0, 0.0)
     plant_config = PlantConfig(seed=seed) if mismatch is None else PlantConfig(seed=seed, mismatch=mismatch)
     plant = Plant(params, plant_config, world_obj or World(), position_w_m=start)
-    injector = fl.FaultInjector((), plant, ground_station=True)
+    injector = FaultInjector((), plant, ground_station=True)
     rec = Flight()
     rules = [RULES[name] for name in case.rules]
     state = {"setup": False, "landed_at": math.inf, "land_sent": False,

@@ -43,7 +43,8 @@ from companion.messages import ActuatorCommand
 from sim_bridge.battery import Battery
 from sim_bridge.board import MotorWatchdog, SensorClockTicks
 from sim_bridge.config import PlantConfig
-from sim_bridge.faults import BoardClockJump, BoardRestart, Fault, FaultInjector, check_sitl
+from sim_bridge.faults import BoardClockJump, BoardRestart, Fault, check_sitl
+from sim_bridge.injector import FaultInjector
 from sim_bridge.plant import Plant
 from sim_bridge.sensors import Imu, Mocap
 from sim_bridge.worldfile import WorldFile

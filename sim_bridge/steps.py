@@ -47,7 +47,7 @@ from companion.messages import ActuatorCommand
 from companion.pilot import Phase, Pilot, drive
 from companion.safety import Action
 from sim_bridge.config import PlantConfig
-from sim_bridge.faults import FaultInjector
+from sim_bridge.injector import FaultInjector
 from sim_bridge.lockstep import LockstepSim, Observation
 from sim_bridge.plant import Plant
 from sim_bridge.scenarios import CONTROLLERS, FlightWatch, pre_roll_mission

@@ -25,6 +25,7 @@ from companion.links.arduino import WATCHDOG_TIMEOUT_S
 from companion.messages import ActuatorCommand
 from companion import vehicle as vm
 from sim_bridge import faults as fl
+from sim_bridge.injector import FaultInjector
 from sim_bridge import safety_report as sr
 from sim_bridge.battery import Battery, cell_ocv_v
 from sim_bridge.config import PlantConfig
@@ -149,7 +150,7 @@ def hovering_plant(**kw) -> tuple[Plant, float]:
 
 def test_a_cut_downlink_trips_the_boards_watchdog_75_ms_after_the_last_command():
     plant, omega = hovering_plant()
-    injector = fl.FaultInjector((fl.SerialCut(0.5, 1.0, direction="down"),), plant)
+    injector = FaultInjector((fl.SerialCut(0.5, 1.0, direction="down"),), plant)
     command = ActuatorCommand((omega,) * 4, 0.0, True)
 
     def controller(now, obs):
@@ -167,7 +168,7 @@ def test_a_cut_downlink_trips_the_boards_watchdog_75_ms_after_the_last_command()
 
 def test_the_board_reports_the_trip_and_a_cut_uplink_ages_the_serial_link():
     plant, omega = hovering_plant()
-    injector = fl.FaultInjector((fl.SerialCut(0.5, 0.3, direction="down"), fl.SerialCut(1.0, 0.3, direction="up")), plant)
+    injector = FaultInjector((fl.SerialCut(0.5, 0.3, direction="down"), fl.SerialCut(1.0, 0.3, direction="up")), plant)
     seen = []
 
     def controller(now, obs):
@@ -203,7 +204,7 @@ def test_the_battery_sags_under_load_and_as_it_empties():
 
 def test_servo_feedback_follows_the_servo_and_a_stall_holds_it():
     plant, omega = hovering_plant()
-    injector = fl.FaultInjector((fl.ServoStall(0.5, 0.5),), plant)
+    injector = FaultInjector((fl.ServoStall(0.5, 0.5),), plant)
     seen = []
     fold = vm.servo_from_fold(plant.params, plant.params.frame.fold_max_rad)
 
@@ -222,7 +223,7 @@ def test_servo_feedback_follows_the_servo_and_a_stall_holds_it():
 
 def test_a_weak_rotor_and_a_wind_step_act_on_the_plant_and_clear():
     plant, omega = hovering_plant()
-    injector = fl.FaultInjector((fl.RotorWeak(0.1, 0.2, rotor=2, thrust_scale=0.5),
+    injector = FaultInjector((fl.RotorWeak(0.1, 0.2, rotor=2, thrust_scale=0.5),
                                  fl.GeofencePush(0.1, 0.2, wind_w_m_s=(3.0, 0.0, 0.0))), plant)
     LockstepSim(plant, hold_command(ActuatorCommand((omega,) * 4, 0.0, True)), injector=injector).run(0.2)
     t = plant.truth()

@@ -18,7 +18,7 @@ from companion.messages import ActuatorCommand
 from sim_bridge import robustness as rb
 from sim_bridge.cli import main
 from sim_bridge.config import EscConfig, LoopStall, LoopTiming, Mismatch, PlantConfig
-from sim_bridge.faults import FaultInjector
+from sim_bridge.injector import FaultInjector
 from sim_bridge.lockstep import At, LockstepSim
 from sim_bridge.plant import Plant
 from sim_bridge.scenarios import SCENARIOS, load_scenario, run_scenario

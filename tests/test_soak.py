@@ -38,6 +38,7 @@ from companion.mission.schema import Circle, Goto, Hover, Land, Mission, Morph, 
 from companion.pilot import Phase, Pilot, drive
 from companion.safety import FAILSAFE_RULES
 from sim_bridge import faults as fl
+from sim_bridge.injector import FaultInjector
 from sim_bridge.config import PlantConfig
 from sim_bridge.lockstep import LockstepSim
 from sim_bridge.plant import Plant
@@ -92,7 +93,7 @@ class Soak:
         self.params = vm.VehicleParams()
         self.core = FlightCore(self.params)
         self.plant = Plant(self.params, PlantConfig(seed=seed), position_w_m=(0.0, 0.0, 0.0))
-        self.injector = fl.FaultInjector((), self.plant, ground_station=True)
+        self.injector = FaultInjector((), self.plant, ground_station=True)
         self.histogram = [0] * 1000  # CPU time, 10 µs bins up to 10 ms; the last bin holds everything slower
         self.wall_histogram = [0] * 1000
         self.ticks = 0

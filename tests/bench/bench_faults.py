@@ -16,7 +16,7 @@ from companion import vehicle as vm
 from companion.messages import ActuatorCommand
 from sim_bridge import safety_report as sr
 from sim_bridge.config import PlantConfig
-from sim_bridge.faults import FaultInjector
+from sim_bridge.injector import FaultInjector
 from sim_bridge.lockstep import LockstepSim, hold_command
 from sim_bridge.plant import Plant
 
