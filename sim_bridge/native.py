@@ -10,13 +10,14 @@ compiled simulator with PYTHONPATH=<the folder `make compiled` prints>. The Pi n
 simulator: `deploy/install.sh --compiled` compiles only the flight core.
 
 What a plant step and a lockstep tick run compiles: the plant, its aerodynamics and noise
-streams, the sensors, the board's watchdog and battery, the ESC outputs and the lockstep loop.
-(The world file binds `BatteryConfig` by its annotations; it has only numbers, which a compiled
-class's annotations keep.) Pure Python stay: the plant's settings (sim_bridge/config.py) and
-the fault injector (sim_bridge/faults.py), whose dataclasses the world-file loader binds by
-annotations that a compiled class would not keep (`tuple[float, float, float]` becomes the bare
-class `type`; mypyc would also take the faults' class constants for fields); the scenario runner
-and its metrics; SITL's sockets and serial port; and the tools.
+streams, the sensors, the board's watchdog and battery, the ESC outputs, the fault injector
+(which plays the board and the links every step) and the lockstep loop. (The world file binds
+`BatteryConfig` by its annotations; it has only numbers, which a compiled class's annotations
+keep.) Pure Python stay: the plant's settings (sim_bridge/config.py) and the faults themselves
+(sim_bridge/faults.py), whose dataclasses the world-file loader binds by annotations that a
+compiled class would not keep (`tuple[float, float, float]` becomes the bare class `type`;
+mypyc would also take the faults' class constants for fields); the scenario runner and its
+metrics; SITL's sockets and serial port; and the tools.
 """
 
 from __future__ import annotations
