@@ -73,17 +73,24 @@ def fresh_process(script: str, tree=None) -> dict:
     return json.loads(run.stdout)
 
 
-def compiled_rows() -> list[tuple[str, str]]:
-    """The pure and the compiled build (flight core and simulator) side by side (issue 13: step
-    median ≤ 30 µs, lockstep ≥ 40×)."""
+def best_in_turn(script: str, key: str, repeats: int = 2) -> dict[str, dict]:
+    """`script` (see `fresh_process`) in the pure and the compiled build (tests/compiled.py), in
+    turn so that a change of load falls on both, `repeats` times each: each build's run with the
+    least `key`."""
     from tests.compiled import compiled_tree
 
     tree = compiled_tree()
     runs: dict[str, list[dict]] = {"pure": [], "compiled": []}
-    for _ in range(2):  # in turn, so that a change of load falls on both
-        runs["pure"].append(fresh_process(_TIMING))
-        runs["compiled"].append(fresh_process(_TIMING, tree))
-    best = {k: min(v, key=lambda r: r["median"]) for k, v in runs.items()}
+    for _ in range(repeats):
+        runs["pure"].append(fresh_process(script))
+        runs["compiled"].append(fresh_process(script, tree))
+    return {k: min(v, key=lambda r: r[key]) for k, v in runs.items()}
+
+
+def compiled_rows() -> list[tuple[str, str]]:
+    """The pure and the compiled build (flight core and simulator) side by side (issue 13: step
+    median ≤ 30 µs, lockstep ≥ 40×)."""
+    best = best_in_turn(_TIMING, "median")
     rows = []
     for name, r in best.items():
         rows.append((f"FlightCore.step, {name} build, fresh process", f"median {r['median']:5.1f} µs, p99 {r['p99']:5.1f} µs; "

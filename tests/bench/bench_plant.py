@@ -123,15 +123,9 @@ print(json.dumps({"us": case_step_us(position, schedule), "build": native.descri
 
 def compiled_rows() -> list[tuple[str, str]]:
     """The headline plant step, pure and compiled (sim_bridge/native.py), in turn."""
-    from tests.bench.bench_flight import fresh_process
-    from tests.compiled import compiled_tree
+    from tests.bench.bench_flight import best_in_turn
 
-    tree = compiled_tree()
-    runs: dict[str, list[dict]] = {"pure": [], "compiled": []}
-    for _ in range(2):  # in turn, so that a change of load falls on both
-        runs["pure"].append(fresh_process(_HEADLINE))
-        runs["compiled"].append(fresh_process(_HEADLINE, tree))
-    best = {k: min(v, key=lambda r: r["us"]) for k, v in runs.items()}
+    best = best_in_turn(_HEADLINE, "us")
     rows = [(f"plant step, hover at 1 m, {name} build, fresh process",
              f"{r['us']:6.1f} µs mean  ({1000.0 / r['us']:5.1f}× real time at 1 kHz; {r['build']})") for name, r in best.items()]
     rows.append(("  compiled against pure, same run", f"{best['pure']['us'] / best['compiled']['us']:4.2f}× faster a step"))
