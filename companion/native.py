@@ -4,7 +4,7 @@ The flight core is pure Python and stays so: every test runs it as such. The sam
 also be compiled to C extensions by mypyc (part of mypy, which has aarch64 wheels on PyPI), from
 the type annotations they already carry: `sudo deploy/install.sh --compiled` on the Pi, or
 `make compiled` for a build beside the checkout. The compiled modules compute the same numbers
-(`tests/test_compiled.py` flies both and compares them): `FlightCore.step` 4.4× faster than the
+(`tests/test_compiled.py` flies both and compares them): `FlightCore.step` 5.5× faster than the
 pure one, the daemon's `core` stage a third of the pure one's (`make bench`, "compiled"). Compiled code checks the declared types of what pure code hands
 it at run time: a list where a tuple is declared is a TypeError, which the tests would find.
 

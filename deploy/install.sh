@@ -3,7 +3,7 @@
 #
 #   sudo deploy/install.sh                 install or update from this checkout
 #   sudo deploy/install.sh --dry-run       print every step, change nothing
-#   sudo deploy/install.sh --compiled      ... with the flight core compiled by mypyc (its step 4.4x faster;
+#   sudo deploy/install.sh --compiled      ... with the flight core compiled by mypyc (its step 5.5x faster;
 #                                          needs gcc and python3-dev, and a few minutes on a Pi)
 #   sudo deploy/install.sh --uninstall     remove the unit and /opt/morphquad; keep config, logs, user
 #   sudo deploy/install.sh --uninstall --purge    ... and remove config, state, logs and the user too
@@ -47,7 +47,7 @@ Options:
                  /var/log/morphquad and the morphquad user
   --python PATH  interpreter for the venv (default: python3; needs Python >= 3.11)
   --compiled     compile the flight core with mypyc (companion/native.py lists the modules): the
-                 same numbers, FlightCore.step 4.4x faster (make bench); needs gcc and the Python
+                 same numbers, FlightCore.step 5.5x faster (make bench); needs gcc and the Python
                  headers (apt-get install gcc python3-dev); mypy is installed in the venv to build it
   -h, --help     this text
 EOF
