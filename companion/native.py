@@ -62,24 +62,32 @@ COMPILED_MODULES: tuple[str, ...] = (
 )
 
 
+def module_name(path: str) -> str:
+    """The dotted name of a module listed by its path: `companion/flight.py` → `companion.flight`."""
+    return path[:-3].replace("/", ".")
+
+
 def compiled_modules(paths: tuple[str, ...] = COMPILED_MODULES) -> list[str]:
     """The modules of `paths` (`COMPILED_MODULES`) this process imported compiled (dotted names)."""
     import sys
 
     found = []
     for path in paths:
-        name = path[:-3].replace("/", ".")
+        name = module_name(path)
         module = sys.modules.get(name)
         if module is not None and not str(getattr(module, "__file__", "")).endswith(".py"):
             found.append(name)
     return found
 
 
-def describe() -> str:
-    """What the daemon says at start: which build of the flight core runs."""
-    import companion.flight  # noqa: F401  (the flight core and what it imports)
+def describe(what: str = "flight core", paths: tuple[str, ...] = COMPILED_MODULES) -> str:
+    """Which build of `what` (the modules `paths`) this process runs, once it has imported every one
+    of them: what the daemon says at start (sim_bridge/native.py asks it for the simulator)."""
+    import importlib
 
-    done = compiled_modules()
+    for path in paths:
+        importlib.import_module(module_name(path))
+    done = compiled_modules(paths)
     if not done:
-        return "flight core: pure Python"
-    return f"flight core: compiled by mypyc ({len(done)} of {len(COMPILED_MODULES)} modules)"
+        return f"{what}: pure Python"
+    return f"{what}: compiled by mypyc ({len(done)} of {len(paths)} modules)"

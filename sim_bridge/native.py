@@ -22,6 +22,8 @@ metrics; SITL's sockets and serial port; and the tools.
 
 from __future__ import annotations
 
+from companion import native
+
 #: The modules a compiled build of the simulator compiles (paths from the repository root).
 COMPILED_MODULES: tuple[str, ...] = (
     "sim_bridge/aero.py",
@@ -38,18 +40,9 @@ COMPILED_MODULES: tuple[str, ...] = (
 
 def compiled_modules() -> list[str]:
     """The modules of `COMPILED_MODULES` this process imported compiled (dotted names)."""
-    from companion.native import compiled_modules as imported_compiled
-
-    return imported_compiled(COMPILED_MODULES)
+    return native.compiled_modules(COMPILED_MODULES)
 
 
 def describe() -> str:
-    """Which build of the simulator this process runs."""
-    import importlib
-
-    for path in COMPILED_MODULES:  # compiled_modules() sees the imported ones
-        importlib.import_module(path[:-3].replace("/", "."))
-    done = compiled_modules()
-    if not done:
-        return "simulator: pure Python"
-    return f"simulator: compiled by mypyc ({len(done)} of {len(COMPILED_MODULES)} modules)"
+    """Which build of the simulator this process runs (it imports every module of the list)."""
+    return native.describe("simulator", COMPILED_MODULES)

@@ -18,14 +18,11 @@ settings.register_profile("dev", derandomize=False, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 if os.environ.get("MQ_EXPECT_COMPILED"):  # tests/test_compiled.py runs units against the compiled build
-    import importlib
-
     from companion import native as core_native
     from sim_bridge import native as sim_native
 
     for native in (core_native, sim_native):
-        for path in native.COMPILED_MODULES:
-            importlib.import_module(path[:-3].replace("/", "."))
+        native.describe()  # imports every module of its list
         if len(native.compiled_modules()) != len(native.COMPILED_MODULES):
             raise RuntimeError(f"MQ_EXPECT_COMPILED is set, but only {native.compiled_modules()} of {native.__name__}'s"
                                " modules are compiled here")

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from companion.native import COMPILED_MODULES
+from companion.native import COMPILED_MODULES, module_name
 from sim_bridge import native as sim_native
 from sim_bridge import safety_report
 from sim_bridge.scenarios import run_scenario
@@ -68,9 +68,9 @@ def _fly_compiled(tree, scenario: str, step: str) -> dict:
 @pytest.mark.parametrize("scenario, step", [("circle-morph", "z+1@70"), ("grasp", "x+1@0>70")])
 def test_the_compiled_core_flies_every_number_as_the_pure_one(tree, scenario, step):
     compiled = _fly_compiled(tree, scenario, step)
-    assert compiled["compiled"] == [p[:-3].replace("/", ".") for p in COMPILED_MODULES], compiled["describe"]
+    assert compiled["compiled"] == list(map(module_name, COMPILED_MODULES)), compiled["describe"]
     assert compiled["describe"].startswith("flight core: compiled by mypyc")
-    assert compiled["simulator"] == [p[:-3].replace("/", ".") for p in sim_native.COMPILED_MODULES], compiled["describe_simulator"]
+    assert compiled["simulator"] == list(map(module_name, sim_native.COMPILED_MODULES)), compiled["describe_simulator"]
     assert sim_native.describe() == "simulator: pure Python"  # this process: the checkout's
     pure_scenario, pure_step = run_scenario(scenario, "asmc", 0), run_step(step)
     assert compiled["scenario"] == pure_scenario.metrics

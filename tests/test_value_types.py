@@ -20,14 +20,14 @@ import inspect
 
 import pytest
 
-import companion.flight  # noqa: F401  (imports every compiled module: compiled_modules() sees them)
-from companion.native import COMPILED_MODULES as CORE
-from companion.native import compiled_modules
+from companion import native
+from companion.native import module_name
 from sim_bridge.native import COMPILED_MODULES as SIMULATOR
 
-COMPILED_MODULES = (*CORE, *SIMULATOR)  # the flight core's and the simulator's (make compiled builds both)
+COMPILED_MODULES = (*native.COMPILED_MODULES, *SIMULATOR)  # the flight core's and the simulator's (make compiled builds both)
 
-if compiled_modules():  # a compiled class's __init__ has no signature to read; tests/test_compiled.py flies that build
+native.describe()  # imports every module of the flight core's list, so that compiled_modules() sees them
+if native.compiled_modules():  # a compiled class's __init__ has no signature to read; tests/test_compiled.py flies that build
     pytest.skip("the written-out inits are read from the pure build's source", allow_module_level=True)
 
 
@@ -35,7 +35,7 @@ def _written_out() -> list[type]:
     """Every frozen dataclass of the compiled modules with an `__init__` of its own source."""
     found = []
     for path in COMPILED_MODULES:
-        name = path[:-3].replace("/", ".")
+        name = module_name(path)
         module = importlib.import_module(name)
         for cls in vars(module).values():
             if not (isinstance(cls, type) and cls.__module__ == name and dataclasses.is_dataclass(cls)):
