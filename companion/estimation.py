@@ -74,10 +74,14 @@ class Estimate:
     converged: bool
     last_innovation_m: float
     last_attitude_innovation_rad: float = 0.0
+    # a pose has been fused since the (re)start: before it the position and attitude are placeholders
+    # (zero, level), which telemetry must not report (PX4 streams LOCAL_POSITION_NED only while xy_valid)
+    initialised: bool = False
 
     def __init__(
         self, time_s: float, position_w_m: Vec3, velocity_w_m_s: Vec3, attitude_wxyz: Quat, rate_b_rad_s: Vec3,
         gyro_bias_b_rad_s: Vec3, converged: bool, last_innovation_m: float, last_attitude_innovation_rad: float = 0.0,
+        initialised: bool = False,
     ) -> None:
         object.__setattr__(self, "time_s", time_s)
         object.__setattr__(self, "position_w_m", position_w_m)
@@ -88,6 +92,7 @@ class Estimate:
         object.__setattr__(self, "converged", converged)
         object.__setattr__(self, "last_innovation_m", last_innovation_m)
         object.__setattr__(self, "last_attitude_innovation_rad", last_attitude_innovation_rad)
+        object.__setattr__(self, "initialised", initialised)
 
 
 def rotation_error_b(estimate: Quat, measured: Quat) -> Vec3:
@@ -301,4 +306,5 @@ class Estimator:
             converged=self._initialised and self._good_poses >= self.config.converge_poses,
             last_innovation_m=self._innovation,
             last_attitude_innovation_rad=self._att_innovation,
+            initialised=self._initialised,
         )

@@ -213,7 +213,8 @@ def test_heartbeat_says_px4_mode_and_armed_state() -> None:
 
 def test_telemetry_in_ned_from_world_enu() -> None:
     t = _telemetry()
-    est = dataclasses.replace(t.estimate, position_w_m=(1.0, 2.0, 3.0), velocity_w_m_s=(0.5, -0.25, 1.0))
+    est = dataclasses.replace(t.estimate, position_w_m=(1.0, 2.0, 3.0), velocity_w_m_s=(0.5, -0.25, 1.0),
+                              initialised=True)
     t = dataclasses.replace(t, estimate=est, battery_v=12.34, battery_remaining=0.5)
     origin = GeoOrigin(47.397742, 8.545594, 488.0)
     ctx = telem.StreamContext(2.5, 1500, UNIX_OFFSET_S, (1.0, 2.0, 0.5), origin)
@@ -230,6 +231,12 @@ def test_telemetry_in_ned_from_world_enu() -> None:
     assert telem.telemetry_message(C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, t, no_origin) is None
     assert telem.telemetry_message(C.MAVLINK_MSG_ID_HOME_POSITION, t, no_origin) is None
     assert telem.telemetry_message(C.MAVLINK_MSG_ID_SYS_STATUS, t, ctx) is None  # needs the core's health
+    # before the first fused pose the estimate is a placeholder: none of its streams is sent
+    blind = dataclasses.replace(t, estimate=dataclasses.replace(est, initialised=False))
+    for mid in (C.MAVLINK_MSG_ID_ATTITUDE, C.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, C.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                C.MAVLINK_MSG_ID_ODOMETRY, C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
+        assert telem.telemetry_message(mid, blind, ctx) is None, mid
+    assert _parse(telem.telemetry_message(C.MAVLINK_MSG_ID_BATTERY_STATUS, blind, ctx)).voltages[0] == 12340
 
 
 def test_parameters_travel_bytewise() -> None:

@@ -327,6 +327,28 @@ def test_a_geodetic_origin_adds_global_position() -> None:
     assert g.alt == pytest.approx(400_050, abs=10) and g.relative_alt == pytest.approx(0, abs=10)
 
 
+def test_no_attitude_or_position_is_streamed_before_the_first_pose() -> None:
+    # What was seen (CI, test_mavlink_sitl): MAVSDK's first LOCAL_POSITION_NED came before the motion
+    # capture's first pose reached the core and said (0, 0, 0), the estimator's placeholder, while the
+    # vehicle stood with its centre 3.6 cm up. PX4 streams it only while its local position is valid.
+    b = Bench(origin=GeoOrigin(47.0, 8.0, 400.0))
+    b.mocap_on = False
+    names = {m.get_type() for m in b.tick(800)}  # 2 s without a pose: every stream due at least once
+    assert {"HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE"} <= names
+    estimate_streams = {"ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY", "GLOBAL_POSITION_INT"}
+    assert not names & estimate_streams
+    asked = b.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert _acks(asked) == [(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)]
+    assert [m.get_type() for m in asked] == ["COMMAND_ACK"]
+    b.mocap_on = True
+    msgs = b.tick(200)
+    assert estimate_streams <= {m.get_type() for m in msgs}
+    first = next(m for m in msgs if m.get_type() == "LOCAL_POSITION_NED")  # from the first pose on: where it is
+    assert (first.x, first.y, first.z) == pytest.approx((POSITION[1], POSITION[0], -POSITION[2]), abs=1e-3)
+    asked = b.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert [m.get_type() for m in asked] == ["COMMAND_ACK", "LOCAL_POSITION_NED"]
+
+
 def test_request_message_and_message_intervals() -> None:
     b = Bench().converge()
     msgs = b.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)

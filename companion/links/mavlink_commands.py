@@ -46,6 +46,7 @@ Answer = tuple[int, Any]  # (MAV_RESULT, a message to send after the ACK or None
 ACCEPTED: int = C.MAV_RESULT_ACCEPTED
 DENIED: int = C.MAV_RESULT_DENIED
 UNSUPPORTED: int = C.MAV_RESULT_UNSUPPORTED
+TEMPORARILY_REJECTED: int = C.MAV_RESULT_TEMPORARILY_REJECTED
 MISSION_ACCEPTED: int = C.MAV_MISSION_ACCEPTED
 MISSION_DENIED: int = C.MAV_MISSION_DENIED
 MISSION_INVALID: int = C.MAV_MISSION_INVALID
@@ -251,8 +252,12 @@ class CommandHandler(_OnLink):
                                                                          self.link.streams.interval_us(mid))
 
     def _request_message(self, now: float, p: tuple[float, ...], vehicle: Vehicle) -> Answer:
-        reply = self.link.requested(now, int(p[0]), vehicle)
-        return (ACCEPTED, reply) if reply is not None else (DENIED, None)
+        mid = int(p[0])
+        reply = self.link.requested(now, mid, vehicle)
+        if reply is not None:
+            return ACCEPTED, reply
+        # A stream this vehicle has but cannot fill yet (no pose fused, no home, no origin): ask again later.
+        return (TEMPORARILY_REJECTED if mid in self.link.streams else DENIED), None
 
     def _request_capabilities(self, now: float, p: tuple[float, ...], vehicle: Vehicle) -> Answer:
         return ACCEPTED, self.link.requested(now, C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, vehicle)

@@ -112,22 +112,33 @@ def geodetic(origin: GeoOrigin | None, p_w_m: tuple[float, float, float]) -> tup
     return to_deg_e7(lat), to_deg_e7(lon), int(round(alt * 1000.0))
 
 
-def _attitude(t: Any, ctx: StreamContext) -> Fields:
+# The estimate's streams (attitude, position, odometry) start with the first fused mocap pose and stop
+# while the estimator restarts: before it the estimate is a placeholder (the origin, level, facing
+# east), and a ground tool shown it would take it for the vehicle's pose. PX4 likewise streams
+# LOCAL_POSITION_NED only while its local position is valid (xy_valid and v_xy_valid).
+
+def _attitude(t: Any, ctx: StreamContext) -> Fields | None:
     est = t.estimate
+    if not est.initialised:
+        return None
     roll, pitch, yaw = euler_ned_frd_from_attitude(est.attitude_wxyz)
     p, q, r = flu_to_frd(est.rate_b_rad_s)
     return (ctx.boot_ms, roll, pitch, yaw, p, q, r)
 
 
-def _attitude_quaternion(t: Any, ctx: StreamContext) -> Fields:
+def _attitude_quaternion(t: Any, ctx: StreamContext) -> Fields | None:
     est = t.estimate
+    if not est.initialised:
+        return None
     qn = enu_flu_to_ned_frd(est.attitude_wxyz)
     p, q, r = flu_to_frd(est.rate_b_rad_s)
     return (ctx.boot_ms, qn[0], qn[1], qn[2], qn[3], p, q, r, (0.0, 0.0, 0.0, 0.0))
 
 
-def _local_position_ned(t: Any, ctx: StreamContext) -> Fields:
+def _local_position_ned(t: Any, ctx: StreamContext) -> Fields | None:
     est = t.estimate
+    if not est.initialised:
+        return None
     x, y, z = enu_to_ned(est.position_w_m)
     vx, vy, vz = enu_to_ned(est.velocity_w_m_s)
     return (ctx.boot_ms, x, y, z, vx, vy, vz)
@@ -136,8 +147,10 @@ def _local_position_ned(t: Any, ctx: StreamContext) -> Fields:
 _UNKNOWN_COVARIANCE = (math.nan,) + (0.0,) * 20  # ODOMETRY: NaN first means "unknown"
 
 
-def _odometry(t: Any, ctx: StreamContext) -> Fields:
+def _odometry(t: Any, ctx: StreamContext) -> Fields | None:
     c, est = mavlink, t.estimate
+    if not est.initialised:
+        return None
     x, y, z = enu_to_ned(est.position_w_m)
     q_wb = est.attitude_wxyz
     v_b = quat_rotate((q_wb[0], -q_wb[1], -q_wb[2], -q_wb[3]), est.velocity_w_m_s)  # world → body (FLU)
@@ -193,9 +206,9 @@ def _actuator_output_status(t: Any, ctx: StreamContext) -> Fields:
 
 
 def _global_position_int(t: Any, ctx: StreamContext) -> Fields | None:
-    if ctx.origin is None:
-        return None
     est = t.estimate
+    if ctx.origin is None or not est.initialised:
+        return None
     lat, lon, alt = geodetic(ctx.origin, est.position_w_m)
     home_z = ctx.home_w_m[2] if ctx.home_w_m is not None else 0.0
     vn, ve, vd = enu_to_ned(est.velocity_w_m_s)
