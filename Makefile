@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 # the ones on the wall clock (real-time SITL, the browser) then run alone, as they would fly.
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: setup lint test test-fast fuzz demo figures bench bench-tools compiled robustness attack browser clean firmware firmware-tools
+.PHONY: setup lint test test-fast fuzz demo figures bench bench-tools compiled compiled-start robustness attack browser clean firmware firmware-tools
 
 # The panel's browser test drives Debian's chromium (Playwright cannot fetch a browser here).
 CHROMIUM := /usr/bin/chromium
@@ -37,7 +37,9 @@ lint: $(STAMP)
 	$(BIN)/ruff check companion groundstation sim_bridge tests
 	$(BIN)/mypy
 
-test: $(STAMP) browser firmware lint
+# compiled-start first: the compiled build (about two minutes of one core) runs in the background
+# beside the browser, firmware and lint steps, and the tests that need it wait for it.
+test: $(STAMP) compiled-start browser firmware lint
 	MQ_FUZZ_SCALE=$(FUZZ_SCALE) $(BIN)/python -m pytest -m "not realtime" -n $(JOBS) --dist loadgroup --durations=15 $(PYTEST_ARGS)
 	$(BIN)/python -m pytest -m realtime --durations=10 $(PYTEST_ARGS)
 
@@ -81,6 +83,12 @@ bench-tools:
 # sudo deploy/install.sh --compiled.
 compiled: $(STAMP)
 	$(BIN)/python -m tests.compiled
+
+# The same build started in the background (its output in build/compiled.log): tests/compiled.py
+# builds one tree at a time under a lock, so a test that needs it waits for this build and takes
+# it, or builds it itself (and reports why) if this one failed. A Ctrl-C leaves it to finish (2 min).
+compiled-start: $(STAMP)
+	@mkdir -p build && { $(BIN)/python -m tests.compiled > build/compiled.log 2>&1 & }
 
 # Issue 11: the Monte Carlo campaign (N draws per case over the four experiments and the step
 # suite) and the step suite on the nominal airframe; tables, JSON and figures under artifacts/robustness.

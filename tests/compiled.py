@@ -13,6 +13,7 @@ stale extension module would shadow an edited .py).
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import shutil
 import subprocess
@@ -46,6 +47,16 @@ def compiled_tree() -> Path:
     if (final / ".done").exists():
         return final
     final.parent.mkdir(parents=True, exist_ok=True)
+    # One build at a time: a second caller (another test worker, make bench) waits for the first's
+    # build and takes it, rather than compiling the same sources beside it on the same cores.
+    with open(final.parent / f"{final.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if (final / ".done").exists():
+            return final
+        return _build(final, modules)
+
+
+def _build(final: Path, modules: tuple[str, ...]) -> Path:
     # Built in a folder of its own, then renamed: two processes building at once cannot mix their files.
     dest = Path(tempfile.mkdtemp(prefix=final.name + ".", dir=final.parent))
     for path in _sources():
