@@ -7,6 +7,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import subprocess
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +26,7 @@ from sim_bridge.lockstep import At, LockstepSim
 from sim_bridge.plant import Plant
 from sim_bridge.scenarios import SCENARIOS, load_scenario, run_scenario
 from sim_bridge.steps import MAX_OVERSHOOT_PCT, MAX_SPEED_EXCESS_PCT, run_step, step_suite
+from tests.compiled import compiled_tree
 
 PARAMS = vm.VehicleParams()
 HOVER = vm.hover_rotor_speed_rad_s(PARAMS)
@@ -265,7 +269,25 @@ def test_step_lands_where_commanded_within_the_limits(case, suite_flights):
     assert m["speed_excess_pct"] <= MAX_SPEED_EXCESS_PCT, m["failure"]
 
 
+# The campaign flown by the compiled build (tests/compiled.py) in a process of its own.
+CAMPAIGN = """
+import json, sys
+from companion import native as core_native
+from sim_bridge import native, robustness as rb
+from sim_bridge.scenarios import SCENARIOS
+records = rb.run_many(rb.campaign_draws(SCENARIOS, int(sys.argv[1]), int(sys.argv[2])), jobs=2)
+print(json.dumps({"builds": [core_native.describe(), native.describe()], "records": records}))
+"""
+PURE_REPEATS = 1  # draws per experiment that the pure build flies again, to compare with the compiled one
+
+
+def _outcome(record: dict) -> str:
+    """A record without its timings (wall_s, cpu_s), as text (NaN compares equal to itself)."""
+    return json.dumps({k: v for k, v in record.items() if k not in ("wall_s", "cpu_s")}, sort_keys=True)
+
+
 @pytest.mark.slow
+@pytest.mark.xdist_group("compiled")  # the worker that builds the compiled tree (tests/test_compiled.py)
 def test_a_campaign_sample_over_the_four_experiments_ends_every_draw_safely():
     """Issue 11's must-show: this sample succeeds on every draw — no contact, no failsafe above warn,
     no terminate, no motors stopped in the air, the experiment done. 80 of 80 do since the wind's
@@ -273,9 +295,25 @@ def test_a_campaign_sample_over_the_four_experiments_ends_every_draw_safely():
     gap's edge in 2.65 m/s of wind after the fold), before the actuation prediction 78 (hover-morph:17,
     1.9× slower motors on 50 Hz ESCs, landed on the saturation failsafe), before the thrust-priority
     mixer 14 of 80 flew away. A flight within its experiment's nominal bounds is also a success,
-    never the other way round."""
-    records = rb.run_many(rb.campaign_draws(SCENARIOS, SAMPLE_DRAWS, SAMPLE_SEED), jobs=2)
+    never the other way round.
+
+    The compiled build flies the sample (a fifth of the CPU: the sample was the longest test of
+    make test, 180 s on two processes, pure) and the pure build flies the first draw of each
+    experiment again: every figure of those records must be the same, bit for bit, so the sample
+    is the pure build's too, and it also flies the compiled core and simulator through 80 random
+    airframes, winds and boards."""
+    tree = compiled_tree()
+    run = subprocess.run([sys.executable, "-c", CAMPAIGN, str(SAMPLE_DRAWS), str(SAMPLE_SEED)], cwd=tree,
+                         env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True, timeout=1800)
+    assert run.returncode == 0, run.stderr[-4000:]
+    out = json.loads(run.stdout.splitlines()[-1])
+    assert all("compiled by mypyc" in build for build in out["builds"]), out["builds"]
+    records = out["records"]
     assert len(records) == SAMPLE_DRAWS * len(SCENARIOS)
+    pure_draws = rb.campaign_draws(SCENARIOS, PURE_REPEATS, SAMPLE_SEED)
+    for pure in rb.run_many(pure_draws, jobs=1):
+        [compiled] = [r for r in records if r["label"] == pure["label"]]
+        assert _outcome(compiled) == _outcome(pure), pure["label"]
     unsafe = [f"{r['label']}: {r['failure']}" for r in records
               if "did not finish" in r["failure"] or r["metrics"].get("failsafe") == "terminate"
               or r["metrics"].get("disarmed_in_air_s") is not None]
