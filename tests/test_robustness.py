@@ -247,43 +247,67 @@ def test_one_gain_at_a_time_scales_only_that_gain():
 # --- the step suite, the campaign sample, the real board's ESC refresh --------------------------------
 
 
+# Draws flown by the compiled build (tests/compiled.py) in a process of its own: the step suite's
+# cases (``{"steps": [names]}``) or a campaign sample (``{"campaign": [n, seed]}``).
+COMPILED_FLIGHTS = """
+import dataclasses, json, sys
+from companion import native as core_native
+from sim_bridge import native, robustness as rb
+from sim_bridge.scenarios import SCENARIOS
+ask = json.loads(sys.argv[1])
+if "steps" in ask:
+    draws = [dataclasses.replace(rb.nominal("steps"), step_case=name) for name in ask["steps"]]
+else:
+    draws = rb.campaign_draws(SCENARIOS, *ask["campaign"])
+records = rb.run_many(draws, jobs=2)
+print(json.dumps({"builds": [core_native.describe(), native.describe()], "records": records}))
+"""
+
+
+def _outcome(record: dict) -> str:
+    """A record without its timings (wall_s, cpu_s), as text (NaN compares equal to itself)."""
+    return json.dumps({k: v for k, v in record.items() if k not in ("wall_s", "cpu_s")}, sort_keys=True)
+
+
+def fly_compiled(ask: dict, pure_draws: list[rb.Draw]) -> list[dict]:
+    """The records of the draws ``ask`` names, flown by the compiled build (less than half the
+    pure build's CPU); ``pure_draws``, some of them, are flown again here by the pure build and every
+    figure of their records must be the same, bit for bit: the records are the pure build's too."""
+    tree = compiled_tree()
+    run = subprocess.run([sys.executable, "-c", COMPILED_FLIGHTS, json.dumps(ask)], cwd=tree,
+                         env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True, timeout=1800)
+    assert run.returncode == 0, run.stderr[-4000:]
+    out = json.loads(run.stdout.splitlines()[-1])
+    assert all("compiled by mypyc" in build for build in out["builds"]), out["builds"]
+    records = out["records"]
+    by_draw = {(r["label"], r["step_case"]): r for r in records}  # the step suite's draws share a label
+    assert len(by_draw) == len(records)
+    for pure in rb.run_many(pure_draws, jobs=1):
+        assert _outcome(by_draw[pure["label"], pure["step_case"]]) == _outcome(pure), (pure["label"], pure["step_case"])
+    return records
+
+
 _STEP_TEST = "test_step_lands_where_commanded_within_the_limits"
 
 
 @pytest.fixture(scope="module")
 def suite_flights(request) -> dict:
-    """The selected cases of the step suite on the nominal airframe (seed 0), flown two at a time."""
+    """The selected cases of the step suite on the nominal airframe (seed 0), flown two at a time by
+    the compiled build, the first of them again by the pure build (`fly_compiled`)."""
     names = [item.callspec.params["case"].name for item in request.session.items
              if getattr(item, "originalname", "") == _STEP_TEST]
     draws = [dataclasses.replace(rb.nominal("steps"), step_case=name) for name in names]
-    return {record["step_case"]: record for record in rb.run_many(draws, jobs=2)}
+    return {record["step_case"]: record for record in fly_compiled({"steps": names}, draws[:1])}
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("step-suite")  # one worker flies the suite once (make test: --dist loadgroup), not each worker
+@pytest.mark.xdist_group("compiled")  # one worker flies the suite once (make test: --dist loadgroup), on the compiled build
 @pytest.mark.parametrize("case", step_suite(), ids=lambda c: c.name)
 def test_step_lands_where_commanded_within_the_limits(case, suite_flights):
     m = suite_flights[case.name]["metrics"]
     assert suite_flights[case.name]["success"], suite_flights[case.name]["failure"]
     assert m["overshoot_pct"] <= MAX_OVERSHOOT_PCT, m["failure"]
     assert m["speed_excess_pct"] <= MAX_SPEED_EXCESS_PCT, m["failure"]
-
-
-# The campaign flown by the compiled build (tests/compiled.py) in a process of its own.
-CAMPAIGN = """
-import json, sys
-from companion import native as core_native
-from sim_bridge import native, robustness as rb
-from sim_bridge.scenarios import SCENARIOS
-records = rb.run_many(rb.campaign_draws(SCENARIOS, int(sys.argv[1]), int(sys.argv[2])), jobs=2)
-print(json.dumps({"builds": [core_native.describe(), native.describe()], "records": records}))
-"""
-PURE_REPEATS = 1  # draws per experiment that the pure build flies again, to compare with the compiled one
-
-
-def _outcome(record: dict) -> str:
-    """A record without its timings (wall_s, cpu_s), as text (NaN compares equal to itself)."""
-    return json.dumps({k: v for k, v in record.items() if k not in ("wall_s", "cpu_s")}, sort_keys=True)
 
 
 @pytest.mark.slow
@@ -297,23 +321,13 @@ def test_a_campaign_sample_over_the_four_experiments_ends_every_draw_safely():
     mixer 14 of 80 flew away. A flight within its experiment's nominal bounds is also a success,
     never the other way round.
 
-    The compiled build flies the sample (a fifth of the CPU: the sample was the longest test of
-    make test, 180 s on two processes, pure) and the pure build flies the first draw of each
+    The compiled build flies the sample (130 s of CPU instead of 300: the pure sample was the
+    longest test of make test, 180 s on two processes) and the pure build flies the first draw of each
     experiment again: every figure of those records must be the same, bit for bit, so the sample
     is the pure build's too, and it also flies the compiled core and simulator through 80 random
     airframes, winds and boards."""
-    tree = compiled_tree()
-    run = subprocess.run([sys.executable, "-c", CAMPAIGN, str(SAMPLE_DRAWS), str(SAMPLE_SEED)], cwd=tree,
-                         env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True, timeout=1800)
-    assert run.returncode == 0, run.stderr[-4000:]
-    out = json.loads(run.stdout.splitlines()[-1])
-    assert all("compiled by mypyc" in build for build in out["builds"]), out["builds"]
-    records = out["records"]
+    records = fly_compiled({"campaign": [SAMPLE_DRAWS, SAMPLE_SEED]}, rb.campaign_draws(SCENARIOS, 1, SAMPLE_SEED))
     assert len(records) == SAMPLE_DRAWS * len(SCENARIOS)
-    pure_draws = rb.campaign_draws(SCENARIOS, PURE_REPEATS, SAMPLE_SEED)
-    for pure in rb.run_many(pure_draws, jobs=1):
-        [compiled] = [r for r in records if r["label"] == pure["label"]]
-        assert _outcome(compiled) == _outcome(pure), pure["label"]
     unsafe = [f"{r['label']}: {r['failure']}" for r in records
               if "did not finish" in r["failure"] or r["metrics"].get("failsafe") == "terminate"
               or r["metrics"].get("disarmed_in_air_s") is not None]
