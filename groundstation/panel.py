@@ -54,6 +54,11 @@ def fold_label(vehicle_id: str, fold_rad: float) -> str:
     return f"{vehicle_id}  α {math.degrees(fold_rad):.0f}°"
 
 
+def _posed(t: zc.Telemetry) -> bool:
+    """The vehicle has had a motion-capture pose (its newest one's age is inf before the first)."""
+    return math.isfinite(t.mocap_age_s)
+
+
 @dataclass(frozen=True, slots=True)
 class PanelClient:
     """Who a browser is: Viser's client id, the front's admission (address, role)."""
@@ -122,6 +127,7 @@ class _Model:
     info_asked_s: float = -math.inf
     trail_n: int = -1
     shown_label: str = ""
+    shown_posed: bool = True  # a new scene node is visible
 
 
 class Panel:
@@ -392,7 +398,12 @@ class Panel:
                     self._build_model(model, info)
             if t is None:
                 continue
+            # Before the vehicle's first mocap pose its estimate is a placeholder (the origin, level):
+            # the model is hidden until then, as the vehicle's MAVLink holds back its position.
+            posed = _posed(t)
             with self.server.atomic():
+                if posed != model.shown_posed:
+                    model.frame.visible = model.setpoint.visible = model.shown_posed = posed
                 model.frame.position = t.position_w_m
                 model.frame.wxyz = t.attitude_wxyz
                 model.setpoint.position = t.setpoint_w_m
@@ -418,8 +429,8 @@ class Panel:
             record.feed(t)
 
     def _update_trail(self, model: _Model, t: zc.Telemetry) -> None:
-        history = self.fleet.history(model.vehicle_id, t.time_s - TRAIL_S)
-        if len(history) < 3:
+        history = [h for h in self.fleet.history(model.vehicle_id, t.time_s - TRAIL_S) if _posed(h)]
+        if len(history) < 3 or not _posed(t):
             return
         step = max(1, len(history) // 150)
         pts = np.array([h.position_w_m for h in history[::step]] + [t.position_w_m], dtype=np.float32)

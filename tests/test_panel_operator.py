@@ -155,6 +155,10 @@ def test_preflight_shows_the_vehicles_failing_check_then_green_once_mocap_runs(s
     expect(mocap).to_have_css("color", RED)
     arm = page.get_by_role("button", name="Arm", exact=True)
     expect(arm).to_be_disabled()
+    # No pose yet: the vehicle's estimate is a placeholder at the origin, so its model is hidden.
+    _wait(lambda: "sim1" in stack.panel._models and stack.panel._models["sim1"].frame is not None, 30.0, "the model")
+    model = stack.panel._models["sim1"]
+    _wait(lambda: not model.frame.visible and not model.setpoint.visible, 10.0, "the model hidden before a pose")
     _shot(page, "preflight-no-mocap.png")
 
     # A refused Start: the vehicle's reason beside the Start button.
@@ -180,6 +184,8 @@ def test_preflight_shows_the_vehicles_failing_check_then_green_once_mocap_runs(s
     expect(page.locator('[data-check][data-ok="0"]')).to_have_count(0, timeout=30_000)
     expect(page.locator('[data-check="estimator converged"]')).to_have_css("color", GREEN)
     _wait(lambda: fleet.view("sim1").arming.ready, 30.0, "the vehicle's own 'ready'")
+    _wait(lambda: model.frame.visible and model.setpoint.visible, 10.0, "the model shown once the vehicle has a pose")
+    assert np.allclose(model.frame.position, fleet.latest("sim1").position_w_m, atol=0.05)
     _shot(page, "preflight-green.png")
 
 
