@@ -159,6 +159,8 @@ def test_realtime_flight_holds_the_loop_rate(tmp_path):
                            str(run_dirs(tmp_path)[-1] / "mavlink.tlog")], capture_output=True, text=True, check=True)
     poses = int(re.search(r"mocap: poses=(\d+)", err).group(1))
     assert poses > 500 and sum("ODOMETRY" in line for line in dump.stdout.splitlines()) == poses
+    # The poses that queued while the daemon started are stale, not a flood (make demo counted 13 as one).
+    assert re.search(r"flood_dropped=0\b", err), re.search(r"mocap: poses=[^\n]*", err).group(0)
 
 
 def test_kill_9_in_flight_the_arduino_watchdog_stops_the_motors_and_a_restart_stays_disarmed(tmp_path):

@@ -93,3 +93,7 @@ def test_the_stack_flies_through_the_emulated_firmware_in_real_time(tmp_path):
     # How well the emulation kept pace is reported (a figure, not a pass mark: make bench measures it)
     assert re.search(r"\[sim\] firmware: [\d.]+ s emulated in [\d.]+ s \(real-time factor [\d.]+\)", out), out
     assert re.search(r"\[sim\] latency: .*; (kept real time|fell behind real time \d+ times, at most \d+ ms)", out), out
+    # The poses that queued while the daemon started are dropped as stale, not counted as a flood
+    # (make demo counted 13 as one): a flood count is a sign of an attack or a misconfigured bridge.
+    mocap = re.search(r"mq-companion: mocap: poses=[^\n]*", out)
+    assert mocap and mocap.group(0).endswith("flood_dropped=0"), mocap.group(0) if mocap else out

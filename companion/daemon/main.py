@@ -52,6 +52,7 @@ OTHER_THREADS_NICE = -10  # the ground and Zenoh threads: ahead of other process
 MOCAP_DATAGRAMS_PER_TICK = 8  # decoded per tick (the mocap sends 100–400 poses a second)
 MOCAP_RELATCH_S = 1.0  # a silent source may be replaced (disarmed only) after this long
 MOCAP_DISCARD_PER_TICK = 64  # read and dropped beyond that, per tick (a flood costs the loop this much)
+MOCAP_BACKLOG_MAX = 100_000  # datagrams dropped at most before the first tick (a socket buffer holds far fewer)
 
 
 @dataclass(slots=True)
@@ -473,6 +474,8 @@ class Daemon:
         self.gate.loop_thread = threading.get_ident()
         self.ground.start()  # before SCHED_FIFO, which a new thread would inherit
         self._realtime_setup()
+        if not self.sensor_clock:
+            self._discard_mocap_backlog()
         self.notifier.ready()
         loop_cpu0 = time.thread_time()
         try:
@@ -484,6 +487,21 @@ class Daemon:
             self._loop_cpu_s = time.thread_time() - loop_cpu0
             self.shutdown()
         return self.stats
+
+    def _discard_mocap_backlog(self) -> None:
+        """The datagrams that queued in the mocap socket while the daemon started (a second of poses,
+        stale by now): dropped before the first tick, and said once. The first tick would otherwise
+        fuse the oldest of them and count the rest as a flood (`flood_dropped`), which it is not. On
+        the sensor clock the simulator sends nothing before the first tick: nothing to drop."""
+        stale = 0
+        while stale < MOCAP_BACKLOG_MAX:
+            try:
+                self.udp.recvfrom(2048)
+            except OSError:  # BlockingIOError: the socket is empty
+                break
+            stale += 1
+        if stale:
+            self.log(f"mocap: {stale} datagrams that came before the loop started dropped (stale)")
 
     def _realtime_setup(self) -> None:
         """CPU affinity and SCHED_FIFO when configured; the garbage collector kept off the loop.
