@@ -8,6 +8,7 @@ import dataclasses
 import json
 import math
 import os
+import pickle
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -247,19 +248,13 @@ def test_one_gain_at_a_time_scales_only_that_gain():
 # --- the step suite, the campaign sample, the real board's ESC refresh --------------------------------
 
 
-# Draws flown by the compiled build (tests/compiled.py) in a process of its own: the step suite's
-# cases (``{"steps": [names]}``) or a campaign sample (``{"campaign": [n, seed]}``).
+# Draws flown by the compiled build (tests/compiled.py) in a process of its own (the draws pickled
+# on its standard input: robustness.py is pure in both builds).
 COMPILED_FLIGHTS = """
-import dataclasses, json, sys
+import json, pickle, sys
 from companion import native as core_native
 from sim_bridge import native, robustness as rb
-from sim_bridge.scenarios import SCENARIOS
-ask = json.loads(sys.argv[1])
-if "steps" in ask:
-    draws = [dataclasses.replace(rb.nominal("steps"), step_case=name) for name in ask["steps"]]
-else:
-    draws = rb.campaign_draws(SCENARIOS, *ask["campaign"])
-records = rb.run_many(draws, jobs=2)
+records = rb.run_many(pickle.load(sys.stdin.buffer), jobs=2)
 print(json.dumps({"builds": [core_native.describe(), native.describe()], "records": records}))
 """
 
@@ -269,21 +264,20 @@ def _outcome(record: dict) -> str:
     return json.dumps({k: v for k, v in record.items() if k not in ("wall_s", "cpu_s")}, sort_keys=True)
 
 
-def fly_compiled(ask: dict, pure_draws: list[rb.Draw]) -> list[dict]:
-    """The records of the draws ``ask`` names, flown by the compiled build (less than half the
-    pure build's CPU); ``pure_draws``, some of them, are flown again here by the pure build and every
-    figure of their records must be the same, bit for bit: the records are the pure build's too."""
+def fly_compiled(draws: list[rb.Draw], pure_first: int) -> list[dict]:
+    """The records of ``draws``, flown by the compiled build (less than half the pure build's CPU);
+    the first ``pure_first`` of them are flown again here by the pure build and every figure of their
+    records must be the same, bit for bit: the records are the pure build's too."""
     tree = compiled_tree()
-    run = subprocess.run([sys.executable, "-c", COMPILED_FLIGHTS, json.dumps(ask)], cwd=tree,
-                         env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True, timeout=1800)
-    assert run.returncode == 0, run.stderr[-4000:]
-    out = json.loads(run.stdout.splitlines()[-1])
+    run = subprocess.run([sys.executable, "-c", COMPILED_FLIGHTS], input=pickle.dumps(draws), cwd=tree,
+                         env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, timeout=1800)
+    assert run.returncode == 0, run.stderr.decode(errors="replace")[-4000:]
+    out = json.loads(run.stdout.decode().splitlines()[-1])
     assert all("compiled by mypyc" in build for build in out["builds"]), out["builds"]
     records = out["records"]
-    by_draw = {(r["label"], r["step_case"]): r for r in records}  # the step suite's draws share a label
-    assert len(by_draw) == len(records)
-    for pure in rb.run_many(pure_draws, jobs=1):
-        assert _outcome(by_draw[pure["label"], pure["step_case"]]) == _outcome(pure), (pure["label"], pure["step_case"])
+    assert len(records) == len(draws)
+    for compiled, pure in zip(records, rb.run_many(draws[:pure_first], jobs=1)):  # run_many keeps the draws' order
+        assert _outcome(compiled) == _outcome(pure), (pure["label"], pure["step_case"])
     return records
 
 
@@ -297,7 +291,7 @@ def suite_flights(request) -> dict:
     names = [item.callspec.params["case"].name for item in request.session.items
              if getattr(item, "originalname", "") == _STEP_TEST]
     draws = [dataclasses.replace(rb.nominal("steps"), step_case=name) for name in names]
-    return {record["step_case"]: record for record in fly_compiled({"steps": names}, draws[:1])}
+    return {record["step_case"]: record for record in fly_compiled(draws, pure_first=1)}
 
 
 @pytest.mark.slow
@@ -326,7 +320,8 @@ def test_a_campaign_sample_over_the_four_experiments_ends_every_draw_safely():
     experiment again: every figure of those records must be the same, bit for bit, so the sample
     is the pure build's too, and it also flies the compiled core and simulator through 80 random
     airframes, winds and boards."""
-    records = fly_compiled({"campaign": [SAMPLE_DRAWS, SAMPLE_SEED]}, rb.campaign_draws(SCENARIOS, 1, SAMPLE_SEED))
+    # campaign_draws is draw-major: its first len(SCENARIOS) draws are draw 0 of each experiment
+    records = fly_compiled(rb.campaign_draws(SCENARIOS, SAMPLE_DRAWS, SAMPLE_SEED), pure_first=len(SCENARIOS))
     assert len(records) == SAMPLE_DRAWS * len(SCENARIOS)
     unsafe = [f"{r['label']}: {r['failure']}" for r in records
               if "did not finish" in r["failure"] or r["metrics"].get("failsafe") == "terminate"
